@@ -1,2 +1,294 @@
-def main():
-    print("hi")
+"""The ``labflow`` command: a thin layer over the library. Each command parses, calls, prints.
+
+Exit codes: 0 success; 1 ``verify`` found damage; 2 a user error (bad input, unknown record,
+schema violation, unusable store), printed as one line on stderr without a traceback.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Any, Optional
+
+import typer
+from typer.core import TyperGroup
+
+from labflow.errors import InputError, LabflowError
+
+
+class _Group(TyperGroup):
+    """Turn labflow's user errors into one line on stderr and their exit code."""
+
+    def invoke(self, ctx: typer.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except LabflowError as e:
+            typer.echo(f"labflow: error: {e}", err=True)
+            raise typer.Exit(e.exit_code) from None
+        except OSError as e:
+            typer.echo(f"labflow: error: {e}", err=True)
+            raise typer.Exit(2) from None
+
+
+app = typer.Typer(cls=_Group, no_args_is_help=True, add_completion=False, help=(
+    "labflow: a diffractive-optics lab's designs, fabrication and measurements as one versioned "
+    "record. Every command takes --store DIR (default $LABFLOW_STORE, else ./labstore)."))
+store_app = typer.Typer(no_args_is_help=True, help="Look after the store itself.")
+app.add_typer(store_app, name="store")
+
+StoreOpt = Annotated[Path, typer.Option("--store", envvar="LABFLOW_STORE", show_envvar=True,
+                                        help="Store folder.")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")]
+DEFAULT_STORE = Path("labstore")
+
+
+def _open(path: Path):
+    from labflow.store import Store
+    return Store.open(path)
+
+
+def _summary(rec) -> dict[str, Any]:
+    return {"id": rec.id, "ref": rec.ref, "kind": rec.kind, "name": rec.name,
+            "version": rec.version, "created": rec.created, "parents": list(rec.parents)}
+
+
+def _print_json(data: Any) -> None:
+    typer.echo(json.dumps(data, indent=2, default=str))
+
+
+@app.command()
+def init(store: StoreOpt = DEFAULT_STORE) -> None:
+    """Create a new, empty store.
+
+    Example: labflow init --store ~/lab/labstore
+    """
+    from labflow.store import Store
+    s = Store.create(store)
+    typer.echo(f"created store {s.root}")
+
+
+@app.command()
+def log(store: StoreOpt = DEFAULT_STORE,
+        kind: Annotated[Optional[str], typer.Option(help="Only records of this kind.")] = None,
+        name: Annotated[Optional[str], typer.Option(help="Only names matching this glob.")] = None,
+        since: Annotated[Optional[str], typer.Option(
+            help="Only records made at or after this ISO date/time (UTC unless a zone is given).")] = None,
+        as_json: JsonOpt = False) -> None:
+    """List records, oldest first.
+
+    Examples: labflow log --kind afm_scan; labflow log --name 'cat-*' --since 2026-12-01
+    """
+    when = None
+    if since:
+        try:
+            when = dt.datetime.fromisoformat(since)
+        except ValueError:
+            raise InputError(f"--since {since!r} is not an ISO date or time, e.g. 2026-12-01 "
+                             f"or 2026-12-01T14:00") from None
+    records = _open(store).log(kind=kind, name=name, since=when)
+    if as_json:
+        _print_json([_summary(r) for r in records])
+        return
+    for r in records:
+        typer.echo(f"{r.short_id}  {r.created[:19]}  {r.ref}")
+
+
+@app.command()
+def show(ref: Annotated[str, typer.Argument(help="Record id (or prefix) or kind:name@version.")],
+         store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    """Show one record: header, metadata, arrays with units, and the run that made it.
+
+    Example: labflow show design:cat-hologram@latest
+    """
+    s = _open(store)
+    rec = s.get(ref)
+    runs = [r.ref for r in s.produced_by(rec.id)]
+    data = {**_summary(rec), "schema_version": rec.schema_version,
+            "labflow_version": rec.labflow_version, "path": str(rec.path),
+            "metadata": rec.metadata, "produced_by": runs,
+            "arrays": {n: a.to_json() for n, a in rec.arrays.items()}}
+    if as_json:
+        _print_json(data)
+        return
+    typer.echo(f"{rec.ref}  id {rec.id}\ncreated {rec.created}  schema v{rec.schema_version}  "
+               f"file {rec.path}")
+    for name, a in rec.arrays.items():
+        grid = f"  pitch {a.pitch[0]:.4g} x {a.pitch[1]:.4g} m" if a.pitch else ""
+        typer.echo(f"array {name}: {a.dtype} {'x'.join(map(str, a.shape))} [{a.units}]{grid}")
+    typer.echo("parents: " + (", ".join(p[:12] for p in rec.parents) or "none (raw input)"))
+    if runs:
+        typer.echo("made by: " + ", ".join(runs))
+    typer.echo("metadata: " + json.dumps(rec.metadata, indent=2))
+
+
+@app.command()
+def lineage(ref: Annotated[str, typer.Argument(help="Record id (or prefix) or kind:name@version.")],
+            store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    """Print the tree of records a record was made from, back to the raw inputs.
+
+    Example: labflow lineage layout:cat-hologram@2
+    """
+    tree = _open(store).lineage(ref)
+
+    def plain(node: dict) -> dict:
+        return {**_summary(node["record"]), "repeat": node["repeat"],
+                "parents": [plain(p) for p in node["parents"]]}
+
+    if as_json:
+        _print_json(plain(tree))
+        return
+
+    def draw(node: dict, prefix: str, last: bool, top: bool) -> None:
+        rec = node["record"]
+        branch = "" if top else ("└── " if last else "├── ")
+        note = "  (shown above)" if node["repeat"] else ("" if node["parents"] else "  [raw input]")
+        typer.echo(f"{prefix}{branch}{rec.ref}  {rec.short_id}{note}")
+        child_prefix = prefix if top else prefix + ("    " if last else "│   ")
+        for i, p in enumerate(node["parents"]):
+            draw(p, child_prefix, i == len(node["parents"]) - 1, False)
+
+    draw(tree, "", True, True)
+
+
+@app.command()
+def verify(store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    """Recompute every record's hash; list damaged records by id. Exit code 1 if any.
+
+    Example: labflow verify --store /data/labstore
+    """
+    from rich.progress import Progress
+
+    s = _open(store)
+    total = len(s.log())
+    with Progress(transient=True, console=_stderr_console()) as bar:
+        task = bar.add_task("verifying", total=total)
+        report = s.verify(progress=lambda rec: bar.advance(task))
+    if as_json:
+        _print_json({"checked": report.checked, "untracked": report.untracked,
+                     "damaged": [p.__dict__ for p in report.damaged]})
+    else:
+        for p in report.damaged:
+            typer.echo(f"DAMAGED {p.id[:12]} {p.ref}: {p.message}")
+        for path in report.untracked:
+            typer.echo(f"untracked file {path} (run `labflow store rebuild`)")
+        typer.echo(f"checked {report.checked} record(s), {len(report.damaged)} damaged")
+    if not report:
+        raise typer.Exit(1)
+
+
+def _stderr_console():
+    from rich.console import Console
+    return Console(stderr=True)
+
+
+@store_app.command("rebuild")
+def store_rebuild(store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    """Rebuild the catalog from the record files (after a crash, a copy, or a damaged catalog).
+
+    Example: labflow store rebuild --store ./labstore
+    """
+    s = _open(store)
+    problems = s.rebuild()
+    count = len(s.log())
+    if as_json:
+        _print_json({"records": count, "problems": [p.__dict__ for p in problems]})
+        return
+    for p in problems:
+        typer.echo(f"skipped {p.ref}: {p.message}")
+    typer.echo(f"catalog rebuilt: {count} record(s)")
+
+
+@app.command("export-bundle")
+def export_bundle(refs: Annotated[list[str], typer.Argument(help="Records to export.")],
+                  output: Annotated[Path, typer.Option("-o", "--output", help="Bundle file to write.")],
+                  store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    """Write records, all their ancestors and the schemas used into one HDF5 bundle.
+
+    Example: labflow export-bundle layout:cat-hologram@2 -o cat.h5
+    """
+    from labflow.store.bundle import export_bundle as export
+
+    ids = export(_open(store), refs, output)
+    if as_json:
+        _print_json({"bundle": str(output), "ids": ids})
+    else:
+        typer.echo(f"wrote {len(ids)} record(s) to {output}")
+
+
+@app.command("import-bundle")
+def import_bundle(bundle: Annotated[Path, typer.Argument(exists=True, dir_okay=False,
+                                                         help="Bundle file.")],
+                  store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    """Add the records of a bundle to the store; ids stay the same.
+
+    Example: labflow import-bundle cat.h5 --store ./labstore
+    """
+    from labflow.store.bundle import import_bundle as do_import
+
+    imported, present = do_import(_open(store), bundle)
+    if as_json:
+        _print_json({"imported": imported, "already_present": present})
+    else:
+        typer.echo(f"imported {len(imported)} record(s); {len(present)} already present")
+
+
+@app.command()
+def recipes() -> None:
+    """List the recipes `labflow run` knows."""
+    from labflow.recipes.registry import recipe_names, summary
+
+    for name in recipe_names():
+        typer.echo(f"{name:24s} {summary(name)}")
+
+
+@app.command()
+def run(recipe_file: Annotated[Path, typer.Argument(exists=True, dir_okay=False,
+                                                    help="Recipe TOML file.")],
+        store: StoreOpt = DEFAULT_STORE,
+        set_: Annotated[Optional[list[str]], typer.Option(
+            "--set", help="Override a parameter: KEY=VALUE (TOML value). Repeatable.")] = None,
+        as_json: JsonOpt = False) -> None:
+    """Run a recipe file and record the run (parameters: defaults, then file, then --set).
+
+    Example: labflow run recipes/fresnel_lens.toml --set focal_length_m=0.05
+    """
+    from labflow.recipes.params import parse_overrides
+    from labflow.recipes.runner import load_recipe_file, run_recipe
+
+    name, params = load_recipe_file(recipe_file)
+    result = run_recipe(_open(store), name, params, parse_overrides(set_ or []))
+    if as_json:
+        _print_json({"run": _summary(result.run), "outputs": [_summary(r) for r in result.outputs]})
+        return
+    typer.echo(f"{result.run.ref}  {result.run.short_id}  "
+               f"{result.run.metadata['wall_time_s']:.2f} s")
+    for rec in result.outputs:
+        typer.echo(f"  -> {rec.ref}  {rec.short_id}")
+
+
+@app.command()
+def demo(store: Annotated[Optional[Path], typer.Option(
+            "--store", help="New folder for the demo store (default: a new labflow-demo-* folder).")] = None,
+         as_json: JsonOpt = False) -> None:
+    """Run the lab's whole loop on synthesised data in a new store, and write a report.
+
+    Example: labflow demo --store /tmp/labflow-demo
+    """
+    from labflow.demo import run_demo
+
+    result = run_demo(store, echo=None if as_json else typer.echo)
+    if as_json:
+        _print_json(result)
+    else:
+        typer.echo(f"store:  {result['store']}\nreport: {result['report']}")
+
+
+def main() -> None:
+    """Entry point of the ``labflow`` console script."""
+    app()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,112 @@
+"""Running a recipe: parameters checked first, then the work, then a ``run`` record of it all."""
+
+from __future__ import annotations
+
+import os
+import resource
+import socket
+import subprocess
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from labflow import __version__
+from labflow.compat import tomllib
+from labflow.errors import InputError
+from labflow.recipes.params import as_config, build_params
+from labflow.recipes.registry import load_recipe
+from labflow.store import Array, Record, Store
+from labflow.store.store import now_utc
+
+
+@dataclass
+class RunContext:
+    """What a recipe gets: the store, and a note of every record it reads or writes."""
+
+    store: Store
+    progress: Callable[[str, float], None] = lambda message, fraction: None
+    inputs: list[str] = field(default_factory=list)
+    outputs: list[str] = field(default_factory=list)
+
+    def input(self, ref: str, kind: str | None = None) -> Record:
+        """Read an input record (refusing another kind) and note it as an input of the run."""
+        rec = self.store.get(ref, kind)
+        if rec.id not in self.inputs:
+            self.inputs.append(rec.id)
+        return rec
+
+    def put(self, kind: str, name: str, metadata: Mapping[str, Any],
+            arrays: Mapping[str, Array] | None = None, parents: Sequence[str] = ()) -> Record:
+        """Store an output record and note it as an output of the run."""
+        rec = self.store.put(kind, name, metadata, arrays, parents)
+        self.outputs.append(rec.id)
+        return rec
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """The ``run`` record and the records the recipe wrote."""
+
+    run: Record
+    outputs: list[Record]
+
+
+def git_commit() -> str | None:
+    """The commit of the labflow source tree, where it is a git checkout; else ``None``."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent,
+                             capture_output=True, text=True, timeout=5, check=True)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
+def run_recipe(store: Store, name: str, *layers: Mapping[str, Any],
+               progress: Callable[[str, float], None] | None = None) -> RunResult:
+    """Run recipe ``name`` with parameters from ``layers`` (later ones win) and record the run.
+
+    The parameters are checked in full before any work starts.
+    """
+    module = load_recipe(name)
+    params = build_params(name, module.Params, *layers)
+    store._require_writable(f"run recipe {name}")
+    ctx = RunContext(store, progress or (lambda message, fraction: None))
+    started, t0 = now_utc(), time.perf_counter()
+    module.run(ctx, params)
+    wall = time.perf_counter() - t0
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    meta = {"recipe": name, "config": as_config(params), "inputs": ctx.inputs,
+            "outputs": ctx.outputs, "labflow_version": __version__, "git_commit": git_commit(),
+            "host": socket.gethostname(), "started": started, "ended": now_utc(),
+            "wall_time_s": wall, "peak_memory_bytes": int(peak),
+            "extra": {"pid": os.getpid()}}
+    run = store.put("run", name, meta, parents=ctx.inputs)
+    return RunResult(run, [store.get(r) for r in ctx.outputs])
+
+
+def load_recipe_file(path: Path) -> tuple[str, dict[str, Any]]:
+    """Read a recipe file: ``recipe = "name"`` and a ``[params]`` table.
+
+    Raises
+    ------
+    InputError
+        For unreadable TOML, a missing ``recipe`` key or unknown top-level keys.
+    """
+    try:
+        doc = tomllib.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"cannot read recipe file {path}: {e}") from e
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"recipe file {path} is not valid TOML: {e}") from e
+    unknown = set(doc) - {"recipe", "params"}
+    if unknown:
+        raise InputError(f"recipe file {path} has unknown top-level key(s) {', '.join(sorted(unknown))}; "
+                         f"only 'recipe' and a [params] table are allowed")
+    if not isinstance(doc.get("recipe"), str):
+        raise InputError(f"recipe file {path} needs a line recipe = \"<name>\" (see `labflow recipes`)")
+    params = doc.get("params", {})
+    if not isinstance(params, dict):
+        raise InputError(f"recipe file {path}: 'params' must be a table ([params])")
+    return doc["recipe"], params

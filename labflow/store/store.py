@@ -1,0 +1,467 @@
+"""The store: a lab's whole history on local disk, one immutable HDF5 file per record.
+
+Layout of a store folder::
+
+    labflow-store.json        marks the folder as a store (format version, creation time)
+    records/<kind>/<id[:2]>/<id>.h5   one file per record, never changed once in place
+    catalog.sqlite            index of the record files (rebuildable from them)
+    writer.lock               flock'd by the one process committing at a time
+    tmp/<pid>-<random>.part   records being written
+
+Crash safety: a record is written to ``tmp/``, fsync'd, and renamed into ``records/``; only then
+is it entered into the catalog. A process killed at any moment leaves at worst a temporary file
+(deleted by the next writer) or a renamed file the catalog does not know yet (the catalog's
+``pending`` note makes the next writer enter it). Records committed before are never touched.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import difflib
+import json
+import os
+import secrets
+import sqlite3
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from labflow import __version__
+from labflow.errors import IntegrityError, NotFoundError, SchemaError, StoreError
+from labflow.store import h5layout
+from labflow.store.catalog import Catalog
+from labflow.store.hashing import content_id, digest_blocks, row_bands
+from labflow.store.lock import DEFAULT_TIMEOUT_S, writer_lock
+from labflow.store.record import ENTRY, Record
+from labflow.store.refs import parse_ref
+from labflow.store.schema import SchemaRegistry
+from labflow.store.writer import BAND_BYTES, RecordWriter
+
+MARKER = "labflow-store.json"
+STORE_FORMAT = 1
+
+
+@dataclass(frozen=True)
+class Array:
+    """An array to store, with its units and (for images) its grid.
+
+    Parameters
+    ----------
+    data
+        The numbers.
+    units
+        SI unit string (``"m"``, ``"rad"``, ``"1"`` for counts and gray levels).
+    pitch, origin
+        Sample spacing (dy, dx) and position of sample [0, 0] in metres, for images on a grid.
+    """
+
+    data: np.ndarray
+    units: str
+    pitch: tuple[float, float] | None = None
+    origin: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One damaged or inconsistent record found by :meth:`Store.verify` or :meth:`Store.rebuild`."""
+
+    id: str
+    ref: str
+    message: str
+
+
+@dataclass
+class VerifyReport:
+    """What :meth:`Store.verify` checked and found; falsy when any record is damaged."""
+
+    checked: int = 0
+    damaged: list[Problem] = field(default_factory=list)
+    untracked: list[str] = field(default_factory=list)
+
+    def __bool__(self) -> bool:
+        return not self.damaged
+
+
+def now_utc() -> str:
+    """The current time as an ISO 8601 string in UTC, to the microsecond."""
+    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="microseconds")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def recompute_id(entry: h5py.Group, header: Mapping[str, Any]) -> tuple[str, dict[str, str]]:
+    """Re-hash a stored record's arrays and header; returns (content id, digests by array).
+
+    Parameters
+    ----------
+    entry
+        The record's ``/entry`` group (in a record file or a bundle).
+    header
+        The record's header as stored beside the arrays.
+
+    Raises
+    ------
+    IntegrityError
+        When an array cannot be read back (failed checksum, truncated file).
+    """
+    digests = {}
+    for name in header["arrays"]:
+        try:
+            ds = entry[name]["data"]
+            digests[name] = digest_blocks(
+                ds[band] for band in row_bands(ds.shape, BAND_BYTES, ds.dtype.itemsize))
+        except (OSError, KeyError) as e:
+            raise IntegrityError(f"array '{name}' is unreadable: {e}") from e
+    hashed = {k: header[k] for k in ("kind", "name", "schema_version", "metadata", "parents")}
+    hashed["arrays"] = {n: {k: v for k, v in a.items() if k != "sha256"}
+                        for n, a in header["arrays"].items()}
+    return content_id(hashed, digests), digests
+
+
+class Store:
+    """A labflow store folder. Open one with :meth:`open` or make one with :meth:`create`.
+
+    Examples
+    --------
+    >>> store = Store.create(tmp_path / "labstore")              # doctest: +SKIP
+    >>> rec = store.put("design", "lens", meta, {"height": Array(h, "m", pitch=(1e-6, 1e-6))})
+    >>> store.get("design:lens@latest").read("height")           # doctest: +SKIP
+    """
+
+    def __init__(self, root: Path, schemas: SchemaRegistry | None = None,
+                 lock_timeout_s: float = DEFAULT_TIMEOUT_S) -> None:
+        self.root = Path(root)
+        self.schemas = schemas or SchemaRegistry()
+        self.lock_timeout_s = lock_timeout_s
+        self.records_dir = self.root / "records"
+        self.tmp_dir = self.root / "tmp"
+        self.writable = os.access(self.root, os.W_OK) and os.access(self.root / "catalog.sqlite",
+                                                                     os.W_OK)
+        self.catalog = Catalog(self.root / "catalog.sqlite", self.root, self.writable)
+
+    # -- opening ------------------------------------------------------------------------------
+    @classmethod
+    def create(cls, root: Path | str, **kwargs: Any) -> Store:
+        """Make a new, empty store at ``root`` (a new or empty folder).
+
+        Raises
+        ------
+        StoreError
+            When ``root`` already holds a store or other files, or cannot be written.
+        """
+        root = Path(root)
+        if (root / MARKER).exists():
+            raise StoreError(f"{root} is already a labflow store; use it as it is")
+        if root.exists() and (not root.is_dir() or any(root.iterdir())):
+            raise StoreError(f"{root} exists and is not an empty folder; choose a new folder "
+                             f"for the store")
+        try:
+            for sub in ("records", "tmp"):
+                (root / sub).mkdir(parents=True, exist_ok=True)
+            Catalog(root / "catalog.sqlite", root, writable=True).create()
+            marker = {"format": "labflow-store", "format_version": STORE_FORMAT,
+                      "created": now_utc(), "labflow_version": __version__}
+            tmp = root / f"{MARKER}.tmp"
+            tmp.write_text(json.dumps(marker, indent=2) + "\n")
+            h5layout.fsync_file(tmp)
+            os.replace(tmp, root / MARKER)
+            h5layout.fsync_dir(root)
+        except OSError as e:
+            raise StoreError(f"cannot create a store at {root}: {e}") from e
+        return cls(root, **kwargs)
+
+    @classmethod
+    def open(cls, root: Path | str, **kwargs: Any) -> Store:
+        """Open the existing store at ``root``.
+
+        Raises
+        ------
+        StoreError
+            When ``root`` is not a labflow store or was made by a newer labflow.
+        """
+        root = Path(root)
+        marker = root / MARKER
+        if not marker.is_file():
+            what = "does not exist" if not root.exists() else "is not a labflow store"
+            raise StoreError(f"{root} {what} (no {MARKER}); create one with "
+                             f"`labflow init --store {root}`")
+        try:
+            info = json.loads(marker.read_text())
+        except (OSError, ValueError) as e:
+            raise StoreError(f"{marker} is unreadable ({e}); it marks {root} as a store") from e
+        if info.get("format_version", 0) > STORE_FORMAT:
+            raise StoreError(f"store {root} has format {info.get('format_version')}, newer than "
+                             f"this labflow ({STORE_FORMAT}); upgrade labflow")
+        if not (root / "catalog.sqlite").exists():
+            raise StoreError(f"store {root} has no catalog; run `labflow store rebuild --store {root}`")
+        return cls(root, **kwargs)
+
+    # -- writing ------------------------------------------------------------------------------
+    def _require_writable(self, what: str) -> None:
+        if not self.writable:
+            raise StoreError(f"store {self.root} is read-only; cannot {what} (nothing was changed); "
+                             f"copy the store somewhere writable or fix its permissions")
+
+    def writer(self, kind: str, name: str, metadata: Mapping[str, Any],
+               parents: Sequence[str] = ()) -> RecordWriter:
+        """Start a record; add arrays to it, then commit (or use it as a context manager).
+
+        Parameters
+        ----------
+        kind
+            Record kind (``design``, ``layout``, ``afm_scan``, ...).
+        name
+            Human name; each commit under the same kind and name gets the next version.
+        metadata
+            JSON-like metadata, validated against the kind's schema.
+        parents
+            References of the records this one was made from.
+        """
+        self._require_writable(f"write {kind}:{name}")
+        parent_ids = [self.resolve(p) for p in parents]
+        return RecordWriter(self, kind, name, metadata, parent_ids)
+
+    def put(self, kind: str, name: str, metadata: Mapping[str, Any],
+            arrays: Mapping[str, Array] | None = None, parents: Sequence[str] = ()) -> Record:
+        """Store one record whose arrays are in memory, and return it.
+
+        Putting identical content (same kind, name, metadata, parents and arrays) again returns
+        the record already stored instead of a new version.
+        """
+        with self.writer(kind, name, metadata, parents) as w:
+            for array_name, a in (arrays or {}).items():
+                w.add_array(array_name, a.data, a.units, pitch=a.pitch, origin=a.origin)
+        return w.record
+
+    def _new_temp_path(self) -> Path:
+        self.tmp_dir.mkdir(exist_ok=True)
+        return self.tmp_dir / f"{os.getpid()}-{secrets.token_hex(8)}.part"
+
+    def _final_path(self, kind: str, rid: str) -> Path:
+        return self.records_dir / kind / rid[:2] / f"{rid}.h5"
+
+    def _commit(self, file: h5py.File, tmp_path: Path, header: dict[str, Any]) -> Record:
+        """Give the finished temporary file a version, and move it into place atomically."""
+        with writer_lock(self.root / "writer.lock", self.lock_timeout_s):
+            self._recover()
+            rid = header["id"]
+            with self.catalog.connect() as con:
+                known = con.execute("SELECT 1 FROM records WHERE id=?", (rid,)).fetchone()
+                version = self.catalog.next_version(con, header["kind"], header["name"])
+            if known:
+                file.close()
+                tmp_path.unlink(missing_ok=True)
+                return self.get(rid)
+            header["version"] = version
+            header.setdefault("created", now_utc())
+            header.setdefault("labflow_version", __version__)
+            h5layout.write_header(file, header)
+            file.close()
+            h5layout.fsync_file(tmp_path)
+            final = self._final_path(header["kind"], rid)
+            final.parent.mkdir(parents=True, exist_ok=True)
+            rel = str(final.relative_to(self.root))
+            with self.catalog.connect() as con:
+                con.execute("INSERT OR IGNORE INTO pending (path) VALUES (?)", (rel,))
+            os.replace(tmp_path, final)
+            h5layout.fsync_dir(final.parent)
+            h5layout.fsync_dir(final.parent.parent)
+            with self.catalog.connect() as con:
+                self.catalog.insert(con, header, rel)
+                con.execute("DELETE FROM pending WHERE path=?", (rel,))
+        return self.get(rid)
+
+    def _recover(self) -> None:
+        """Enter files renamed by a writer that died before cataloguing them; drop dead temp files."""
+        with self.catalog.connect() as con:
+            for (rel,) in con.execute("SELECT path FROM pending").fetchall():
+                path = self.root / rel
+                if path.exists():
+                    header = h5layout.read_header(path)
+                    if not con.execute("SELECT 1 FROM records WHERE id=?", (header["id"],)).fetchone():
+                        self.catalog.insert(con, header, rel)
+                con.execute("DELETE FROM pending WHERE path=?", (rel,))
+        for part in self.tmp_dir.glob("*.part"):
+            pid = part.name.split("-", 1)[0]
+            if pid.isdigit() and not _pid_alive(int(pid)):
+                part.unlink(missing_ok=True)
+
+    # -- reading ------------------------------------------------------------------------------
+    def resolve(self, ref: str) -> str:
+        """The full id of the record a reference names.
+
+        Raises
+        ------
+        NotFoundError
+            For an unknown or ambiguous reference, with the close matches.
+        """
+        r = parse_ref(ref)
+        if r.id_prefix is not None:
+            ids = self.catalog.ids_with_prefix(r.id_prefix)
+            if len(ids) == 1:
+                return ids[0]
+            if ids:
+                raise NotFoundError(f"id prefix '{ref}' matches {len(ids)} records "
+                                    f"({', '.join(i[:12] for i in ids[:5])}); give more digits")
+            raise NotFoundError(f"no record with id '{ref}' in store {self.root}; "
+                                f"`labflow log` lists the records")
+        where, args = "name=?", [r.name]
+        if r.kind:
+            where += " AND kind=?"
+            args.append(r.kind)
+        if r.version is not None:
+            where += " AND version=?"
+            args.append(r.version)
+        with self.catalog.connect() as con:
+            rows = con.execute(f"SELECT id, kind FROM records WHERE {where} "
+                               f"ORDER BY version DESC", args).fetchall()
+        if not rows:
+            close = difflib.get_close_matches(f"{r.kind}:{r.name}" if r.kind else r.name,
+                                              self.catalog.names() if r.kind else
+                                              [n.split(":", 1)[1] for n in self.catalog.names()], n=3)
+            hint = f"did you mean {', '.join(close)}?" if close else "`labflow log` lists the records"
+            raise NotFoundError(f"no record '{ref}' in store {self.root}; {hint}")
+        kinds = {k for _, k in rows}
+        if len(kinds) > 1:
+            raise NotFoundError(f"'{ref}' names records of several kinds ({', '.join(sorted(kinds))}); "
+                                f"write kind:{r.name}")
+        return rows[0][0]
+
+    def get(self, ref: str, kind: str | None = None) -> Record:
+        """The record a reference names, with metadata migrated to the current schema.
+
+        Parameters
+        ----------
+        ref
+            Id, id prefix, or ``kind:name[@version|@latest]``.
+        kind
+            When given, refuse a record of another kind.
+        """
+        rid = self.resolve(ref)
+        (rec,) = self.catalog.query("id=?", (rid,))
+        if kind is not None and rec.kind != kind:
+            raise SchemaError(f"record '{ref}' is a {rec.kind} ({rec.ref}), but a {kind} is needed here")
+        newest = self.schemas.current(rec.kind).version
+        if rec.schema_version != newest:
+            rec = Record(**{**rec.__dict__,
+                            "metadata": self.schemas.migrate(rec.kind, rec.schema_version,
+                                                             dict(rec.metadata))})
+        return rec
+
+    def log(self, kind: str | None = None, name: str | None = None,
+            since: dt.datetime | None = None) -> list[Record]:
+        """Records in commit order, optionally only of one kind, name (glob) or after a time."""
+        where, args = ["1"], []
+        if kind:
+            self.schemas.current(kind)
+            where.append("kind=?")
+            args.append(kind)
+        if name:
+            where.append("name GLOB ?")
+            args.append(name)
+        if since:
+            if since.tzinfo is None:
+                since = since.replace(tzinfo=dt.timezone.utc)
+            where.append("created >= ?")
+            args.append(since.astimezone(dt.timezone.utc).isoformat(timespec="microseconds"))
+        return self.catalog.query(" AND ".join(where), tuple(args))
+
+    def lineage(self, ref: str) -> dict[str, Any]:
+        """The tree of parents of a record back to its raw inputs.
+
+        Returns
+        -------
+        dict
+            ``{"record": Record, "parents": [subtree, ...], "repeat": bool}``; a record reached a
+            second time is marked ``repeat`` and not expanded again.
+        """
+        seen: set[str] = set()
+
+        def tree(rid: str) -> dict[str, Any]:
+            (rec,) = self.catalog.query("id=?", (rid,))
+            if rid in seen:
+                return {"record": rec, "parents": [], "repeat": True}
+            seen.add(rid)
+            return {"record": rec, "parents": [tree(p) for p in rec.parents], "repeat": False}
+
+        return tree(self.resolve(ref))
+
+    def produced_by(self, rid: str) -> list[Record]:
+        """The ``run`` records that list ``rid`` among their outputs."""
+        return self.catalog.query(
+            "kind='run' AND EXISTS (SELECT 1 FROM json_each(records.metadata, '$.outputs') "
+            "WHERE json_each.value=?)", (rid,))
+
+    # -- checking and repair ------------------------------------------------------------------
+    def verify(self, progress: Callable[[Record], None] | None = None) -> VerifyReport:
+        """Recompute every record's content id from its file; report the damaged ones by id."""
+        report = VerifyReport()
+        tracked = set()
+        for rec in self.catalog.query():
+            tracked.add(rec.path.resolve())
+            report.checked += 1
+            try:
+                if not rec.path.is_file():
+                    raise IntegrityError(f"file {rec.path} is missing")
+                header = h5layout.read_header(rec.path)
+                if header["id"] != rec.id:
+                    raise IntegrityError(f"file holds record {header['id'][:12]}, not {rec.short_id}")
+                with h5py.File(rec.path, "r", locking=False) as f:
+                    rid, digests = recompute_id(f[ENTRY], header)
+                bad = [n for n, d in digests.items() if d != header["arrays"][n]["sha256"]]
+                if bad:
+                    raise IntegrityError(f"array(s) {', '.join(bad)} changed since they were stored")
+                if rid != rec.id:
+                    raise IntegrityError("header (metadata, parents or names) changed since stored")
+            except IntegrityError as e:
+                report.damaged.append(Problem(rec.id, rec.ref, str(e)))
+            if progress:
+                progress(rec)
+        report.untracked = sorted(str(p) for p in self.records_dir.rglob("*.h5")
+                                  if p.resolve() not in tracked)
+        return report
+
+    def rebuild(self) -> list[Problem]:
+        """Make the catalog anew from the record files; returns files that could not be used.
+
+        Unusable files are reported and left where they are; nothing is deleted.
+        """
+        self._require_writable("rebuild the catalog")
+        problems: list[Problem] = []
+        with writer_lock(self.root / "writer.lock", self.lock_timeout_s):
+            new = self.root / "catalog.sqlite.rebuild"
+            new.unlink(missing_ok=True)
+            catalog = Catalog(new, self.root, writable=True)
+            catalog.create()
+            headers = []
+            for path in sorted(self.records_dir.rglob("*.h5")):
+                try:
+                    header = h5layout.read_header(path)
+                    if path.stem != header["id"]:
+                        raise IntegrityError(f"file name does not match its id {header['id'][:12]}")
+                    headers.append((header, str(path.relative_to(self.root))))
+                except IntegrityError as e:
+                    problems.append(Problem(path.stem, str(path), str(e)))
+            with catalog.connect() as con:
+                for header, rel in sorted(headers, key=lambda h: h[0]["created"]):
+                    try:
+                        catalog.insert(con, header, rel)
+                    except sqlite3.IntegrityError:
+                        problems.append(Problem(header["id"], rel, "same kind, name and version as "
+                                                "an older record; left out of the catalog"))
+            os.replace(new, self.catalog.path)
+            h5layout.fsync_dir(self.root)
+            self._recover()
+        return problems
