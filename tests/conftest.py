@@ -16,3 +16,16 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"real data folder {SHARED_DATA} is absent on this machine")
     return SHARED_DATA
+
+
+@pytest.fixture()
+def store(tmp_path: Path):
+    """A new, empty store in a temporary folder."""
+    from labflow.store import Store
+
+    return Store.create(tmp_path / "labstore")
+
+
+def design_meta(**extra) -> dict:
+    """Minimal valid metadata of a ``design`` record."""
+    return {"pitch_m": [1e-6, 1e-6], "wavelengths_m": [550e-9], "polarity": "height", **extra}
