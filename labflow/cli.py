@@ -9,6 +9,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import sys
+import warnings
 from pathlib import Path
 from typing import Annotated, Any, Optional
 
@@ -18,12 +19,19 @@ from typer.core import TyperGroup
 from labflow.errors import InputError, LabflowError
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    typer.echo(f"labflow: warning: {message}", err=True)
+
+
 class _Group(TyperGroup):
-    """Turn labflow's user errors into one line on stderr and their exit code."""
+    """Turn labflow's user errors into one line on stderr and their exit code; warnings likewise."""
 
     def invoke(self, ctx: typer.Context) -> Any:
         try:
-            return super().invoke(ctx)
+            with warnings.catch_warnings():
+                warnings.simplefilter("default")
+                warnings.showwarning = _show_warning
+                return super().invoke(ctx)
         except LabflowError as e:
             typer.echo(f"labflow: error: {e}", err=True)
             raise typer.Exit(e.exit_code) from None

@@ -1,0 +1,1 @@
+"""Camera captures and PSF analysis (pure numpy)."""

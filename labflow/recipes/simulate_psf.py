@@ -1,0 +1,59 @@
+"""Recipe ``simulate.psf``: the point-spread function of a layout's replica, by BL-ASM propagation."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from labflow.errors import InputError
+from labflow.recipes.runner import RunContext
+from labflow.store import Array
+
+
+@dataclass(frozen=True)
+class Params:
+    """Parameters (SI units). ``aperture_diameter_m`` 0 means the whole layout is open."""
+
+    layout: str
+    distance_m: float
+    wavelengths_m: tuple[float, ...] = field(default=(550e-9,))
+    material: str = "OrmoComp"
+    aperture_diameter_m: float = 0.0
+    name: str = ""
+
+
+def run(ctx: RunContext, p: Params) -> None:
+    """Simulate the replica's PSF at a distance: thin element with dispersion, then BL-ASM."""
+    import numpy as np
+    import torch
+
+    from labflow.optics import Grid, angular_spectrum, get_material, phase_from_height
+
+    layout = ctx.input(p.layout, "layout")
+    step = layout.metadata.get("level_height_m")
+    if not step:
+        raise InputError(f"{layout.ref} has no level_height_m; simulate.psf needs linear depth levels")
+    if not p.wavelengths_m or min(p.wavelengths_m) <= 0:
+        raise InputError(f"simulate.psf: wavelengths_m = {list(p.wavelengths_m)} must be positive metres")
+    info = layout.arrays["gray"]
+    height = torch.as_tensor(layout.read("gray").astype(np.float64) * step)  # replica height = depth
+    ny, nx = height.shape
+    pitch = info.pitch
+    origin = info.origin or (0.0, 0.0)
+    grid = Grid((ny, nx), pitch, origin=(origin[0] - pitch[0] / 2, origin[1] - pitch[1] / 2))
+    lam = torch.tensor(p.wavelengths_m, dtype=torch.float64)
+    phase = phase_from_height(height, lam, get_material(p.material))
+    field_in = torch.polar(torch.ones_like(phase), phase)
+    if p.aperture_diameter_m:
+        r2 = torch.as_tensor(grid.y[:, None] ** 2 + grid.x[None, :] ** 2)
+        field_in = field_in * (r2 <= (p.aperture_diameter_m / 2) ** 2)
+    out = angular_spectrum(field_in.to(torch.complex64), grid, lam, p.distance_m)
+    intensity = out.abs().square().numpy().astype(np.float32)
+    intensity /= intensity.sum(axis=(-2, -1), keepdims=True)
+    ctx.progress("propagated", 1.0)
+    ctx.put("simulation", p.name or layout.name, {
+        "method": "band-limited angular spectrum, 2x padding (Matsushima & Shimobaba 2009)",
+        "wavelengths_m": list(p.wavelengths_m), "distance_m": p.distance_m,
+        "pitch_m": list(pitch), "material": p.material,
+        "extra": {"normalisation": "each wavelength's intensity sums to 1 over the window"}},
+        {"intensity": Array(intensity, "1", pitch=pitch, origin=info.origin)},
+        parents=[layout.id])

@@ -1,0 +1,60 @@
+"""Self-contained HTML reports: text, tables and images embedded as PNG, one file, no network."""
+
+from __future__ import annotations
+
+import base64
+import html
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+def png_bytes(image: np.ndarray, gamma: float = 1.0) -> bytes:
+    """An image scaled to 0..255 (min to max, then ``** gamma``) and encoded as 8-bit PNG."""
+    import cv2
+
+    a = np.asarray(image, dtype=np.float64)
+    span = np.ptp(a) or 1.0
+    a = ((a - a.min()) / span) ** gamma
+    ok, buf = cv2.imencode(".png", np.rint(a * 255).astype(np.uint8))
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+@dataclass
+class Report:
+    """An HTML page built section by section; :meth:`write` saves it as one file."""
+
+    title: str
+    parts: list[str] = field(default_factory=list)
+
+    def heading(self, text: str) -> None:
+        self.parts.append(f"<h2>{html.escape(text)}</h2>")
+
+    def text(self, text: str) -> None:
+        self.parts.append(f"<p>{html.escape(text)}</p>")
+
+    def table(self, header: Sequence[str], rows: Sequence[Sequence[object]]) -> None:
+        head = "".join(f"<th>{html.escape(str(h))}</th>" for h in header)
+        body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>"
+                       for row in rows)
+        self.parts.append(f"<table><tr>{head}</tr>{body}</table>")
+
+    def image(self, image: np.ndarray, caption: str, gamma: float = 1.0, width_px: int = 320) -> None:
+        data = base64.b64encode(png_bytes(image, gamma)).decode()
+        self.parts.append(f'<figure><img width="{width_px}" style="image-rendering:pixelated" '
+                          f'src="data:image/png;base64,{data}"><figcaption>{html.escape(caption)}'
+                          f"</figcaption></figure>")
+
+    def write(self, path: Path) -> Path:
+        style = ("body{font-family:sans-serif;max-width:60em;margin:2em auto}"
+                 "table{border-collapse:collapse}td,th{border:1px solid #999;padding:.2em .5em}"
+                 "figure{display:inline-block;margin:.5em}")
+        page = (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(self.title)}"
+                f"</title><style>{style}</style></head><body><h1>{html.escape(self.title)}</h1>"
+                + "\n".join(self.parts) + "</body></html>\n")
+        Path(path).write_text(page, encoding="utf-8")
+        return Path(path)

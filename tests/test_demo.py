@@ -1,0 +1,31 @@
+"""`labflow demo` runs the loop end to end and its simulated focus is the Airy pattern."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from labflow.cli import app
+from labflow.store import Store
+
+
+@pytest.mark.slow
+def test_demo_runs_the_loop_and_its_focus_is_airy(tmp_path):
+    result = CliRunner().invoke(app, ["demo", "--store", str(tmp_path / "demo"), "--json"])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout)
+    store = Store.open(out["store"])
+    kinds = [r.kind for r in store.log()]
+    assert {"design", "layout", "simulation", "run"} <= set(kinds)
+    assert out["verified"] and store.verify()
+    assert "<img" in (tmp_path / "demo" / "report.html").read_text()
+    check = out["airy_check"]
+    # first dark ring of a uniformly lit circular aperture at its focus: 1.22 lambda f / D; the
+    # 1 um sampling and 1024-level quantisation keep it within 2 % (measured: 0.3 %)
+    assert check["first_zero_m"] == pytest.approx(check["airy_first_zero_m"], rel=0.02)
+    sim = store.get("simulation:demo-lens@latest")
+    assert [r.kind for r in store.produced_by(sim.id)] == ["run"]
+    again = CliRunner().invoke(app, ["demo", "--store", str(tmp_path / "demo")])
+    assert again.exit_code == 2 and "not empty" in again.stderr
