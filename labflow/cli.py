@@ -10,6 +10,8 @@ import datetime as dt
 import json
 import sys
 import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any, Optional
 
@@ -191,6 +193,17 @@ def _stderr_console():
     return Console(stderr=True)
 
 
+@contextmanager
+def _progress(description: str) -> Iterator[Callable[[str, float], None]]:
+    """A transient progress bar on stderr; yields ``update(message, fraction done)``."""
+    from rich.progress import Progress
+
+    with Progress(transient=True, console=_stderr_console()) as bar:
+        task = bar.add_task(description, total=1.0)
+        yield lambda message, fraction: bar.update(task, completed=fraction,
+                                                   description=f"{description}: {message}")
+
+
 @store_app.command("rebuild")
 def store_rebuild(store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
     """Rebuild the catalog from the record files (after a crash, a copy, or a damaged catalog).
@@ -226,8 +239,7 @@ def export_bundle(refs: Annotated[list[str], typer.Argument(help="Records to exp
 
 
 @app.command("import-bundle")
-def import_bundle(bundle: Annotated[Path, typer.Argument(exists=True, dir_okay=False,
-                                                         help="Bundle file.")],
+def import_bundle(bundle: Annotated[Path, typer.Argument(help="Bundle file.")],
                   store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
     """Add the records of a bundle to the store; ids stay the same.
 
@@ -243,17 +255,26 @@ def import_bundle(bundle: Annotated[Path, typer.Argument(exists=True, dir_okay=F
 
 
 @app.command()
-def recipes() -> None:
-    """List the recipes `labflow run` knows."""
-    from labflow.recipes.registry import recipe_names, summary
+def recipes(as_json: JsonOpt = False) -> None:
+    """List the recipes `labflow run` knows, with their parameters and defaults.
 
+    Example: labflow recipes --json
+    """
+    import dataclasses
+
+    from labflow.recipes.registry import load_recipe, recipe_names, summary
+
+    if as_json:
+        _print_json({name: {"summary": summary(name), "params": {
+            f.name: (None if f.default is dataclasses.MISSING else f.default)
+            for f in dataclasses.fields(load_recipe(name).Params)}} for name in recipe_names()})
+        return
     for name in recipe_names():
         typer.echo(f"{name:24s} {summary(name)}")
 
 
 @app.command()
-def run(recipe_file: Annotated[Path, typer.Argument(exists=True, dir_okay=False,
-                                                    help="Recipe TOML file.")],
+def run(recipe_file: Annotated[Path, typer.Argument(help="Recipe TOML file.")],
         store: StoreOpt = DEFAULT_STORE,
         set_: Annotated[Optional[list[str]], typer.Option(
             "--set", help="Override a parameter: KEY=VALUE (TOML value). Repeatable.")] = None,
@@ -266,7 +287,9 @@ def run(recipe_file: Annotated[Path, typer.Argument(exists=True, dir_okay=False,
     from labflow.recipes.runner import load_recipe_file, run_recipe
 
     name, params = load_recipe_file(recipe_file)
-    result = run_recipe(_open(store), name, params, parse_overrides(set_ or []))
+    s = _open(store)
+    with _progress(name) as progress:
+        result = run_recipe(s, name, params, parse_overrides(set_ or []), progress=progress)
     if as_json:
         _print_json({"run": _summary(result.run), "outputs": [_summary(r) for r in result.outputs]})
         return

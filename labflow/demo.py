@@ -14,8 +14,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from labflow.errors import StoreError
 
 FOCAL_LENGTH_M = 10e-3

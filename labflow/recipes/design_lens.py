@@ -26,8 +26,14 @@ def run(ctx: RunContext, p: Params) -> None:
     import numpy as np
     import torch
 
-    from labflow.optics import Grid, check_phase_gradient, get_material, height_from_phase
-    from labflow.optics import lens_phase, wrap_phase
+    from labflow.optics import (
+        Grid,
+        check_phase_gradient,
+        get_material,
+        height_from_phase,
+        lens_phase,
+        wrap_phase,
+    )
 
     material = get_material(p.material)
     n = int(np.ceil(max(p.window_m, p.diameter_m) / p.pitch_m))

@@ -94,6 +94,8 @@ def load_recipe_file(path: Path) -> tuple[str, dict[str, Any]]:
     InputError
         For unreadable TOML, a missing ``recipe`` key or unknown top-level keys.
     """
+    if not Path(path).is_file():
+        raise InputError(f"recipe file {path} does not exist; `ls recipes/` shows the ones in the project")
     try:
         doc = tomllib.loads(Path(path).read_text())
     except (OSError, UnicodeDecodeError) as e:

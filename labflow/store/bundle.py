@@ -82,6 +82,8 @@ def import_bundle(store: Store, path: Path) -> tuple[list[str], list[str]]:
         version, or refers to a parent that neither the bundle nor the store holds.
     """
     store._require_writable(f"import {path}")
+    if not Path(path).is_file():
+        raise InputError(f"bundle file {path} does not exist; give a file made by `labflow export-bundle`")
     try:
         b = h5py.File(path, "r", locking=False)
     except OSError as e:

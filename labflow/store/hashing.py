@@ -38,8 +38,8 @@ def digest_blocks(blocks: Iterable[np.ndarray]) -> str:
     """sha256 (hex) over consecutive C-ordered blocks of one array, little-endian."""
     h = hashlib.sha256()
     for block in blocks:
-        block = np.ascontiguousarray(block, dtype=canonical_dtype(block.dtype))
-        h.update(memoryview(block).cast("B"))
+        block = np.require(block, dtype=canonical_dtype(block.dtype), requirements="C")
+        h.update(block.reshape(-1).view(np.uint8))
     return h.hexdigest()
 
 

@@ -89,7 +89,6 @@ class SchemaRegistry:
                     kind=m["kind"], version=int(m["version"]), metadata=doc,
                     arrays={k: ArrayRule.from_json(v) for k, v in xl.get("arrays", {}).items()},
                     other_arrays=ArrayRule.from_json(other) if other else None, path=path)
-                jsonschema.Draft202012Validator.check_schema(doc)
                 self._schemas.setdefault(schema.kind, {})[schema.version] = schema
 
     @property

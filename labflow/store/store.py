@@ -257,24 +257,23 @@ class Store:
         with writer_lock(self.root / "writer.lock", self.lock_timeout_s):
             self._recover()
             rid = header["id"]
+            final = self._final_path(header["kind"], rid)
+            rel = str(final.relative_to(self.root))
             with self.catalog.connect() as con:
                 known = con.execute("SELECT 1 FROM records WHERE id=?", (rid,)).fetchone()
-                version = self.catalog.next_version(con, header["kind"], header["name"])
+                if not known:
+                    header["version"] = self.catalog.next_version(con, header["kind"], header["name"])
+                    con.execute("INSERT OR IGNORE INTO pending (path) VALUES (?)", (rel,))
             if known:
                 file.close()
                 tmp_path.unlink(missing_ok=True)
                 return self.get(rid)
-            header["version"] = version
             header.setdefault("created", now_utc())
             header.setdefault("labflow_version", __version__)
             h5layout.write_header(file, header)
             file.close()
             h5layout.fsync_file(tmp_path)
-            final = self._final_path(header["kind"], rid)
             final.parent.mkdir(parents=True, exist_ok=True)
-            rel = str(final.relative_to(self.root))
-            with self.catalog.connect() as con:
-                con.execute("INSERT OR IGNORE INTO pending (path) VALUES (?)", (rel,))
             os.replace(tmp_path, final)
             h5layout.fsync_dir(final.parent)
             h5layout.fsync_dir(final.parent.parent)

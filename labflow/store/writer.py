@@ -120,7 +120,7 @@ class RecordWriter:
         data = np.asarray(data)
         if data.dtype.byteorder == ">":
             data = data.astype(canonical_dtype(data.dtype))
-        data = np.ascontiguousarray(data)
+        data = np.require(data, requirements='C')  # (ascontiguousarray would make 0-d arrays 1-d)
         ds, finite = self._declare(name, data.shape, data.dtype, units, pitch, origin, chunks)
         if finite and data.dtype.kind in "fc":
             for band in row_bands(data.shape, BAND_BYTES, data.itemsize):

@@ -43,7 +43,7 @@ def _commands():
 def test_every_command_has_help_with_an_example(command):
     result = invoke(*command, "--help")
     assert result.exit_code == 0, result.output
-    assert "Example" in result.output or command == ["recipes"]
+    assert "Example" in result.output
 
 
 def test_init_log_show_lineage(filled, tmp_path):
@@ -51,7 +51,8 @@ def test_init_log_show_lineage(filled, tmp_path):
     out = invoke("log", "--store", store.root, "--json")
     assert out.exit_code == 0
     assert [r["ref"] for r in json.loads(out.stdout)] == ["design:lens@1", "layout:lens@1"]
-    assert json.loads(invoke("log", "--store", store.root, "--kind", "layout", "--json").stdout)[0]["id"] == b.id
+    layouts = json.loads(invoke("log", "--store", store.root, "--kind", "layout", "--json").stdout)
+    assert [r["id"] for r in layouts] == [b.id]
     assert invoke("log", "--store", store.root, "--since", "2999-01-01", "--json").stdout.strip() == "[]"
     shown = json.loads(invoke("show", "layout:lens@latest", "--store", store.root, "--json").stdout)
     assert shown["arrays"]["gray"]["units"] == "1" and shown["parents"] == [a.id]
@@ -114,7 +115,8 @@ def test_rebuild_and_bundles(filled, tmp_path):
     invoke("init", "--store", other)
     out = invoke("import-bundle", bundle, "--store", other, "--json")
     assert json.loads(out.stdout)["imported"] == [a.id, b.id]
-    assert invoke("import-bundle", tmp_path / "missing.h5", "--store", other).exit_code == 2
+    missing = invoke("import-bundle", tmp_path / "missing.h5", "--store", other)
+    assert missing.exit_code == 2 and "missing.h5 does not exist" in missing.stderr
 
 
 def test_run_records_inputs_outputs_and_config(filled, tmp_path):
@@ -176,6 +178,35 @@ def test_full_disk_leaves_the_store_unchanged(filled, monkeypatch):
     assert [r.id for r in store.log()] == before
     assert list(store.tmp_dir.iterdir()) == []
     assert store.verify()
+
+
+def test_really_full_disk_keeps_every_stored_record(tmp_path):
+    """A store on a 3 MiB tmpfs filled up by ever larger records: failures are clean, nothing lost."""
+    from labflow.errors import StoreError
+
+    mnt = tmp_path / "tiny"
+    mnt.mkdir()
+    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mnt)],
+                                           capture_output=True).returncode != 0:
+        pytest.skip("mounting a tiny tmpfs needs root and a mount-capable sandbox; the mocked test covers it")
+    try:
+        store = Store.create(mnt / "labstore")
+        rng = np.random.default_rng(3)
+        stored, failures = [], []
+        for i in range(40):
+            noise = rng.random((200, 200 + 20 * i))  # incompressible, ever larger
+            try:
+                stored.append(store.put("design", f"d{i}", design_meta(), {"height": Array(noise, "m")}))
+            except StoreError as e:
+                failures.append(str(e))
+        assert stored and failures, (len(stored), failures)
+        assert all("nothing was stored" in f or "catalog" in f for f in failures), failures
+        assert list(store.tmp_dir.iterdir()) == []
+        reopened = Store.open(store.root)
+        assert [r.id for r in reopened.log()] == [r.id for r in stored]
+        assert reopened.verify()
+    finally:
+        subprocess.run(["umount", str(mnt)], check=True)
 
 
 @pytest.fixture()

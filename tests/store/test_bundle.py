@@ -13,8 +13,8 @@ from tests.conftest import design_meta
 
 
 def _lineage(store):
-    a = store.put("design", "lens", design_meta(), {"height": Array(np.random.default_rng(0).random((40, 50)), "m",
-                                                                    pitch=(1e-6, 1e-6))})
+    height = np.random.default_rng(0).random((40, 50)) * 1e-6
+    a = store.put("design", "lens", design_meta(), {"height": Array(height, "m", pitch=(1e-6, 1e-6))})
     lay = store.put("layout", "lens", {"pitch_m": [1e-6, 1e-6], "levels": 1024, "polarity": "depth"},
                     {"gray": Array(np.arange(20, dtype=np.uint16).reshape(4, 5), "1")}, parents=[a.id])
     other = store.put("design", "unrelated", design_meta(), {"height": Array(np.zeros((2, 2)), "m")})

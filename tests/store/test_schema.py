@@ -16,17 +16,21 @@ H = {"height": Array(np.zeros((2, 2)), "m")}
 
 
 @pytest.mark.parametrize("meta, arrays, pattern", [
-    ({"wavelengths_m": [5e-7], "polarity": "height"}, H, r"design record rejected: metadata: 'pitch_m' is a required"),
+    ({"wavelengths_m": [5e-7], "polarity": "height"}, H,
+     r"design record rejected: metadata: 'pitch_m' is a required"),
     (design_meta(pitch_m=[1e-6]), H, r"design record rejected: metadata\.pitch_m: .* is too short"),
     (design_meta(pitch_m=[1e-6, -1.0]), H, r"metadata\.pitch_m\[1\]: -1.0 is less than or equal"),
     (design_meta(polarity="up"), H, r"metadata\.polarity: 'up' is not one of \['depth', 'height'\]"),
-    (design_meta(colour="red"), H, r"Additional properties are not allowed \('colour' was unexpected\)"),
+    (design_meta(colour="red"), H,
+     r"Additional properties are not allowed \('colour' was unexpected\)"),
     (design_meta(), {}, r"design record rejected: array 'height' is required"),
-    (design_meta(), {"height": Array(np.zeros((2, 2)), "nm")}, r"array 'height' has units 'nm', allowed \['m'\]"),
+    (design_meta(), {"height": Array(np.zeros((2, 2)), "nm")},
+     r"array 'height' has units 'nm', allowed \['m'\]"),
     (design_meta(), {"height": Array(np.zeros(4), "m")}, r"array 'height' has 1 dimensions, allowed \[2\]"),
     (design_meta(), {"height": Array(np.zeros((2, 2), int), "m")}, r"array 'height' has dtype kind 'i'"),
     (design_meta(), {**H, "colour": Array(np.zeros(2), "1")}, r"array 'colour' is not part of a design"),
-    (design_meta(), {"height": Array(np.array([[0.0, np.nan]]), "m")}, r"'height' holds NaN or Inf \(first at index \(0, 1\)\)"),
+    (design_meta(), {"height": Array(np.array([[0.0, np.nan]]), "m")},
+     r"'height' holds NaN or Inf \(first at index \(0, 1\)\)"),
     (design_meta(), {"height": Array(np.array([[np.inf, 0.0]]), "m")}, r"holds NaN or Inf"),
 ])
 def test_rejections_name_the_field_and_store_nothing(store, meta, arrays, pattern):
@@ -54,8 +58,14 @@ def test_every_kind_has_a_valid_schema_with_units_rules():
     reg = SchemaRegistry()
     assert set(reg.kinds) >= {"design", "layout", "afm_scan", "psf_capture", "calibration",
                               "litho_model", "dataset", "run"}
+    import jsonschema
+
     for kind in reg.kinds:
-        assert reg.current(kind).version >= 1
+        schema = reg.current(kind)
+        assert schema.version >= 1
+        jsonschema.Draft202012Validator.check_schema(schema.metadata)
+        for rule in schema.arrays.values():
+            assert rule.units is None or all(isinstance(u, str) for u in rule.units)
 
 
 def test_older_schema_version_loads_through_its_migration(tmp_path):
