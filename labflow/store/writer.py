@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import math
 import re
+import shutil
 from collections.abc import Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any
@@ -66,6 +68,7 @@ class RecordWriter:
         self.tmp_path = store._new_temp_path()
         self._file = h5layout.new_file(self.tmp_path)
         self._done = False
+        self._reserved = 0
 
     # -- arrays -------------------------------------------------------------------------------
     def _declare(self, name: str, shape: tuple[int, ...], dtype: np.dtype, units: str,
@@ -87,6 +90,7 @@ class RecordWriter:
                                   f"a 2-D array and positive spacings in metres")
         if origin is not None:
             origin = (float(origin[0]), float(origin[1]))
+        self._reserve(math.prod(shape) * dtype.itemsize, name)
         self._arrays[name] = ArrayInfo(canonical_dtype(dtype).str, tuple(int(n) for n in shape),
                                        units, "", pitch, origin)
         try:
@@ -147,6 +151,23 @@ class RecordWriter:
         ds, finite = self._declare(name, tuple(shape), np.dtype(dtype), units, pitch, origin, chunks)
         self._hashes[name] = None
         return TileSink(self, name, ds, finite)
+
+    def _reserve(self, nbytes: int, name: str) -> None:
+        """Refuse an array the disk cannot hold uncompressed (plus 1 MiB and 1 % for HDF5's own).
+
+        HDF5 cannot recover from a write that fails for lack of space (the file handle can no
+        longer be closed and the process may abort later), so labflow makes sure it never gets
+        there: the check is conservative, as compression only ever needs less.
+        """
+        self._reserved += nbytes
+        need = self._reserved + (1 << 20) + self._reserved // 100
+        free = shutil.disk_usage(self.tmp_path.parent).free
+        if need > free:
+            self.abort()
+            raise StoreError(f"not enough disk space for {self.kind}:{self.name} in store "
+                             f"{self.store.root}: array '{name}' brings the record to {need / 1e6:.1f} MB "
+                             f"(uncompressed), {free / 1e6:.1f} MB free; nothing was stored; free space "
+                             f"and retry")
 
     # -- failure ------------------------------------------------------------------------------
     def _refuse_nonfinite(self, name: str, where: tuple[int, ...], tile: bool = False) -> None:

@@ -181,12 +181,12 @@ def test_full_disk_leaves_the_store_unchanged(filled, monkeypatch):
 
 
 def test_really_full_disk_keeps_every_stored_record(tmp_path):
-    """A store on a 3 MiB tmpfs filled up by ever larger records: failures are clean, nothing lost."""
+    """A store on a 16 MiB tmpfs filled up by ever larger records: failures are clean, nothing lost."""
     from labflow.errors import StoreError
 
     mnt = tmp_path / "tiny"
     mnt.mkdir()
-    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mnt)],
+    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16m", "tmpfs", str(mnt)],
                                            capture_output=True).returncode != 0:
         pytest.skip("mounting a tiny tmpfs needs root and a mount-capable sandbox; the mocked test covers it")
     try:
@@ -194,13 +194,13 @@ def test_really_full_disk_keeps_every_stored_record(tmp_path):
         rng = np.random.default_rng(3)
         stored, failures = [], []
         for i in range(40):
-            noise = rng.random((200, 200 + 20 * i))  # incompressible, ever larger
+            noise = rng.random((300, 300 + 100 * i))  # incompressible, 0.7 MB and more
             try:
                 stored.append(store.put("design", f"d{i}", design_meta(), {"height": Array(noise, "m")}))
             except StoreError as e:
                 failures.append(str(e))
         assert stored and failures, (len(stored), failures)
-        assert all("nothing was stored" in f or "catalog" in f for f in failures), failures
+        assert all("not enough disk space" in f and "nothing was stored" in f for f in failures), failures
         assert list(store.tmp_dir.iterdir()) == []
         reopened = Store.open(store.root)
         assert [r.id for r in reopened.log()] == [r.id for r in stored]
