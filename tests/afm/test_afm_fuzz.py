@@ -49,7 +49,6 @@ def test_arbitrary_bytes(scratch, magic, body, suffix):
     only_input_error(path)
 
 
-@pytest.mark.slow
 @settings(FUZZ, max_examples=150)
 @given(name=st.sampled_from(REAL), data=st.data())
 def test_mutated_real_files(scratch, originals, name, data):
@@ -64,3 +63,12 @@ def test_mutated_real_files(scratch, originals, name, data):
     path = scratch / f"mutated_{name}"
     path.write_bytes(bytes(raw))
     only_input_error(path)
+
+
+@pytest.mark.parametrize("name", [n for n in REAL if not n.endswith(".txt")])
+def test_truncated_binary_files_are_refused(scratch, originals, name):
+    """Half a file is always refused (a truncated .gwy once made the gwyfile package hang)."""
+    path = scratch / f"half_{name}"
+    path.write_bytes(originals[name][:len(originals[name]) // 2])
+    with pytest.raises(InputError, match=path.name):
+        read_afm(path, pitch=(1e-6, 1e-6))

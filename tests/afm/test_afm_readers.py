@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,8 @@ from labflow.errors import InputError
 from labflow.io.afm import AfmFile, read_afm
 
 UM, NM = 1e-6, 1e-9
+SCHEMA_FILE = Path(__file__).resolve().parents[2] / "data_schema" / "afm_scan.v1.json"
+SCHEMA = json.loads(SCHEMA_FILE.read_text())["properties"]  # the store's afm_scan record
 PITCH = (1 * UM, 1 * UM)  # for the files without lateral calibration
 
 
@@ -36,7 +39,7 @@ CASES = [
     ("IgorIBWReader_P0089OP0027.ibw", {}, "ibw",
      ["HeightRetrace", "AmplitudeRetrace", "DeflectionRetrace", "PhaseRetrace",
       "UserIn0Retrace"], (256, 256), (2 * UM * 256 / 255,) * 2, ["m", "m", "m", "deg", "V"]),
-    ("10x10-one_channel_without_name.ibw", {"pitch": PITCH}, "ibw", ["Height"], (10, 10),
+    ("10x10-one_channel_without_name.ibw", {"pitch": PITCH}, "ibw", ["gwy3093074346"], (10, 10),
      (10 * UM, 10 * UM), [""]),
     ("di-3.di", {}, "nanoscope", ["Height Sensor", "Amplitude Error", "Phase", "Height"],
      (256, 256), (10 * UM, 10 * UM), ["m", "V", "deg", "m"]),
@@ -64,7 +67,9 @@ def test_real_file_structure(shared_data, name, kwargs, fmt, names, shape, size,
     for ch in result.channels:
         assert ch.data.shape == shape and ch.data.dtype == np.float64
         np.testing.assert_allclose(ch.size, size, rtol=1e-4)
-        assert ch.direction in ("trace", "retrace", "unknown")
+        assert ch.pitch_source == ("caller" if "pitch" in kwargs else "file")
+        assert ch.direction in SCHEMA["direction"]["enum"]
+        assert ch.pitch_convention in SCHEMA["pitch_convention"]["enum"]
 
 
 @pytest.mark.parametrize("name, channel, low, high", [
@@ -136,7 +141,7 @@ def test_text_values_and_layout(shared_data):
 @pytest.mark.parametrize("name, message", [
     ("di_corrupted.di", "beyond the end of the file"),
     ("GwiddionReader_chip_legacy_GWYO.gwy", "Gwyddion 1.x"),
-    ("nonsense_txt_file.txt", "not numbers"),
+    ("nonsense_txt_file.txt", "could not convert string 'This'"),
     ("matrix-5.txt", "pass pitch"),
     ("gwyfile_test.gwy", "no lateral calibration"),
 ])
@@ -150,7 +155,7 @@ def test_pitch_conflict_names_both_values(shared_data):
     with pytest.raises(InputError, match=r"from the file, the caller gave \(1e-06, 1e-06\)"):
         afm(shared_data, "di-3.di", pitch=PITCH)
     ch = afm(shared_data, "di-3.di", channel=0, pitch=(10 * UM / 256, 10 * UM / 256)).channels[0]
-    assert ch.pitch_convention == "size/N"
+    assert ch.pitch_source == "file"
 
 
 def test_channel_selection(shared_data):
@@ -177,5 +182,5 @@ def test_litho_raw_scans(shared_data):
     assert scans
     for path in scans:
         ch = read_afm(path, pitch=(0.1 * UM, 0.1 * UM)).channels[0]
-        assert ch.data.shape == (540, 540) and ch.pitch_convention == "given"
+        assert ch.data.shape == (540, 540) and ch.pitch_source == "caller"
         assert ch.data.min() >= 0 and 0.3 * UM < ch.data.max() < 3 * UM

@@ -1,0 +1,6 @@
+"""Readers of AFM vendor files into SI channels: :func:`read_afm` picks the format."""
+
+from labflow.io.afm.dispatch import read_afm
+from labflow.io.afm.model import AfmChannel, AfmFile
+
+__all__ = ["AfmChannel", "AfmFile", "read_afm"]

@@ -1,0 +1,170 @@
+"""Choose the reader for an AFM file by its magic bytes and extension, and finish the result.
+
+Detection order: magic bytes first (``GWYP``/``GWYO``, ``Gwyddion Simple Field``,
+``\\*File list``, TIFF, ``[DataSet]``, gzip), then the extension (``.ibw``, text). The caller's
+``pitch`` fills in files without lateral calibration (matrix and XYZ text, unit-less ``.gwy`` or
+``.ibw``); for a file that has its own pitch a differing ``pitch`` is refused, naming both.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import gzip
+import hashlib
+import math
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from labflow.errors import InputError
+from labflow.io.afm import gsf, gwy, igor, nanoscope, nanosurf, park, text
+from labflow.io.afm.model import AfmChannel, AfmFile
+
+TEXT_SUFFIXES = {".txt", ".asc", ".csv", ".dat", ".xyz"}
+NANOSCOPE_SUFFIXES = {".di", ".spm"}
+SUFFIXES = sorted({".gwy", ".gsf", ".ibw", ".tif", ".tiff", ".nid", ".gz", ".001"}
+                  | TEXT_SUFFIXES | NANOSCOPE_SUFFIXES)
+_TIFF_MAGIC = (b"II*\x00", b"MM\x00*")
+
+
+def _json_safe(value: object) -> object:
+    """``value`` as str/int/float/bool/list/dict only; non-finite floats become strings."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else str(float(value))
+    if isinstance(value, bytes):
+        return value.decode("latin-1")
+    return str(value)
+
+
+def _text_reader(raw: bytes, name: str) -> tuple[list[AfmChannel], dict, str]:
+    if b"\x00" in raw[:4096]:
+        raise InputError(f"{name}: binary content in a text file (NUL bytes); expected a text "
+                         f"height table")
+    content = raw.decode("utf-8", "replace")
+    if text.is_gwyddion_ascii(content):
+        return (*text.read_gwyddion_ascii(content, name), "gwyddion-ascii")
+    return text.read_table(content, name)
+
+
+def _decode(raw: bytes, name: str, suffix: str) -> tuple[list[AfmChannel], dict, str]:
+    """Channels, metadata and format name of ``raw``, chosen by magic bytes then suffix."""
+    if raw.startswith((gwy.MAGIC, gwy.LEGACY_MAGIC)):
+        return (*gwy.read(raw, name), "gwy")
+    if raw.startswith(gsf.MAGIC[:21]):
+        return (*gsf.read(raw, name), "gsf")
+    if raw.startswith(nanoscope.MAGIC) or raw.startswith(b"?*File list"):
+        return (*nanoscope.read(raw, name), "nanoscope")
+    if raw.startswith(_TIFF_MAGIC):
+        return (*park.read(raw, name), "park-tiff")
+    if raw.startswith(nanosurf.MAGIC):
+        return (*nanosurf.read(raw, name), "nid")
+    if raw.startswith(b"\x1f\x8b"):
+        try:
+            inner = gzip.decompress(raw)
+        except (OSError, EOFError, zlib.error) as error:
+            raise InputError(f"{name}: gzip stream cannot be decompressed ({error}); the file "
+                             f"is truncated or damaged") from None
+        return _text_reader(inner, name)
+    if suffix == ".ibw":
+        return (*igor.read(raw, name), "ibw")
+    if suffix in TEXT_SUFFIXES:
+        return _text_reader(raw, name)
+    expected = {".gwy": "GWYP", ".gsf": "Gwyddion Simple Field 1.0", ".tif": "a TIFF header",
+                ".tiff": "a TIFF header", ".nid": "[DataSet]", ".gz": "a gzip header"}
+    if suffix in expected or suffix in NANOSCOPE_SUFFIXES or suffix[1:].isdigit():
+        want = expected.get(suffix, "\\*File list")
+        raise InputError(f"{name}: content does not start with {want} as a {suffix} file must "
+                         f"(first bytes {raw[:12]!r}); the file is damaged or misnamed")
+    raise InputError(f"{name}: unknown AFM file type {suffix!r}; supported: "
+                     f"{', '.join(SUFFIXES)} (and .000–.999 Nanoscope)")
+
+
+def _select(channels: list[AfmChannel], channel: str | int | None,
+            name: str) -> list[AfmChannel]:
+    if channel is None:
+        return channels
+    if isinstance(channel, int):
+        if not -len(channels) <= channel < len(channels):
+            raise InputError(f"{name}: channel index {channel} out of range; the file has "
+                             f"{len(channels)} channels")
+        return [channels[channel]]
+    chosen = [c for c in channels if c.name == channel]
+    if not chosen:
+        names = [c.name for c in channels]
+        close = difflib.get_close_matches(channel, names, n=3)
+        hint = f"; did you mean {', '.join(map(repr, close))}?" if close else ""
+        raise InputError(f"{name}: no channel {channel!r}; it has "
+                         f"{', '.join(map(repr, names))}{hint}")
+    return chosen
+
+
+def _with_pitch(ch: AfmChannel, pitch: tuple[float, float] | None, name: str) -> AfmChannel:
+    if pitch is not None and not (len(pitch) == 2 and all(math.isfinite(p) and p > 0
+                                                          for p in pitch)):
+        raise InputError(f"pitch {pitch!r} for {name} must be (dy, dx), two positive lengths in "
+                         f"metres")
+    if ch.pitch is None:
+        if pitch is None:
+            raise InputError(f"{name}: channel {ch.name!r} has no lateral calibration; pass "
+                             f"pitch=(dy, dx) in metres")
+        return dataclasses.replace(ch, pitch=(float(pitch[0]), float(pitch[1])),
+                                   pitch_convention="size/N", pitch_source="caller")
+    if pitch is not None and not np.allclose(pitch, ch.pitch, rtol=1e-6, atol=0):
+        raise InputError(f"{name}: channel {ch.name!r} has pitch {ch.pitch} m from the file, "
+                         f"the caller gave {tuple(pitch)} m; drop the pitch argument or fix the "
+                         f"file")
+    return ch
+
+
+def read_afm(path: str | Path, channel: str | int | None = None,
+             pitch: tuple[float, float] | None = None) -> AfmFile:
+    """Read an AFM file of any supported format into SI channels.
+
+    Parameters
+    ----------
+    path
+        The file: ``.gwy``, ``.gsf``, ``.ibw``, ``.spm``/``.di``/``.00N``, Park ``.tiff``,
+        ``.nid``, Gwyddion ASCII export, XYZ or matrix text (optionally ``.gz``).
+    channel
+        Keep only the channels of this name (all directions), or the one at this index;
+        ``None`` keeps all.
+    pitch
+        ``(dy, dx)`` in metres for files without lateral calibration; for a file that has one it
+        must agree (to 1e-6 relative) or be left out.
+
+    Returns
+    -------
+    AfmFile
+        Channels with float64 data in SI units (heights in metres), the file's SHA-256, the
+        format name and JSON-serialisable vendor metadata.
+
+    Raises
+    ------
+    InputError
+        For a missing, unsupported, damaged or inconsistent file, in one line naming the file
+        and the field.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as error:
+        raise InputError(f"{path}: cannot be read ({error.strerror}); check the path") from None
+    suffix = ".gz" if path.name.lower().endswith(".gz") else path.suffix.lower()
+    with np.errstate(over="raise", invalid="raise"):
+        try:
+            channels, meta, fmt = _decode(raw, path.name, suffix)
+        except FloatingPointError as error:
+            raise InputError(f"{path.name}: scaling the stored values overflows ({error}); the "
+                             f"header's scale factors are damaged") from None
+    chosen = [_with_pitch(c, pitch, path.name) for c in _select(channels, channel, path.name)]
+    return AfmFile(chosen, hashlib.sha256(raw).hexdigest(), fmt, _json_safe(meta))

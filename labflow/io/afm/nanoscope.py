@@ -1,0 +1,162 @@
+r"""Bruker / Veeco / Digital Instruments Nanoscope files (``.spm``, ``.di``, ``.001`` …).
+
+The file opens with a latin-1 text header of ``\*Section`` lines and ``\Key: value`` lines, ended
+by ``\*File list end``. Each ``\*Ciao image list`` section describes one image: ``Data offset``
+and ``Data length`` (bytes from the start of the file), ``Bytes/pixel`` (2 or 4, little-endian
+signed), ``Samps/line`` × ``Number of lines``, ``Scan Size: 10 10 ~m`` (``~`` is µ) and
+
+    \@2:Z scale: V [Sens. Zsens] (0.0050354 V/LSB) 329.995 V
+
+whose last number is the full-scale value for 2**(8·bpp) counts; the bracket names a
+sensitivity ``\@Sens. Zsens: V 34.55 nm/V`` in the scanner list. So
+
+    z = raw / 2**(8·bpp) × 329.995 V × 34.55 nm/V     (metres after the unit prefix),
+
+which for 16-bit data equals raw × (V/LSB) × sensitivity to the printed precision. A sensitivity
+without a unit (phase, amplitude error) leaves z in the value's own unit (``º`` → deg, V).
+The first stored line is the bottom of the image; rows are flipped to put the top first.
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+from labflow.errors import InputError
+from labflow.io.afm.model import AfmChannel, check_grid, si_unit
+
+MAGIC = b"\\*File list"
+END = b"\\*File list end"
+_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_SCALE = re.compile(rf"^V\s*(?:\[(?P<soft>[^\]]*)\])?\s*(?:\((?P<hard>{_NUMBER})\s*[^)]*\))?"
+                    rf"\s*(?P<value>{_NUMBER})\s*(?P<unit>\S*)")
+_SENS = re.compile(rf"^V\s+(?P<value>{_NUMBER})\s*(?P<unit>\S*)")
+
+
+def _sections(header: str) -> list[tuple[str, dict[str, str]]]:
+    """``(section name, {lower-case key: value})`` for each ``\\*`` section, in order."""
+    sections: list[tuple[str, dict[str, str]]] = []
+    for line in header.splitlines():
+        if line.startswith("\\*"):
+            sections.append((line[2:].strip().lower(), {}))
+        elif line.startswith("\\") and sections:
+            key, _, value = line[1:].partition(": ")
+            sections[-1][1][key.strip().lower()] = value.strip()
+    return sections
+
+
+def _int(image: dict[str, str], key: str, where: str, default: int | None = None) -> int:
+    if key not in image and default is not None:
+        return default
+    try:
+        return int(float(image[key]))
+    except (KeyError, ValueError):
+        raise InputError(f"{where}: field '\\{key}' is missing or not a number "
+                         f"({image.get(key)!r}); the header is damaged") from None
+
+
+def _scan_size(image: dict[str, str], where: str) -> tuple[float, float]:
+    """``(height, width)`` of the scan in metres from ``Scan Size: sx [sy] unit``."""
+    parts = image.get("scan size", "").split()
+    try:
+        numbers = [float(p) for p in parts[:-1]]
+        factor, unit = si_unit(parts[-1])
+    except (ValueError, IndexError):
+        numbers, unit = [], ""
+    if unit != "m" or len(numbers) not in (1, 2):
+        raise InputError(f"{where}: field '\\Scan Size' = {image.get('scan size')!r} is not "
+                         f"'<x> [<y>] <length unit>'; the header is damaged")
+    return numbers[-1] * factor, numbers[0] * factor
+
+
+def _z_scale(image: dict[str, str], sens: dict[str, str], where: str) -> tuple[float, str, dict]:
+    """Physical value of one count (raw × this) and its SI unit, with the parsed parts."""
+    match = _SCALE.match(image.get("@2:z scale", ""))
+    if not match:
+        raise InputError(f"{where}: field '\\@2:Z scale' = {image.get('@2:z scale')!r} is not "
+                         f"'V [sensitivity] (hard scale) value unit'; the header is damaged")
+    value_factor, value_unit = si_unit(match["unit"])
+    bpp = _int(image, "bytes/pixel", where, 2)
+    per_count = float(match["value"]) * value_factor / 2.0 ** (8 * bpp)
+    parts = {"z_scale_value": float(match["value"]), "z_scale_unit": match["unit"],
+             "sensitivity_name": match["soft"] or ""}
+    soft = sens.get(f"@{match['soft']}".lower()) if match["soft"] else None
+    found = _SENS.match(soft) if soft else None
+    if not found:
+        return per_count, value_unit, parts
+    numerator, _, denominator = found["unit"].partition("/")
+    parts.update(sensitivity=float(found["value"]), sensitivity_unit=found["unit"])
+    if not numerator:
+        return per_count * float(found["value"]), value_unit, parts
+    num_factor, num_unit = si_unit(numerator)
+    den_factor, den_unit = si_unit(denominator or value_unit)
+    if den_unit != value_unit:
+        raise InputError(f"{where}: sensitivity '{match['soft']}' is in {found['unit']} but the "
+                         f"Z scale is in {match['unit']}; units do not cancel, file not readable")
+    return per_count * float(found["value"]) * num_factor / den_factor, num_unit, parts
+
+
+def _channel_name(image: dict[str, str]) -> str:
+    field = image.get("@2:image data", "")
+    quoted = re.search(r'"([^"]*)"', field)
+    bracket = re.search(r"\[([^\]]*)\]", field)
+    return (quoted or bracket).group(1) if (quoted or bracket) else "Image"
+
+
+def read(raw: bytes, name: str) -> tuple[list[AfmChannel], dict]:
+    """Read every image of a binary Nanoscope file.
+
+    Parameters
+    ----------
+    raw
+        The file's bytes.
+    name
+        File name, for messages.
+
+    Returns
+    -------
+    tuple of (list of AfmChannel, dict)
+        One channel per ``Ciao image list`` (z in SI: heights in metres, phase in deg), and the
+        header sections as metadata.
+    """
+    end = raw.find(END)
+    if not raw.startswith(MAGIC) or end < 0:
+        raise InputError(f"{name}: not a binary Nanoscope file (expected a '\\*File list' header "
+                         f"ended by '\\*File list end')")
+    sections = _sections(raw[:end].decode("latin-1"))
+    sens: dict[str, str] = {}
+    for title, fields in sections:
+        if "image list" not in title:
+            sens.update({k: v for k, v in fields.items() if k.startswith("@sens.")})
+    images = [fields for title, fields in sections if title in ("ciao image list",
+                                                                "afm image list")]
+    if not images:
+        raise InputError(f"{name}: the Nanoscope header lists no image ('\\*Ciao image list'); "
+                         f"force curves and empty files are not read")
+    channels, meta_images = [], []
+    for number, image in enumerate(images):
+        where = f"{name} image {number} ({_channel_name(image)!r})"
+        nx, ny = _int(image, "samps/line", where), _int(image, "number of lines", where)
+        bpp = _int(image, "bytes/pixel", where, 2)
+        offset, length = _int(image, "data offset", where), _int(image, "data length", where)
+        if bpp not in (2, 4) or nx < 1 or ny < 1 or length < nx * ny * bpp:
+            raise InputError(f"{where}: {ny}×{nx} pixels of {bpp} bytes do not fit in 'Data "
+                             f"length' = {length}; the header is damaged")
+        if offset < 0 or offset + nx * ny * bpp > len(raw):
+            raise InputError(f"{where}: data at bytes {offset}..{offset + nx * ny * bpp} lies "
+                             f"beyond the end of the file ({len(raw)} bytes); the file is "
+                             f"truncated or damaged, copy it again from the instrument")
+        per_count, unit, parts = _z_scale(image, sens, where)
+        height, width = _scan_size(image, where)
+        counts = np.frombuffer(raw, f"<i{bpp}", nx * ny, offset).reshape(ny, nx)[::-1]
+        data = counts.astype(np.float64) * per_count
+        pitch = (height / ny, width / nx)
+        check_grid(data, pitch, f"{where} '\\Scan Size'")
+        line = image.get("line direction", "").lower()
+        direction = line if line in ("trace", "retrace") else "unknown"
+        channels.append(AfmChannel(_channel_name(image), data, unit, pitch, direction, "size/N"))
+        meta_images.append(parts)
+    meta = {"sections": [{"section": title, "fields": fields} for title, fields in sections],
+            "z_scaling": meta_images}
+    return channels, meta
