@@ -284,12 +284,19 @@ def run(recipe_file: Annotated[Path, typer.Argument(help="Recipe TOML file.")],
     Example: labflow run recipes/fresnel_lens.toml --set focal_length_m=0.05
     """
     from labflow.recipes.params import parse_overrides
-    from labflow.recipes.runner import load_recipe_file, run_recipe
+    from labflow.recipes.runner import load_recipe_file
 
     name, params = load_recipe_file(recipe_file)
+    _run(store, name, params, parse_overrides(set_ or []), as_json=as_json)
+
+
+def _run(store: Path, name: str, *layers: dict[str, Any], as_json: bool) -> None:
+    """Run a recipe with progress on stderr, then print its run record and outputs."""
+    from labflow.recipes.runner import run_recipe
+
     s = _open(store)
     with _progress(name) as progress:
-        result = run_recipe(s, name, params, parse_overrides(set_ or []), progress=progress)
+        result = run_recipe(s, name, *layers, progress=progress)
     if as_json:
         _print_json({"run": _summary(result.run), "outputs": [_summary(r) for r in result.outputs]})
         return
@@ -297,6 +304,70 @@ def run(recipe_file: Annotated[Path, typer.Argument(help="Recipe TOML file.")],
                f"{result.run.metadata['wall_time_s']:.2f} s")
     for rec in result.outputs:
         typer.echo(f"  -> {rec.ref}  {rec.short_id}")
+
+
+afm_app = typer.Typer(no_args_is_help=True, help="AFM scans: ingest vendor files, level them.")
+layout_app = typer.Typer(no_args_is_help=True, help="Layouts for the writer.")
+app.add_typer(afm_app, name="afm")
+app.add_typer(layout_app, name="layout")
+
+
+@afm_app.command("ingest")
+def afm_ingest(files: Annotated[list[Path], typer.Argument(help="AFM files (.gwy .gsf .ibw .spm .di "
+                                                            ".00N .tiff .nid .txt .xyz .gz).")],
+               channel: Annotated[str, typer.Option(
+                   help="Channel name, or 'all'; default: the height channels.")] = "",
+               pitch: Annotated[Optional[str], typer.Option(
+                   help="Pixel pitch for files without one: 100nm or dy,dx.")] = None,
+               store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    """Read AFM files into afm_scan records (heights in metres, the original file kept).
+
+    Example: labflow afm ingest scans/*.ibw ; labflow afm ingest FOV11.txt.gz --pitch 100nm
+    """
+    from labflow.units import parse_pitch
+
+    params = {"files": [str(f) for f in files], "channel": channel,
+              "pitch_m": list(parse_pitch(pitch)) if pitch else []}
+    _run(store, "afm.ingest", params, as_json=as_json)
+
+
+@afm_app.command("level")
+def afm_level(scan: Annotated[str, typer.Argument(help="afm_scan record.")],
+              step: Annotated[Optional[list[str]], typer.Option(
+                  "--step", help="A levelling step, in order: plane, polynomial:order=2, "
+                  "masked_polynomial:order=2, row_align:method=median, scar_removal, "
+                  "zero_reference:method=minimum. Repeatable.")] = None,
+              store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    """Level a scan into a new version of it; the steps go into its provenance.
+
+    Example: labflow afm level afm_scan:chip-Height --step row_align --step polynomial:order=2
+    """
+    params: dict[str, Any] = {"scan": scan}
+    if step:
+        params["steps"] = step
+    _run(store, "afm.level", params, as_json=as_json)
+
+
+@layout_app.command("import")
+def layout_import(file: Annotated[Path, typer.Argument(help="Bitmap or TIFF of gray levels.")],
+                  pitch: Annotated[str, typer.Option(help="Writer pixel pitch, e.g. 1um.")],
+                  level_height: Annotated[Optional[str], typer.Option(
+                      help="Height (or depth) of one gray level, e.g. 100nm.")] = None,
+                  levels: Annotated[int, typer.Option(help="Gray levels; 0 = from the image type.")] = 0,
+                  polarity: Annotated[str, typer.Option(
+                      help="depth (to write in the master) or height (of the part).")] = "depth",
+                  name: Annotated[str, typer.Option(help="Record name; default the file stem.")] = "",
+                  store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    """Turn a bitmap of gray levels into a layout record on the given pitch.
+
+    Example: labflow layout import FOV11.tif --pitch 100nm --level-height 100nm --polarity height
+    """
+    from labflow.units import parse_length
+
+    params = {"file": str(file), "pitch_m": parse_length(pitch, "--pitch"), "levels": levels,
+              "polarity": polarity, "name": name,
+              "level_height_m": parse_length(level_height, "--level-height") if level_height else 0.0}
+    _run(store, "layout.import", params, as_json=as_json)
 
 
 @app.command()

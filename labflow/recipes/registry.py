@@ -13,6 +13,9 @@ from types import ModuleType
 from labflow.errors import NotFoundError
 
 RECIPES: dict[str, str] = {
+    "afm.ingest": "labflow.recipes.afm_ingest",
+    "afm.level": "labflow.recipes.afm_level",
+    "layout.import": "labflow.recipes.layout_import",
     "design.fresnel-lens": "labflow.recipes.design_lens",
     "layout.from-design": "labflow.recipes.layout_from_design",
     "simulate.psf": "labflow.recipes.simulate_psf",

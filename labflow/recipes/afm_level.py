@@ -1,0 +1,51 @@
+"""Recipe ``afm.level``: a new ``afm_scan`` version with levelling steps applied and recorded."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from labflow.errors import InputError
+from labflow.recipes.runner import RunContext
+from labflow.store import Array
+
+
+@dataclass(frozen=True)
+class Params:
+    """Parameters. Each step is ``name`` or ``name:key=value,key=value`` (values read as TOML).
+
+    Steps: plane, polynomial:order=N, masked_polynomial:order=N, row_align:method=median|
+    median_of_differences, scar_removal, zero_reference:method=median|minimum.
+    """
+
+    scan: str
+    steps: tuple[str, ...] = ("row_align", "plane", "zero_reference")
+
+
+def parse_step(text: str) -> dict[str, Any]:
+    """``"polynomial:order=2"`` to ``{"name": "polynomial", "order": 2}``."""
+    from labflow.recipes.params import parse_overrides
+
+    name, _, args = text.partition(":")
+    if not name.strip():
+        raise InputError(f"levelling step {text!r} has no name")
+    return {"name": name.strip(), **parse_overrides([a for a in args.split(",") if a])}
+
+
+def run(ctx: RunContext, p: Params) -> None:
+    """Level a scan: apply the steps in order, store the result with the steps in its provenance."""
+    from labflow.afm.level import Step, level
+
+    scan = ctx.input(p.scan, "afm_scan")
+    if scan.metadata["z_unit"] != "m":
+        raise InputError(f"{scan.ref} holds {scan.metadata['channel']} in {scan.metadata['z_unit']}; "
+                         f"only height channels (m) are levelled")
+    steps = [Step.from_dict(parse_step(s)) for s in p.steps]
+    z, provenance = level(scan.read("height"), steps)
+    info = scan.arrays["height"]
+    arrays = {"height": Array(z, "m", pitch=info.pitch, origin=info.origin)}
+    if "source_file" in scan.arrays:
+        arrays["source_file"] = Array(scan.read("source_file"), "1")
+    ctx.put("afm_scan", scan.name, {**scan.metadata,
+                                    "levelling": scan.metadata.get("levelling", []) + provenance},
+            arrays, parents=[scan.id])

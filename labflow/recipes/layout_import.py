@@ -1,0 +1,74 @@
+"""Recipe ``layout.import``: a grayscale bitmap or TIFF of gray levels into a ``layout`` record."""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from labflow.errors import InputError
+from labflow.recipes.runner import RunContext
+from labflow.store import Array
+
+
+@dataclass(frozen=True)
+class Params:
+    """Parameters (SI). ``levels`` 0: 256 for 8-bit images, else 1024 (the DWL 66+), or 65536 above.
+
+    ``polarity``: ``depth`` when the levels are depths to write into the resist master, ``height``
+    when they are heights of the finished part.
+    """
+
+    file: str
+    pitch_m: float
+    level_height_m: float = 0.0
+    levels: int = 0
+    polarity: Literal["depth", "height"] = "depth"
+    name: str = ""
+
+
+def read_gray_image(path: Path):
+    """The gray levels of a bitmap/TIFF as a 2-D integer array; colour images must be gray."""
+    import cv2
+    import numpy as np
+
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise InputError(f"{path} is not an image OpenCV can read (PNG, BMP or TIFF of gray levels)")
+    if image.ndim == 3:
+        if not all(np.array_equal(image[..., 0], image[..., c]) for c in range(1, image.shape[2])):
+            raise InputError(f"{path} is a colour image whose channels differ; a layout needs one "
+                             f"gray level per pixel")
+        image = image[..., 0]
+    if image.dtype.kind not in "ui":
+        if not np.array_equal(image, np.rint(image)) or image.min() < 0:
+            raise InputError(f"{path} holds non-integer or negative values; gray levels are integers")
+        image = image.astype(np.uint32)
+    return image
+
+
+def run(ctx: RunContext, p: Params) -> None:
+    """Import a bitmap of gray levels as a layout on the given writer pitch."""
+    import numpy as np
+
+    path = Path(p.file)
+    if not path.is_file():
+        raise InputError(f"layout image {path} does not exist")
+    if p.pitch_m <= 0:
+        raise InputError(f"layout.import: pitch_m = {p.pitch_m} must be positive metres")
+    gray = read_gray_image(path)
+    top = int(gray.max())
+    levels = p.levels or (256 if gray.dtype.itemsize == 1 else 1024 if top < 1024 else 65536)
+    if top >= levels:
+        raise InputError(f"{path} has gray level {top}, beyond the {levels} levels (0..{levels - 1}); "
+                         f"raise levels")
+    meta = {"description": f"imported from {path.name}", "pitch_m": [p.pitch_m, p.pitch_m],
+            "levels": levels, "polarity": p.polarity,
+            "source": {"filename": path.name, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+                       "format": path.suffix.lstrip(".").lower()}}
+    if p.level_height_m:
+        meta["level_height_m"] = p.level_height_m
+    dtype = np.uint16 if levels <= 65536 else np.uint32
+    ctx.put("layout", p.name or path.name.split(".")[0], meta,
+            {"gray": Array(gray.astype(dtype), "1", pitch=(p.pitch_m, p.pitch_m))})

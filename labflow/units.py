@@ -1,0 +1,35 @@
+"""Lengths as people type them at the command line: a number with an explicit unit."""
+
+from __future__ import annotations
+
+import re
+from decimal import Decimal
+
+from labflow.errors import InputError
+
+_LENGTH = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(m|mm|um|µm|μm|nm|pm)\s*$")
+_EXPONENT = {"m": 0, "mm": -3, "um": -6, "µm": -6, "μm": -6, "nm": -9, "pm": -12}
+
+
+def parse_length(text: str, what: str = "length") -> float:
+    """``"100nm"``, ``"0.1 um"``, ``"2e-6 m"`` to metres; a bare number is refused.
+
+    Raises
+    ------
+    InputError
+        When the unit is missing or unknown, naming ``what`` and the accepted units.
+    """
+    m = _LENGTH.match(text)
+    if not m:
+        raise InputError(f"{what} {text!r} needs a number with a unit: m, mm, um (µm), nm or pm, "
+                         f"e.g. 100nm")
+    # in decimal, so that 100nm is exactly the float 1e-07
+    return float(Decimal(m.group(1)).scaleb(_EXPONENT[m.group(2)]))
+
+
+def parse_pitch(text: str) -> tuple[float, float]:
+    """``"100nm"`` (square) or ``"100nm,120nm"`` (dy, dx) to metres."""
+    parts = [parse_length(p, "pitch") for p in text.split(",")]
+    if len(parts) not in (1, 2) or min(parts) <= 0:
+        raise InputError(f"pitch {text!r} must be one positive length or two (dy,dx), e.g. 100nm")
+    return (parts[0], parts[-1])
