@@ -39,7 +39,7 @@ def run(ctx: RunContext, p: Params) -> None:
     n = int(np.ceil(max(p.window_m, p.diameter_m) / p.pitch_m))
     grid = Grid((n, n), (p.pitch_m, p.pitch_m), origin=(-n * p.pitch_m / 2, -n * p.pitch_m / 2))
     phase = lens_phase(grid, p.design_wavelength_m, p.focal_length_m)
-    check_phase_gradient(phase, grid, p.design_wavelength_m)
+    check_phase_gradient(phase, grid)
     r2 = torch.as_tensor(grid.y[:, None] ** 2 + grid.x[None, :] ** 2)
     inside = r2 <= (p.diameter_m / 2) ** 2
     wrapped = torch.where(inside, wrap_phase(phase), torch.zeros_like(phase))

@@ -128,7 +128,8 @@ def test_errors_name_the_problem() -> None:
 
 def test_dask_local_cluster() -> None:
     distributed = pytest.importorskip("dask.distributed", reason="dask.distributed is optional (extra 'distributed')")
-    with distributed.LocalCluster(n_workers=1, processes=False, host="127.0.0.1", dashboard_address=None) as cluster:
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, protocol="tcp",
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
         with distributed.Client(cluster) as client:
             result = tile_map(box_blur, IMAGE, tile=64, halo=3, executor=client)
     np.testing.assert_allclose(result, uniform_filter(IMAGE, size=7, mode="constant"), atol=1e-6)

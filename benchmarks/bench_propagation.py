@@ -1,0 +1,214 @@
+"""Time labflow's band-limited ASM against a bare padded FFT round trip and against torchoptics.
+
+Run ``python benchmarks/bench_propagation.py [--quick]``; writes ``benchmarks/results/propagation_cpu.json``.
+Each case runs in its own subprocess so that its peak resident memory (``ru_maxrss``) is its own.
+
+Cases (complex64 fields, 2x zero padding per axis unless said otherwise):
+
+* ``bare``: ``ifft2(fft2(u, s=2N))[..., :N, :N]`` on a ``(W, N, N)`` field, the floor any padded
+  transfer-function propagator pays;
+* ``labflow_fwd`` / ``labflow_fwd_bwd``: ``angular_spectrum`` on the same ``(W, N, N)`` field (one
+  field per wavelength, as behind a dispersive DOE), transfer functions cached (warm) and built (cold);
+* ``labflow_fwd_shared``: one ``(N, N)`` field at W wavelengths (a single forward FFT);
+* ``torchoptics_*``: ``Field.propagate_to_z(..., propagation_method="ASM")`` per wavelength, with its
+  default padding (2N per side: 5x per axis) and with padding matched to 2x (N/2 per side).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results" / "propagation_cpu.json"
+PITCH, Z = 1e-6, 1e-3
+
+
+def wavelengths(count: int):
+    import torch
+
+    return torch.linspace(450e-9, 650e-9, count, dtype=torch.float64) if count > 1 else torch.tensor([550e-9], dtype=torch.float64)
+
+
+def timed(fn, repeats: int) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def run_case(kind: str, n: int, count: int, repeats: int, chunk: int) -> dict:
+    """Run one case in this process and return its timings (seconds) and peak RSS (bytes)."""
+    import torch
+
+    sys.path.insert(0, str(ROOT))
+    from labflow.optics import TRANSFER_CACHE, Grid, angular_spectrum
+
+    rss_start = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    grid = Grid.centered((n, n), PITCH)
+    lam = wavelengths(count)
+    generator = torch.Generator().manual_seed(0)
+    shape = (n, n) if kind == "labflow_fwd_shared" else (count, n, n)
+    TRANSFER_CACHE.max_bytes = 12 << 30  # hold the 31-wavelength transfer functions of the 2048^2 case
+    result: dict = {"kind": kind, "n": n, "wavelengths": count, "padded": 2 * n}
+    chunks = [slice(i, min(i + chunk, count)) for i in range(0, count, chunk)]
+    result["wavelength_chunks"] = len(chunks)
+    with torch.no_grad():
+        field = torch.randn(*shape, dtype=torch.complex64, generator=generator)
+        if kind == "bare":
+            def step():
+                for s in chunks:
+                    torch.fft.ifft2(torch.fft.fft2(field[s], s=(2 * n, 2 * n)))[..., :n, :n].contiguous()
+        elif kind.startswith("labflow"):
+            backward = kind == "labflow_fwd_bwd"
+
+            def step():
+                for s in chunks:
+                    part = field if kind == "labflow_fwd_shared" else field[s]
+                    out = angular_spectrum(part, grid, lam[s], Z, check=False)
+                    if backward:
+                        angular_spectrum(out, grid, lam[s], -Z, check=False)
+            TRANSFER_CACHE.clear()
+            if len(chunks) > 1:
+                TRANSFER_CACHE.max_bytes = 0  # chunks would evict each other: every call builds its own
+            result["cold_s"] = timed(step, 1)
+        elif kind.startswith("torchoptics"):
+            import torchoptics
+            from torchoptics import Field
+
+            torchoptics.set_default_dtype(torch.float32)  # its default is float64/complex128; compare complex64
+            pad = None if kind == "torchoptics_default_pad" else (n // 2, n // 2)
+            result["padded"] = 5 * n if pad is None else 2 * n
+
+            def step():
+                for k in range(count):
+                    data = field[k]
+                    Field(data, wavelength=float(lam[k]), spacing=(PITCH, PITCH)).propagate_to_z(
+                        Z, propagation_method="ASM", asm_pad=pad
+                    )
+        else:
+            raise ValueError(kind)
+        if "cold_s" not in result:
+            result["cold_s"] = timed(step, 1)  # FFT plans and first touch of memory, as labflow's cold call
+        result["time_s"] = timed(step, repeats)
+    result["peak_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    result["rss_at_start_bytes"] = rss_start
+    result["torch_threads"] = torch.get_num_threads()
+    return result
+
+
+def spawn(kind: str, n: int, count: int, repeats: int, chunk: int, timeout: float) -> dict:
+    command = [sys.executable, __file__, "--case", kind, str(n), str(count), str(repeats), str(chunk)]
+    try:
+        done = subprocess.run(command, capture_output=True, text=True, timeout=timeout, check=False)
+    except subprocess.TimeoutExpired:
+        return {"kind": kind, "n": n, "wavelengths": count, "skipped": f"exceeded {timeout:.0f} s"}
+    if done.returncode != 0:
+        return {"kind": kind, "n": n, "wavelengths": count, "skipped": f"failed: {done.stderr.strip()[-300:]}"}
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def plan(quick: bool) -> list[tuple[str, int, int, int, str | None]]:
+    """(kind, n, wavelengths, chunk, reason to skip or None)."""
+    cases = []
+    for n in (2048, 4096):
+        for count in (1, 31):
+            big = n == 4096 and count == 31
+            chunk = 4 if big else count
+            skip = "quick mode: ~16.6 GB padded, runs only chunked in full mode" if big and quick else None
+            for kind in ("bare", "labflow_fwd", "labflow_fwd_bwd", "labflow_fwd_shared"):
+                cases.append((kind, n, count, chunk, skip))
+            cases.append(("torchoptics_matched_pad", n, count, 1, skip))
+            default_skip = skip or ("quick mode: 31 x 5x-padded FFTs; see the 1-wavelength time" if count > 1 and quick else None)
+            cases.append(("torchoptics_default_pad", n, count, 1, default_skip))
+    return cases
+
+
+def machine() -> dict:
+    import torch
+
+    try:
+        mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError):
+        mem = None
+    try:
+        import torchoptics
+
+        torchoptics_version = torchoptics.__version__
+    except ImportError:
+        torchoptics_version = None
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "memory_bytes": mem,
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "torchoptics": torchoptics_version,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="one repeat; skip the 4096^2 x 31 case")
+    parser.add_argument("--case", nargs=5, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.case:
+        kind, n, count, repeats, chunk = args.case
+        print(json.dumps(run_case(kind, int(n), int(count), int(repeats), int(chunk))))
+        return
+    repeats = 1 if args.quick else 3
+    results = []
+    for kind, n, count, chunk, skip in plan(args.quick):
+        if kind.startswith("torchoptics") and machine()["torchoptics"] is None:
+            skip = "torchoptics is not installed"
+        entry = {"kind": kind, "n": n, "wavelengths": count, "skipped": skip} if skip else spawn(
+            kind, n, count, repeats, chunk, timeout=900)
+        results.append(entry)
+        print(json.dumps(entry), flush=True)
+    summary = summarise(results)
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps({
+        "command": " ".join(["python", "benchmarks/bench_propagation.py"] + (["--quick"] if args.quick else [])),
+        "machine": machine(),
+        "distance_m": Z,
+        "pitch_m": PITCH,
+        "dtype": "complex64",
+        "timing": f"time_s: best of {repeats} calls after one warm-up call (cold_s: FFT plans, first touch, transfer functions built)",
+        "results": results,
+        "ratios": summary,
+    }, indent=2))
+    print(json.dumps(summary, indent=2))
+
+
+def summarise(results: list[dict]) -> list[dict]:
+    """Time ratios of each case to the bare round trip of the same size and wavelength count."""
+    times = {(r["kind"], r["n"], r["wavelengths"]): r["time_s"] for r in results if "time_s" in r}
+    rows = []
+    for r in results:
+        key = (r["n"], r["wavelengths"])
+        if r["kind"] == "bare" or "time_s" not in r or ("bare", *key) not in times:
+            continue
+        passes = 2 if r["kind"] == "labflow_fwd_bwd" else 1  # fwd+bwd is two round trips
+        row = {"kind": r["kind"], "n": r["n"], "wavelengths": r["wavelengths"],
+               "ratio_to_bare_per_pass": round(r["time_s"] / (passes * times[("bare", *key)]), 3),
+               "peak_rss_gb": round(r["peak_rss_bytes"] / 1e9, 2)}
+        for peer in ("torchoptics_matched_pad", "torchoptics_default_pad"):
+            if r["kind"] == "labflow_fwd" and (peer, *key) in times:
+                row[f"labflow_over_{peer}"] = round(r["time_s"] / times[(peer, *key)], 3)
+        rows.append(row)
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,191 @@
+"""Refractive-index dispersion: Cauchy and Sellmeier models, cited presets and a registry by name.
+
+Wavelengths are metres everywhere in labflow. Datasheets quote dispersion coefficients for
+wavelengths in micrometres, so every model stores its coefficients *in the datasheet's units* (um) and
+converts the wavelength explicitly (``lambda_um = wavelength / 1e-6``) before evaluating; a coefficient
+copied from a datasheet therefore never needs rescaling by hand.
+
+Models accept numpy arrays, Python floats and torch tensors (evaluate in float64 where the phase
+matters) and return the same kind.
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass
+from typing import Protocol, TypeVar, Union
+
+import numpy as np
+import torch
+
+from labflow.errors import NotFoundError
+
+MICROMETRE = 1e-6
+"""Metres per micrometre: the wavelength unit of every datasheet coefficient below."""
+
+ArrayLike = TypeVar("ArrayLike", float, np.ndarray, torch.Tensor)
+
+
+class Dispersion(Protocol):
+    """Anything that gives a refractive index for a vacuum wavelength in metres."""
+
+    name: str
+
+    def n(self, wavelength: ArrayLike) -> ArrayLike:
+        """Refractive index (dimensionless) at ``wavelength`` (metres)."""
+
+
+@dataclass(frozen=True)
+class Cauchy:
+    """Cauchy (Laurent power-series) dispersion ``n = sum_k c_k * (lambda / 1 um) ** p_k``.
+
+    The default powers ``(0, -2, -4)`` give the three-term Cauchy formula ``A + B/lambda^2 + C/lambda^4``
+    with ``B`` in um^2 and ``C`` in um^4, the form used by resist and polymer datasheets.
+
+    Parameters
+    ----------
+    name : str
+        Material name.
+    coefficients : tuple of float
+        ``c_k`` for wavelengths in micrometres (``c_k`` has unit um^(-p_k)).
+    powers : tuple of int
+        Exponents ``p_k`` of the wavelength in micrometres.
+    reference : str
+        Source of the coefficients (publication or datasheet and year).
+    valid_range : tuple of float
+        Wavelength range ``(min, max)`` the coefficients were fitted over, metres.
+    """
+
+    name: str
+    coefficients: tuple[float, ...]
+    powers: tuple[int, ...] = (0, -2, -4)
+    reference: str = ""
+    valid_range: tuple[float, float] = (0.0, np.inf)
+
+    def __post_init__(self) -> None:
+        if len(self.coefficients) > len(self.powers):
+            raise ValueError(f"{self.name}: {len(self.coefficients)} coefficients for powers {self.powers}")
+
+    def n(self, wavelength: ArrayLike) -> ArrayLike:
+        """Refractive index (dimensionless) at vacuum ``wavelength`` (metres)."""
+        lam_um = wavelength / MICROMETRE
+        return sum(c * lam_um**p for c, p in zip(self.coefficients, self.powers))
+
+
+@dataclass(frozen=True)
+class Sellmeier:
+    """Sellmeier dispersion ``n^2 = 1 + sum_k B_k lambda^2 / (lambda^2 - C_k)`` with lambda in um.
+
+    Parameters
+    ----------
+    name : str
+        Material name.
+    b : tuple of float
+        Oscillator strengths ``B_k`` (dimensionless).
+    c : tuple of float
+        Resonance terms ``C_k`` in um^2 (the square of the resonance wavelength in um).
+    reference : str
+        Source of the coefficients (publication or datasheet and year).
+    valid_range : tuple of float
+        Wavelength range ``(min, max)`` the coefficients were fitted over, metres.
+    """
+
+    name: str
+    b: tuple[float, ...]
+    c: tuple[float, ...]
+    reference: str = ""
+    valid_range: tuple[float, float] = (0.0, np.inf)
+
+    def n(self, wavelength: ArrayLike) -> ArrayLike:
+        """Refractive index (dimensionless) at vacuum ``wavelength`` (metres)."""
+        lam2 = (wavelength / MICROMETRE) ** 2
+        return (1 + sum(b * lam2 / (lam2 - c) for b, c in zip(self.b, self.c))) ** 0.5
+
+
+Material = Union[Cauchy, Sellmeier]
+
+FUSED_SILICA = Sellmeier(
+    name="fused_silica",
+    b=(0.6961663, 0.4079426, 0.8974794),
+    c=(0.0684043**2, 0.1162414**2, 9.896161**2),
+    reference="I. H. Malitson, 'Interspecimen comparison of the refractive index of fused silica', "
+    "J. Opt. Soc. Am. 55, 1205-1209 (1965); three-term Sellmeier at 20 C, 0.21-3.71 um",
+    valid_range=(0.21e-6, 3.71e-6),
+)
+"""Fused silica (Malitson 1965): Sellmeier, resonances 0.0684043, 0.1162414 and 9.896161 um."""
+
+SODA_LIME = Cauchy(
+    name="soda_lime",
+    coefficients=(1.5130, -0.003169, 0.003962),
+    powers=(0, 2, -2),
+    reference="M. Rubin, 'Optical properties of soda lime silica glasses', Solar Energy Materials 12, "
+    "275-288 (1985); n = 1.5130 - 0.003169 lambda^2 + 0.003962 lambda^-2 (lambda in um), 0.31-4.6 um",
+    valid_range=(0.31e-6, 4.6e-6),
+)
+"""Soda-lime float glass, the substrate of the masters and replicas (Rubin 1985)."""
+
+ORMOCOMP = Cauchy(
+    name="ormocomp",
+    coefficients=(1.50948, 0.0036492),
+    powers=(0, -2),
+    reference="micro resist technology GmbH, OrmoComp product datasheet (UV-cured, 2019 edition): "
+    "n(589 nm) = 1.520 and n(1550 nm) = 1.511; two-term Cauchy through these two points, solved in "
+    "labflow (A = 1.50948, B = 0.0036492 um^2)",
+    valid_range=(0.4e-6, 1.6e-6),
+)
+"""OrmoComp (cured), the NIL replica polymer: two-term Cauchy through the datasheet indices."""
+
+AZ_4562 = Cauchy(
+    name="az4562",
+    coefficients=(1.594, 0.01152),
+    powers=(0, -2),
+    reference="AZ 4562 (MicroChemicals GmbH, 'Optical parameters of photoresists', 2010, Cauchy form "
+    "n = N1 + N2/lambda^2 + N3/lambda^4 with lambda in um); coefficients N1 = 1.594, N2 = 0.01152 um^2, "
+    "N3 = 0 as fitted to the measured AZ 4562 dispersion of Xiao et al., Light Sci. Appl. 11, 323 "
+    "(2022), Fig. S8 (mean n ~ 1.62 over 400-1100 nm)",
+    valid_range=(0.4e-6, 1.1e-6),
+)
+"""AZ 4562 positive resist (developed, bleached), the grayscale master material."""
+
+_REGISTRY: dict[str, Material] = {m.name: m for m in (FUSED_SILICA, SODA_LIME, ORMOCOMP, AZ_4562)}
+
+
+def material_names() -> list[str]:
+    """Names of the registered materials, sorted."""
+    return sorted(_REGISTRY)
+
+
+def get_material(name: str) -> Material:
+    """Return the registered material called ``name`` (case, spaces, ``-`` and ``_`` ignored).
+
+    Raises
+    ------
+    NotFoundError
+        If no material has that name; the message lists the closest names.
+    """
+    key = _normalise(name)
+    for registered, material in _REGISTRY.items():
+        if _normalise(registered) == key:
+            return material
+    close = difflib.get_close_matches(key, [_normalise(n) for n in _REGISTRY], n=3, cutoff=0.5)
+    close = [n for n in _REGISTRY if _normalise(n) in close]
+    hint = f"did you mean {', '.join(repr(c) for c in close)}?" if close else f"known: {', '.join(material_names())}"
+    raise NotFoundError(f"unknown material {name!r}; {hint}")
+
+
+def register_material(material: Material) -> None:
+    """Add ``material`` to the registry under ``material.name``.
+
+    Raises
+    ------
+    ValueError
+        If a different material is already registered under that name.
+    """
+    existing = _REGISTRY.get(material.name)
+    if existing is not None and existing != material:
+        raise ValueError(f"material {material.name!r} is already registered as {existing!r}")
+    _REGISTRY[material.name] = material
+
+
+def _normalise(name: str) -> str:
+    return "".join(ch for ch in name.lower() if ch.isalnum())

@@ -1,0 +1,400 @@
+"""Scalar free-space propagators, batched over wavelengths and distances, differentiable, device-agnostic.
+
+Conventions
+-----------
+* Time dependence ``exp(-i omega t)``: a plane wave travelling to +z is ``exp(+i k z)``; a converging
+  lens is ``exp(-i pi r^2 / (lambda f))`` (see :func:`labflow.optics.thin_element.lens_phase`).
+* Fields have shape ``(..., ny, nx)`` on a :class:`~labflow.optics.grid.Grid`. ``wavelength`` and
+  ``distance`` (metres; scalars or tensors) broadcast together to a batch shape ``B``, and ``B``
+  broadcasts against the field's leading dimensions with torch rules. So an ``(ny, nx)`` field with
+  ``(W,)`` wavelengths gives ``(W, ny, nx)``; a ``(W, ny, nx)`` field behind a DOE with ``(W,)``
+  wavelengths propagates each slice at its own wavelength; ``(W, 1)`` wavelengths with ``(Z,)``
+  distances give ``(W, Z, ny, nx)``.
+* Phase arguments (``k z``, chirps, DFT kernels) are formed in float64 and wrapped to ``[0, 2 pi)``
+  before the cast to the field's dtype (complex64 by default). Pass wavelength and distance tensors
+  in float64: a float32 wavelength is already off by ~4e-8 relative, i.e. 1e-5 rad over 300 rad of k z.
+* Transfer functions are cached per (method, wavelengths, distances, grid, padding, device, dtype) in
+  a bounded LRU (:data:`TRANSFER_CACHE`); a wavelength or distance that requires grad bypasses it.
+
+References: K. Matsushima and T. Shimobaba, "Band-limited angular spectrum method for numerical
+simulation of free-space propagation in far and near fields", Opt. Express 17, 19662 (2009);
+J. W. Goodman, Introduction to Fourier Optics, 3rd ed. (2005), ch. 4.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from typing import Callable
+
+import torch
+
+from labflow.errors import InputError
+from labflow.optics.grid import Grid
+from labflow.optics.sampling import asm_critical_distance, check_band_limit_loss, check_transfer_sampling, padded_shape
+
+TWO_PI = 2 * math.pi
+
+
+class TransferCache:
+    """A least-recently-used cache of transfer functions bounded by total bytes and entry count.
+
+    Parameters
+    ----------
+    max_bytes : int
+        Largest total size of the cached tensors, bytes; a tensor larger than this is never cached.
+    max_entries : int
+        Largest number of cached tensors.
+    """
+
+    def __init__(self, max_bytes: int = 1 << 30, max_entries: int = 32) -> None:
+        self.max_bytes = max_bytes
+        self.max_entries = max_entries
+        self._entries: OrderedDict[tuple, torch.Tensor] = OrderedDict()
+        self.hits = 0
+        self.misses = 0
+
+    @property
+    def nbytes(self) -> int:
+        """Total size of the cached tensors, bytes."""
+        return sum(t.numel() * t.element_size() for t in self._entries.values())
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def clear(self) -> None:
+        """Drop every entry and reset the hit and miss counts."""
+        self._entries.clear()
+        self.hits = self.misses = 0
+
+    def get(self, key: tuple, build: Callable[[], torch.Tensor]) -> torch.Tensor:
+        """Return the tensor cached under ``key``, building and storing it on a miss."""
+        if key in self._entries:
+            self.hits += 1
+            self._entries.move_to_end(key)
+            return self._entries[key]
+        self.misses += 1
+        value = build()
+        size = value.numel() * value.element_size()
+        if size <= self.max_bytes and self.max_entries > 0:
+            self._entries[key] = value
+            while len(self._entries) > self.max_entries or self.nbytes > self.max_bytes:
+                self._entries.popitem(last=False)
+        return value
+
+
+TRANSFER_CACHE = TransferCache()
+"""The process-wide transfer-function cache (1 GiB, 32 entries); replace its limits to tune."""
+
+
+def angular_spectrum(
+    field: torch.Tensor,
+    grid: Grid,
+    wavelength: torch.Tensor | float,
+    distance: torch.Tensor | float,
+    padding: float = 2.0,
+    band_limit: bool = True,
+    check: bool = True,
+    cache: TransferCache | None = TRANSFER_CACHE,
+) -> torch.Tensor:
+    """Band-limited angular-spectrum propagation (Matsushima & Shimobaba 2009).
+
+    ``U(z) = IFFT[ FFT[U(0)] exp(i 2 pi z sqrt(1/lambda^2 - fx^2 - fy^2)) ]`` on a grid zero-padded by
+    ``padding`` per axis (2: a linear convolution over the input window), evanescent waves dropped,
+    and frequencies beyond the band limit (where the transfer function would be undersampled) zeroed.
+    Exact scalar diffraction (Rayleigh-Sommerfeld first kind) within the band; negative distances
+    propagate backwards.
+
+    Parameters
+    ----------
+    field : torch.Tensor
+        Complex field, shape ``(..., ny, nx)``; real input is promoted to complex64.
+    grid : Grid
+        Grid of ``field`` (pitch in metres); the output is on the same grid.
+    wavelength : torch.Tensor or float
+        Vacuum wavelengths, metres (see module notes on batching).
+    distance : torch.Tensor or float
+        Propagation distances, metres.
+    padding : float
+        Zero-padding factor per axis, >= 1; 1 gives a periodic (circular) propagation.
+    band_limit : bool
+        Apply the Matsushima-Shimobaba band limit.
+    check : bool
+        Warn (:class:`~labflow.optics.sampling.SamplingWarning`) when the band limit removes more than
+        1e-4 of the field's spectral energy; see :func:`~labflow.optics.sampling.check_band_limit_loss`.
+    cache : TransferCache or None
+        Transfer-function cache; ``None`` disables caching.
+
+    Returns
+    -------
+    torch.Tensor
+        Propagated field on ``grid``, shape ``broadcast(field.shape[:-2], B) + (ny, nx)``.
+    """
+    return _transfer_propagate("asm", field, grid, wavelength, distance, padding, band_limit, check, cache)
+
+
+def fresnel_transfer(
+    field: torch.Tensor,
+    grid: Grid,
+    wavelength: torch.Tensor | float,
+    distance: torch.Tensor | float,
+    padding: float = 2.0,
+    check: bool = True,
+    cache: TransferCache | None = TRANSFER_CACHE,
+) -> torch.Tensor:
+    """Fresnel (paraxial) transfer-function propagation on the input grid.
+
+    ``H = exp(i k z) exp(-i pi lambda z (fx^2 + fy^2))``. Valid for short distances: beyond
+    ``z_c = P dx^2 / lambda`` the chirp aliases and, with ``check``, a
+    :class:`~labflow.errors.SamplingError` is raised.
+
+    Parameters
+    ----------
+    field, grid, wavelength, distance, padding, cache
+        As for :func:`angular_spectrum` (lengths in metres).
+    check : bool
+        Raise when the transfer function would alias.
+
+    Returns
+    -------
+    torch.Tensor
+        Propagated field on ``grid``.
+    """
+    return _transfer_propagate("fresnel", field, grid, wavelength, distance, padding, False, check, cache)
+
+
+def fresnel_output_grid(grid: Grid, wavelength: float, distance: float) -> Grid:
+    """Output grid of a single-FFT Fresnel or Fraunhofer step: centred, pitch ``lambda z / (N d)`` (metres).
+
+    Parameters
+    ----------
+    grid : Grid
+        Input grid, metres.
+    wavelength : float
+        Vacuum wavelength, metres.
+    distance : float
+        Propagation distance (or focal length), metres.
+    """
+    scale = abs(wavelength * distance)
+    return Grid.centered(grid.shape, tuple(scale / (n * d) for n, d in zip(grid.shape, grid.pitch)))
+
+
+def fresnel_single_fft(
+    field: torch.Tensor,
+    grid: Grid,
+    wavelength: torch.Tensor | float,
+    distance: torch.Tensor | float,
+    output_grid: Grid | None = None,
+) -> torch.Tensor:
+    """Fresnel diffraction integral evaluated as one scaled Fourier transform.
+
+    ``U(u) = exp(ikz)/(i lambda z) exp(i pi u^2/(lambda z)) sum U(x) exp(i pi x^2/(lambda z))
+    exp(-i 2 pi x.u/(lambda z)) dx dy``. Without ``output_grid`` the transform is an FFT and the output
+    pitch is ``lambda z / (N dx)`` (:func:`fresnel_output_grid`), which needs one ``lambda z`` for the
+    whole batch; with ``output_grid`` a matrix DFT evaluates the integral on that grid for every
+    wavelength, so a broadband PSF lands on one sensor pitch.
+
+    Parameters
+    ----------
+    field, grid, wavelength, distance
+        As for :func:`angular_spectrum` (metres); distances must be positive.
+    output_grid : Grid, optional
+        Output sampling (metres); default :func:`fresnel_output_grid`.
+
+    Returns
+    -------
+    torch.Tensor
+        Field on the output grid, shape ``broadcast(field.shape[:-2], B) + output_grid.shape``.
+    """
+    return _scaled_transform(field, grid, wavelength, distance, output_grid, input_chirp=True)
+
+
+def fraunhofer(
+    field: torch.Tensor,
+    grid: Grid,
+    wavelength: torch.Tensor | float,
+    distance: torch.Tensor | float,
+    output_grid: Grid | None = None,
+) -> torch.Tensor:
+    """Fraunhofer (far-field) diffraction: :func:`fresnel_single_fft` without the input chirp.
+
+    Valid when ``z >> (aperture size)^2 / lambda``; arguments and output as for
+    :func:`fresnel_single_fft` (metres).
+    """
+    return _scaled_transform(field, grid, wavelength, distance, output_grid, input_chirp=False)
+
+
+def focal_plane(
+    field: torch.Tensor,
+    grid: Grid,
+    wavelength: torch.Tensor | float,
+    focal_length: torch.Tensor | float,
+    output_grid: Grid | None = None,
+) -> torch.Tensor:
+    """Field in the back focal plane of an ideal thin lens placed right after ``field``.
+
+    The lens phase ``exp(-i pi x^2/(lambda f))`` cancels the Fresnel input chirp, so the focal field is
+    exactly (in the paraxial approximation) the Fraunhofer transform at ``z = f``, including its output
+    quadratic phase. Pass a sensor ``output_grid`` to sample every wavelength on the same pitch.
+
+    Parameters
+    ----------
+    field, grid, wavelength
+        As for :func:`angular_spectrum` (metres).
+    focal_length : torch.Tensor or float
+        Focal length, metres (> 0).
+    output_grid : Grid, optional
+        Output sampling, metres; default :func:`fresnel_output_grid` with ``z = f``.
+
+    Returns
+    -------
+    torch.Tensor
+        Focal-plane field, shape ``broadcast(field.shape[:-2], B) + output_grid.shape``.
+    """
+    return fraunhofer(field, grid, wavelength, focal_length, output_grid)
+
+
+def _transfer_propagate(
+    method: str,
+    field: torch.Tensor,
+    grid: Grid,
+    wavelength: torch.Tensor | float,
+    distance: torch.Tensor | float,
+    padding: float,
+    band_limit: bool,
+    check: bool,
+    cache: TransferCache | None,
+) -> torch.Tensor:
+    field = _complex_field(field, grid)
+    lam, z = _batch(wavelength, distance, field.device)
+    if check and method == "fresnel":
+        check_transfer_sampling(grid, lam, z, method, padding)
+    shape = padded_shape(grid, padding)
+    real = torch.float64 if field.dtype == torch.complex128 else torch.float32
+
+    def build() -> torch.Tensor:
+        return _transfer_function(method, grid, shape, lam, z, band_limit, real)
+
+    if cache is None or lam.requires_grad or z.requires_grad:
+        transfer = build()
+    else:
+        key = (method, tuple(lam.flatten().tolist()), tuple(lam.shape), tuple(z.flatten().tolist()),
+               tuple(z.shape), grid.shape, grid.pitch, shape, band_limit, str(field.device), field.dtype)
+        with torch.no_grad():
+            transfer = cache.get(key, build)
+    spectrum = torch.fft.fft2(field, s=shape)
+    if check and band_limit and method == "asm" and (z.abs().max() > asm_critical_distance(grid, float(lam.max()), padding)):
+        with torch.no_grad():
+            power = (spectrum.abs() ** 2).reshape(-1, *shape).sum(0)
+        check_band_limit_loss(power, grid, lam, z, padding)
+    out_shape = torch.broadcast_shapes(spectrum.shape, transfer.shape)
+    if out_shape == spectrum.shape and not transfer.requires_grad:
+        spectrum *= transfer
+    else:
+        spectrum = spectrum * transfer
+    ny, nx = grid.shape
+    return torch.fft.ifft2(spectrum)[..., :ny, :nx].contiguous()  # a copy, so the padded buffer is freed
+
+
+def _transfer_function(
+    method: str,
+    grid: Grid,
+    shape: tuple[int, int],
+    lam: torch.Tensor,
+    z: torch.Tensor,
+    band_limit: bool,
+    real: torch.dtype,
+) -> torch.Tensor:
+    """Transfer function of shape ``B + shape`` in the FFT's frequency order, built one batch item at a time."""
+    device = lam.device
+    fy = torch.fft.fftfreq(shape[0], grid.pitch[0], dtype=torch.float64, device=device)
+    fx = torch.fft.fftfreq(shape[1], grid.pitch[1], dtype=torch.float64, device=device)
+    lam_b, z_b = torch.broadcast_tensors(lam, z)
+    batch = lam_b.shape
+    items = []
+    for lam_i, z_i in zip(lam_b.reshape(-1), z_b.reshape(-1)):
+        if method == "fresnel":
+            # separable chirp: exp(i k z) exp(-i pi lambda z fy^2) exp(-i pi lambda z fx^2)
+            phase = (TWO_PI * z_i / lam_i - math.pi * lam_i * z_i * fy**2)[:, None] - (math.pi * lam_i * z_i * fx**2)[None, :]
+            items.append(_phasor(phase, real))
+            continue
+        f2 = fy[:, None] ** 2 + fx[None, :] ** 2
+        kz = torch.sqrt(torch.clamp(lam_i**-2 - f2, min=0.0))
+        keep = f2 < lam_i**-2
+        if band_limit:
+            limits = [1 / (lam_i * torch.sqrt((2 * z_i.abs() / (p * d)) ** 2 + 1)) for p, d in zip(shape, grid.pitch)]
+            keep = keep & (fy.abs()[:, None] < limits[0]) & (fx.abs()[None, :] < limits[1])
+        items.append(_phasor(TWO_PI * z_i * kz, real) * keep)
+    return torch.stack(items).reshape(*batch, *shape)
+
+
+def _scaled_transform(
+    field: torch.Tensor,
+    grid: Grid,
+    wavelength: torch.Tensor | float,
+    distance: torch.Tensor | float,
+    output_grid: Grid | None,
+    input_chirp: bool,
+) -> torch.Tensor:
+    field = _complex_field(field, grid)
+    lam, z = _batch(wavelength, distance, field.device)
+    if bool((z <= 0).any()):
+        raise InputError(f"single-FFT Fresnel/Fraunhofer needs distances > 0 m, got {z.min().item():.6g} m")
+    real = torch.float64 if field.dtype == torch.complex128 else torch.float32
+    lam_b, z_b = torch.broadcast_tensors(lam, z)
+    lz = lam_b * z_b  # metres^2, shape B
+    lz_ = lz[..., None, None]
+    y_in = torch.as_tensor(grid.y, dtype=torch.float64, device=field.device)
+    x_in = torch.as_tensor(grid.x, dtype=torch.float64, device=field.device)
+    if input_chirp:
+        field = field * _phasor(math.pi * (y_in[:, None] ** 2 + x_in[None, :] ** 2) / lz_, real)
+    if output_grid is None:
+        if lz.numel() and not torch.allclose(lz, lz.reshape(-1)[0], rtol=1e-12, atol=0):
+            raise InputError(
+                f"lambda*z varies over the batch ({lz.min().item():.6g} to {lz.max().item():.6g} m^2), so the "
+                "FFT output pitch would too; pass output_grid to sample all on one pitch"
+            )
+        output_grid = fresnel_output_grid(grid, float(lam_b.reshape(-1)[0]), float(z_b.reshape(-1)[0]))
+        y_out = torch.as_tensor(output_grid.y, dtype=torch.float64, device=field.device)
+        x_out = torch.as_tensor(output_grid.x, dtype=torch.float64, device=field.device)
+        # sum_j U_j exp(-i 2 pi x_j u_m / (lambda z)) with x_j = x_0 + j dx, u_m = (m - N//2) du
+        shift = _phasor(-TWO_PI * (y_in[0] * y_out[:, None] + x_in[0] * x_out[None, :]) / lz_, real)
+        spectrum = torch.fft.fftshift(torch.fft.fft2(field), dim=(-2, -1)) * shift
+    else:
+        y_out = torch.as_tensor(output_grid.y, dtype=torch.float64, device=field.device)
+        x_out = torch.as_tensor(output_grid.x, dtype=torch.float64, device=field.device)
+        dft_y = _phasor(-TWO_PI * y_out[:, None] * y_in[None, :] / lz_, real)  # B + (my, ny)
+        dft_x = _phasor(-TWO_PI * x_in[:, None] * x_out[None, :] / lz_, real)  # B + (nx, mx)
+        spectrum = dft_y @ field @ dft_x
+    piston = TWO_PI * z_b / lam_b  # k z, radians
+    chirp = math.pi * (y_out[:, None] ** 2 + x_out[None, :] ** 2) / lz_ + piston[..., None, None]
+    prefactor = grid.pitch[0] * grid.pitch[1] / lz_  # 1 / (i lambda z) dx dy, modulus
+    return spectrum * _phasor(chirp - math.pi / 2, real) * prefactor.to(real)
+
+
+def _phasor(phase: torch.Tensor, real: torch.dtype) -> torch.Tensor:
+    wrapped = torch.remainder(phase, TWO_PI).to(real)
+    return torch.polar(torch.ones_like(wrapped), wrapped)
+
+
+def _complex_field(field: torch.Tensor, grid: Grid) -> torch.Tensor:
+    if not isinstance(field, torch.Tensor):
+        raise InputError(f"field must be a torch.Tensor, got {type(field).__name__}")
+    grid.require_shape(field.shape, "field")
+    if not field.is_complex():
+        field = field.to(torch.complex128 if field.dtype == torch.float64 else torch.complex64)
+    return field
+
+
+def _batch(wavelength: torch.Tensor | float, distance: torch.Tensor | float, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    lam = torch.as_tensor(wavelength, dtype=torch.float64, device=device)
+    z = torch.as_tensor(distance, dtype=torch.float64, device=device)
+    if bool((lam <= 0).any()) or bool((lam > 1e-3).any()):
+        raise InputError(
+            f"wavelengths must be in metres between 0 and 1 mm, got {lam.min().item():.6g} to {lam.max().item():.6g}"
+        )
+    try:
+        torch.broadcast_shapes(lam.shape, z.shape)
+    except RuntimeError:
+        raise InputError(f"wavelength shape {tuple(lam.shape)} and distance shape {tuple(z.shape)} do not broadcast") from None
+    return lam, z

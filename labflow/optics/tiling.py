@@ -1,0 +1,228 @@
+"""Apply a per-tile function over a 2-D array larger than memory, with halos and exact seams.
+
+Input and output are *array-likes* with numpy slicing: ``numpy.ndarray``, ``numpy.memmap``, an h5py
+dataset (chunked for speed: choose ``tile`` as a multiple of the chunk shape). Each tile reads its core
+plus a ``halo`` of neighbouring pixels (padded beyond the array edge by ``boundary``), the function runs
+on that block, and only the core of the result is written. A function whose output at a pixel depends
+only on input within ``halo`` pixels (a convolution kernel of radius <= halo, a litho model with that
+receptive field, a band-limited propagation whose spread fits the halo) therefore gives the same result
+tiled as untiled.
+
+Memory: at most ``max_in_flight`` tiles are alive at once (read, in the function, or awaiting write),
+so peak memory is about ``max_in_flight * (block_in + block_out)`` bytes, with ``block`` =
+``(tile + 2 halo)^2`` pixels, independent of the array size. Reads and writes happen in the calling
+thread (h5py objects are never shared between threads); only the function runs in the executor.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Callable, Iterator, Literal, Protocol
+
+import numpy as np
+
+from labflow.errors import InputError
+
+Boundary = Literal["constant", "edge", "symmetric", "reflect"]
+
+
+class ArrayLike2D(Protocol):
+    """A 2-D array readable (and, for outputs, writable) with ``[slice, slice]``."""
+
+    shape: tuple[int, ...]
+    dtype: Any
+
+    def __getitem__(self, key: tuple[slice, slice]) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class Tile:
+    """One tile of a tiling.
+
+    Attributes
+    ----------
+    index : tuple of int
+        ``(row, column)`` of the tile in the tiling.
+    core : tuple of slice
+        The source pixels this tile owns (and writes, times ``scale``).
+    read : tuple of slice
+        The source pixels read: the core plus the halo, clipped to the array.
+    pad : tuple of tuple of int
+        ``((before_y, after_y), (before_x, after_x))`` pixels added beyond the array edge so that every
+        block is ``core + 2 halo`` in size.
+    """
+
+    index: tuple[int, int]
+    core: tuple[slice, slice]
+    read: tuple[slice, slice]
+    pad: tuple[tuple[int, int], tuple[int, int]]
+
+    @property
+    def core_shape(self) -> tuple[int, int]:
+        """Shape of the core, pixels."""
+        return (self.core[0].stop - self.core[0].start, self.core[1].stop - self.core[1].start)
+
+
+def tiles(shape: tuple[int, int], tile: tuple[int, int] | int, halo: tuple[int, int] | int = 0) -> list[Tile]:
+    """Cut an array of ``shape`` into row-major tiles of at most ``tile`` pixels with a ``halo``.
+
+    Parameters
+    ----------
+    shape : tuple of int
+        Array shape ``(ny, nx)``, pixels.
+    tile : int or tuple of int
+        Core size ``(ty, tx)``, pixels.
+    halo : int or tuple of int
+        Halo width ``(hy, hx)`` read on each side, pixels.
+    """
+    tile = _pair(tile, "tile", minimum=1)
+    halo = _pair(halo, "halo", minimum=0)
+    result = []
+    for row, y0 in enumerate(range(0, shape[0], tile[0])):
+        for col, x0 in enumerate(range(0, shape[1], tile[1])):
+            core, read, pad = [], [], []
+            for start, size, n, h in ((y0, tile[0], shape[0], halo[0]), (x0, tile[1], shape[1], halo[1])):
+                stop = min(start + size, n)
+                lo, hi = max(start - h, 0), min(stop + h, n)
+                core.append(slice(start, stop))
+                read.append(slice(lo, hi))
+                pad.append((h - (start - lo), h - (hi - stop)))
+            result.append(Tile((row, col), tuple(core), tuple(read), tuple(pad)))
+    return result
+
+
+def tile_map(
+    func: Callable[[np.ndarray, Tile], np.ndarray],
+    source: ArrayLike2D,
+    out: ArrayLike2D | None = None,
+    tile: tuple[int, int] | int = 1024,
+    halo: tuple[int, int] | int = 0,
+    scale: int = 1,
+    boundary: Boundary = "constant",
+    executor: Any = None,
+    max_in_flight: int | None = None,
+) -> ArrayLike2D:
+    """Apply ``func`` tile by tile from ``source`` into ``out``.
+
+    Parameters
+    ----------
+    func : callable
+        ``func(block, tile) -> result``. ``block`` is a numpy array of the tile's core plus halo
+        (``tile.core_shape + 2 * halo``); ``result`` is either that shape times ``scale`` (the halo is
+        cropped off) or the core shape times ``scale``. Must be picklable for process executors.
+    source : array-like
+        2-D input (numpy array, memmap, h5py dataset, ...), any unit.
+    out : array-like, optional
+        2-D output of shape ``source.shape * scale``, writable with ``out[ys, xs] = result``; default a
+        new numpy array of the first result's dtype.
+    tile : int or tuple of int
+        Core size, source pixels.
+    halo : int or tuple of int
+        Halo width on each side, source pixels.
+    scale : int
+        Output pixels per source pixel per axis (e.g. 4 for a litho model that upsamples 1 um -> 250 nm).
+    boundary : {"constant", "edge", "symmetric", "reflect"}
+        ``numpy.pad`` mode for the halo beyond the array edge (``"constant"`` pads zeros).
+    executor : optional
+        Anything with ``submit(fn, *args)`` returning futures with ``.result()``
+        (``concurrent.futures`` executors, a ``dask.distributed.Client``) or with ``map(fn, iterable)``;
+        ``None`` runs in the calling thread.
+    max_in_flight : int, optional
+        Most tiles alive at once; default 1 without an executor, else 4.
+
+    Returns
+    -------
+    array-like
+        ``out``.
+    """
+    if len(source.shape) != 2:
+        raise InputError(f"tile_map takes a 2-D source, got shape {tuple(source.shape)}")
+    if boundary not in ("constant", "edge", "symmetric", "reflect"):
+        raise InputError(f"boundary must be constant, edge, symmetric or reflect, got {boundary!r}")
+    if int(scale) != scale or scale < 1:
+        raise InputError(f"scale must be a positive integer, got {scale}")
+    out_shape = (source.shape[0] * scale, source.shape[1] * scale)
+    if out is not None and tuple(out.shape) != out_shape:
+        raise InputError(f"output has shape {tuple(out.shape)} but source {tuple(source.shape)} x scale {scale} "
+                         f"needs {out_shape}")
+    halo = _pair(halo, "halo", minimum=0)
+    in_flight = max_in_flight or (1 if executor is None else 4)
+    run = functools.partial(_run_tile, func, halo, scale)
+    holder = {"out": out}
+
+    def write(tile_: Tile, result: np.ndarray) -> None:
+        if holder["out"] is None:
+            holder["out"] = np.zeros(out_shape, dtype=result.dtype)
+        ys, xs = tile_.core
+        holder["out"][ys.start * scale:ys.stop * scale, xs.start * scale:xs.stop * scale] = result
+
+    jobs = ((t, _read_block(source, t, boundary)) for t in tiles(source.shape, tile, halo))
+    for tile_, result in _execute(run, jobs, executor, in_flight):
+        write(tile_, result)
+    return holder["out"]
+
+
+def _run_tile(func: Callable, halo: tuple[int, int], scale: int, block: np.ndarray, tile_: Tile) -> np.ndarray:
+    result = np.asarray(func(block, tile_))
+    core = tile_.core_shape
+    if result.shape == (block.shape[0] * scale, block.shape[1] * scale):
+        hy, hx = halo[0] * scale, halo[1] * scale
+        return result[hy:hy + core[0] * scale, hx:hx + core[1] * scale]
+    if result.shape == (core[0] * scale, core[1] * scale):
+        return result
+    raise InputError(
+        f"tile {tile_.index}: function returned shape {result.shape} for a block of {block.shape} "
+        f"(core {core}, scale {scale}); return the block or the core shape times scale"
+    )
+
+
+def _read_block(source: ArrayLike2D, tile_: Tile, boundary: Boundary) -> np.ndarray:
+    block = np.asarray(source[tile_.read])
+    if any(p for pair in tile_.pad for p in pair):
+        block = np.pad(block, tile_.pad, mode=boundary)
+    return block
+
+
+def _execute(
+    run: Callable, jobs: Iterator[tuple[Tile, np.ndarray]], executor: Any, in_flight: int
+) -> Iterator[tuple[Tile, np.ndarray]]:
+    """Yield ``(tile, result)`` in tile order with at most ``in_flight`` tiles alive."""
+    if executor is None:
+        for tile_, block in jobs:
+            yield tile_, run(block, tile_)
+    elif hasattr(executor, "submit"):
+        pending: deque = deque()
+        for tile_, block in jobs:
+            pending.append((tile_, executor.submit(run, block, tile_)))
+            del block
+            if len(pending) >= in_flight:
+                done_tile, future = pending.popleft()
+                yield done_tile, future.result()
+        while pending:
+            done_tile, future = pending.popleft()
+            yield done_tile, future.result()
+    elif hasattr(executor, "map"):
+        batch: list = []
+        for job in jobs:
+            batch.append(job)
+            if len(batch) >= in_flight:
+                yield from _map_batch(executor, run, batch)
+                batch = []
+        yield from _map_batch(executor, run, batch)
+    else:
+        raise InputError(f"executor {type(executor).__name__} has neither submit() nor map()")
+
+
+def _map_batch(executor: Any, run: Callable, batch: list) -> Iterator[tuple[Tile, np.ndarray]]:
+    if batch:
+        tiles_, blocks = zip(*batch)
+        yield from zip(tiles_, executor.map(run, blocks, tiles_))
+
+
+def _pair(value: tuple[int, int] | int, name: str, minimum: int) -> tuple[int, int]:
+    pair = (value, value) if np.isscalar(value) else tuple(value)
+    if len(pair) != 2 or any(int(v) != v or v < minimum for v in pair):
+        raise InputError(f"{name} must be one or two integers >= {minimum}, got {value!r}")
+    return (int(pair[0]), int(pair[1]))
