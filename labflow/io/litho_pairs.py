@@ -1,0 +1,50 @@
+"""Reader of the public registered design/AFM pairs (Neural_Lithography ``printed_data`` layout).
+
+Folder layout: ``mask/FOV{ab}{c}.tif`` (height levels of 0.1 µm, some stored as 3-channel
+8-bit with equal channels), ``afm/FOV{ab}{c}.tif`` (8-bit), and ``src_max_dict.txt`` (a Python
+dict literal: tile file name -> AFM height in metres of value 255).
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import numpy as np
+
+from labflow.errors import InputError
+
+LEVEL_HEIGHT_M = 1e-7
+PITCH_M = 1e-7
+FOV42_MIN_M = 2.1e-8  # the FOV42 tiles were min-max normalised; the raw scan's minimum (data README)
+
+
+def _read_gray(path: Path) -> np.ndarray:
+    import cv2
+
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise InputError(f"{path} is not a readable image")
+    return (image[..., 0] if image.ndim == 3 else image).astype(np.float64)
+
+
+def load_litho_pairs(folder: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """The registered pairs as ``(scan name, layout height m, AFM height m)``, float32, 0.1 µm pitch.
+
+    Layout height = pixel level × 0.1 µm. AFM height = value / 255 × ``src_max[name]``, except for
+    the tiles of FOV42, which were min–max normalised: value / 255 × (max − min) + min.
+    """
+    folder = Path(folder)
+    try:
+        src_max = ast.literal_eval((folder / "src_max_dict.txt").read_text())
+    except (OSError, ValueError, SyntaxError) as e:
+        raise InputError(f"{folder}/src_max_dict.txt is missing or not a dict literal ({e})") from e
+    pairs = []
+    for mask in sorted((folder / "mask").glob("FOV*.tif")):
+        scan, top = mask.stem[:-1], src_max[mask.name]
+        low = FOV42_MIN_M if scan == "FOV42" else 0.0
+        afm = low + _read_gray(folder / "afm" / mask.name) / 255.0 * (top - low)
+        pairs.append((scan, (_read_gray(mask) * LEVEL_HEIGHT_M).astype(np.float32), afm.astype(np.float32)))
+    if not pairs:
+        raise InputError(f"{folder} holds no mask/FOV*.tif tiles")
+    return pairs

@@ -1,0 +1,86 @@
+"""What every lithography model shares: layout heights in, predicted heights out, on integer grids."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Collection
+from numbers import Real
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+
+from labflow.errors import InputError
+
+UPSAMPLE_RATIOS = (1, 2, 4, 8, 10)
+
+
+def check_int(what: str, value: Any, allowed: Collection[int] | None = None, minimum: int = 1) -> int:
+    """Return ``value`` as an int, refusing non-integers, values below ``minimum`` or not in ``allowed``."""
+    if (
+        not isinstance(value, Real)
+        or isinstance(value, bool)
+        or int(value) != value
+        or value < minimum
+        or (allowed and value not in allowed)
+    ):
+        choices = f"one of {sorted(allowed)}" if allowed else f"an integer >= {minimum}"
+        raise InputError(f"{what} must be {choices}; got {value!r}")
+    return int(value)
+
+
+def upsample_nearest(x: torch.Tensor, factor: int) -> torch.Tensor:
+    """Repeat each pixel of a (B, C, H, W) tensor ``factor`` times along both axes."""
+    return x if factor == 1 else F.interpolate(x, scale_factor=factor, mode="nearest")
+
+
+class LithoModel(torch.nn.Module, ABC):
+    """A lithography model: design-layout heights → fabricated heights on a finer grid.
+
+    Subclasses set :attr:`name`, :attr:`scale` and implement :meth:`predict`, the
+    :attr:`receptive_field` and :attr:`config` properties.
+
+    Attributes
+    ----------
+    name : str
+        Registry name.
+    scale : int
+        Output pixels per input pixel along each axis.
+    """
+
+    name: str = ""
+    scale: int = 1
+
+    def forward(self, layout_heights: torch.Tensor) -> torch.Tensor:
+        """Predict fabricated heights.
+
+        Parameters
+        ----------
+        layout_heights : torch.Tensor
+            (B, 1, H, W) designed heights on the layout grid, metres.
+
+        Returns
+        -------
+        torch.Tensor
+            (B, 1, scale·H, scale·W) predicted heights, metres.
+        """
+        if layout_heights.ndim != 4 or layout_heights.shape[1] != 1:
+            raise InputError(
+                f"litho model '{self.name}' takes a (B, 1, H, W) layout; "
+                f"got shape {tuple(layout_heights.shape)}"
+            )
+        return self.predict(layout_heights)
+
+    @abstractmethod
+    def predict(self, x: torch.Tensor) -> torch.Tensor:
+        """The model proper, on a validated (B, 1, H, W) tensor in metres."""
+
+    @property
+    @abstractmethod
+    def receptive_field(self) -> int:
+        """Width (odd) of the input window, in input pixels, that one output pixel depends on."""
+
+    @property
+    @abstractmethod
+    def config(self) -> dict[str, Any]:
+        """Constructor arguments plus ``name``: ``build_model(**config)`` rebuilds the architecture."""

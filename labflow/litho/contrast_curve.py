@@ -1,0 +1,382 @@
+"""The contrast curve of a grayscale writer: gray level → developed resist depth, and its inverse.
+
+A step-wedge measurement (:mod:`labflow.litho.step_wedge`) gives one robust depth per patch; the
+curve is an isotonic (pool-adjacent-violators) fit of those points, joined by a monotone PCHIP
+interpolant, flat at 0 in the dead zone and flat at the maximum depth once saturated. Depth is
+positive where resist was removed, in metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+from scipy.interpolate import PchipInterpolator
+from scipy.ndimage import maximum_filter
+
+from labflow.errors import InputError
+from labflow.litho.isotonic import pool_adjacent_violators
+from labflow.litho.step_wedge import StepWedge
+
+MAD_TO_SIGMA = 1.4826  # σ of a normal distribution per unit median absolute deviation
+MEDIAN_EFFICIENCY = 1.2533  # standard error of a median / that of a mean, normal data
+
+
+@dataclass(frozen=True, eq=False)
+class PatchDepths:
+    """Robust depth of each step-wedge patch.
+
+    Attributes
+    ----------
+    gray : numpy.ndarray
+        Gray level of each patch.
+    depth : numpy.ndarray
+        Median depth of the eroded patch interior minus the reference median, metres.
+    sigma : numpy.ndarray
+        MAD-based pixel spread inside each patch, metres.
+    count : numpy.ndarray
+        Finite pixels used per patch.
+    reference : float
+        Median of the unexposed reference region, metres (already subtracted).
+    """
+
+    gray: np.ndarray
+    depth: np.ndarray
+    sigma: np.ndarray
+    count: np.ndarray
+    reference: float
+
+    @property
+    def standard_error(self) -> np.ndarray:
+        """Standard error of each patch median, metres."""
+        return MEDIAN_EFFICIENCY * self.sigma / np.sqrt(self.count)
+
+
+def _median_mad(values: np.ndarray) -> tuple[float, float]:
+    median = float(np.median(values))
+    return median, MAD_TO_SIGMA * float(np.median(np.abs(values - median)))
+
+
+def measure_patches(depth_map: np.ndarray, wedge: StepWedge, erode: int | None = None) -> PatchDepths:
+    """Robust per-patch depth of a depth map registered to a step-wedge layout.
+
+    Parameters
+    ----------
+    depth_map : numpy.ndarray
+        (H, W) depth in metres (positive = removed), pixel-aligned with ``wedge.image``; NaN marks
+        missing pixels.
+    wedge : StepWedge
+        The layout that was written.
+    erode : int, optional
+        Pixels dropped at each patch edge and kept clear around every exposed pixel for the
+        reference region; default 1/8 of the smallest patch side.
+
+    Returns
+    -------
+    PatchDepths
+    """
+    if depth_map.shape != wedge.image.shape:
+        raise InputError(
+            f"depth map shape {depth_map.shape} does not match step-wedge layout {wedge.image.shape}; "
+            "register the measurement to the layout first"
+        )
+    sides = [min(y1 - y0, x1 - x0) for y0, y1, x0, x1 in (p.bbox for p in wedge.patches)]
+    erode = max(1, min(sides) // 8) if erode is None else erode
+    if not 0 <= 2 * erode < min(sides):
+        raise InputError(
+            f"erode={erode} px leaves no interior in a {min(sides)} px patch; "
+            f"use 0 <= erode < {min(sides) / 2}"
+        )
+    finite = np.isfinite(depth_map)
+    reference = ~maximum_filter(wedge.image > 0, size=2 * erode + 1) & finite
+    if not reference.any():
+        raise InputError("step wedge has no finite unexposed reference pixels; widen the margin or gap")
+    ref_median, _ = _median_mad(depth_map[reference])
+    rows = []
+    for p in wedge.patches:
+        y0, y1, x0, x1 = p.bbox
+        inner = depth_map[y0 + erode : y1 - erode, x0 + erode : x1 - erode]
+        values = inner[np.isfinite(inner)]
+        median, spread = _median_mad(values) if values.size else (np.nan, np.nan)
+        rows.append((p.gray, median - ref_median, spread, values.size))
+    gray, depth, sigma, count = (np.array(c) for c in zip(*rows))
+    return PatchDepths(gray, depth, sigma, count, ref_median)
+
+
+def local_noise(gray: np.ndarray, depth: np.ndarray) -> float:
+    """Noise σ of densely sampled points on a smooth curve, from a local linear smoother.
+
+    Each interior point is predicted by linear interpolation between its two neighbours; on a
+    smooth curve that prediction is exact up to a curvature term (≈ f''·Δg²/8) that is far below
+    the noise when levels are densely sampled, so the residual is noise with variance
+    σ²·(1 + a² + b²) (a, b the interpolation weights). The MAD of the scaled residuals, taken about
+    their median (which absorbs a slowly varying curvature bias), gives σ robustly against the few
+    outliers that make a measured curve non-monotonic.
+
+    Parameters
+    ----------
+    gray : numpy.ndarray
+        (n,) strictly increasing gray levels, n >= 3.
+    depth : numpy.ndarray
+        (n,) depths, metres.
+
+    Returns
+    -------
+    float
+        Estimated per-point noise σ, metres.
+    """
+    a = (gray[2:] - gray[1:-1]) / (gray[2:] - gray[:-2])
+    residual = depth[1:-1] - (a * depth[:-2] + (1 - a) * depth[2:])
+    return _median_mad(residual / np.sqrt(1 + a**2 + (1 - a) ** 2))[1]
+
+
+@dataclass(frozen=True, eq=False)
+class ContrastCurve:
+    """A monotone gray → depth calibration; falsy when the fit failed (see ``message``).
+
+    Attributes
+    ----------
+    gray, depth : numpy.ndarray
+        The fitted points: gray level and depth (metres, positive = removed).
+    sigma : numpy.ndarray or None
+        Per-point standard error used for the 1/σ² weights, metres; None for equal weights.
+    noise : float
+        Typical per-point noise σ, metres (median of ``sigma``, or :func:`local_noise`).
+    knots_gray, knots_depth : numpy.ndarray
+        Knots of the monotone PCHIP interpolant (gray level, metres).
+    dead_zone : float or None
+        Gray level at and below which the depth is 0; None if the lowest level already removes
+        resist.
+    saturation : float or None
+        Gray level at and above which the depth stays at its maximum; None if never saturated.
+    n_levels : int
+        Number of gray levels L of the writer.
+    ok : bool
+        Whether the fit gives an invertible curve.
+    message : str
+        One line on the fit or on why it failed.
+    """
+
+    gray: np.ndarray
+    depth: np.ndarray
+    sigma: np.ndarray | None
+    noise: float
+    knots_gray: np.ndarray
+    knots_depth: np.ndarray
+    dead_zone: float | None
+    saturation: float | None
+    n_levels: int
+    ok: bool
+    message: str
+
+    def __bool__(self) -> bool:
+        return self.ok
+
+    @property
+    def n_points(self) -> int:
+        """Number of measured points in the fit."""
+        return len(self.gray)
+
+    @property
+    def max_depth(self) -> float:
+        """Largest depth the curve reaches, metres."""
+        return float(self.knots_depth[-1])
+
+    @cached_property
+    def _interpolant(self) -> PchipInterpolator:
+        return PchipInterpolator(self.knots_gray, self.knots_depth)
+
+    def forward(self, gray: np.ndarray | float) -> np.ndarray:
+        """Depth written by gray level(s), metres; levels outside the knots are clipped to them."""
+        g = np.clip(np.asarray(gray, float), self.knots_gray[0], self.knots_gray[-1])
+        return self._interpolant(g) if len(self.knots_gray) > 1 else np.full(g.shape, self.max_depth)
+
+    @property
+    def residuals(self) -> np.ndarray:
+        """Measured minus fitted depth at each point, metres."""
+        return self.depth - self.forward(self.gray)
+
+    @cached_property
+    def invertible_levels(self) -> np.ndarray:
+        """Integer levels inside the calibrated range, each deeper than the one before.
+
+        The first of these is the lowest calibrated level; a level whose depth equals that of a
+        lower level (dead zone, saturation) is left out, so ``inverse(forward(g)) == g`` for each.
+        """
+        levels = np.arange(int(np.ceil(self.gray.min())), int(np.floor(self.gray.max())) + 1)
+        depth = self.forward(levels)
+        return levels[np.r_[True, depth[1:] > np.maximum.accumulate(depth)[:-1]]]
+
+    def inverse(self, depth: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """The integer gray level nearest to each requested depth, and the depth error it leaves.
+
+        Parameters
+        ----------
+        depth : array_like
+            Requested depth, metres; values outside the calibrated range are clipped to it.
+
+        Returns
+        -------
+        levels : numpy.ndarray
+            int64 gray levels, same shape as ``depth``.
+        error : numpy.ndarray
+            Written minus requested depth at each element, metres (quantisation plus clipping).
+        """
+        if not self.ok:
+            raise InputError(f"contrast curve cannot be inverted: {self.message}")
+        levels = self.invertible_levels
+        table = self.forward(levels)
+        d = np.asarray(depth, float)
+        upper = np.clip(np.searchsorted(table, d), 1, len(table) - 1)
+        nearer_lower = np.abs(d - table[upper - 1]) <= np.abs(table[upper] - d)
+        index = np.where(nearer_lower, upper - 1, upper)
+        return levels[index].astype(np.int64), table[index] - d
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready fields (SI units) that :meth:`from_dict` turns back into this curve."""
+        arrays = ("gray", "depth", "knots_gray", "knots_depth")
+        out: dict[str, Any] = {name: getattr(self, name).tolist() for name in arrays}
+        out |= {
+            "sigma": None if self.sigma is None else self.sigma.tolist(),
+            "noise": self.noise,
+            "dead_zone": self.dead_zone,
+            "saturation": self.saturation,
+            "n_levels": self.n_levels,
+            "ok": self.ok,
+            "message": self.message,
+            "units": {"depth": "m", "gray": "level"},
+        }
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ContrastCurve:
+        """Rebuild a curve stored with :meth:`to_dict`."""
+        arrays = {k: np.asarray(data[k], float) for k in ("gray", "depth", "knots_gray", "knots_depth")}
+        sigma = None if data["sigma"] is None else np.asarray(data["sigma"], float)
+        scalars = {k: data[k] for k in ("noise", "dead_zone", "saturation", "n_levels", "ok", "message")}
+        return cls(sigma=sigma, **arrays, **scalars)
+
+
+def fit_contrast_curve(
+    gray: np.ndarray,
+    depth: np.ndarray,
+    sigma: np.ndarray | None = None,
+    *,
+    n_levels: int = 1024,
+    min_points: int = 5,
+    k: float = 3.0,
+) -> ContrastCurve:
+    """Fit a monotone, invertible contrast curve to measured (gray, depth) points.
+
+    Parameters
+    ----------
+    gray : numpy.ndarray
+        (n,) gray levels.
+    depth : numpy.ndarray
+        (n,) depth removed, metres (positive = removed); NaN points are dropped.
+    sigma : numpy.ndarray, optional
+        (n,) standard error of each depth, metres; weights are 1/σ² (equal weights if omitted).
+    n_levels : int
+        Number of gray levels L of the writer.
+    min_points : int
+        Fewest distinct gray levels accepted.
+    k : float
+        Points within ``k`` noise σ of 0 form the dead zone; top points within ``k`` σ of the last
+        form the saturated plateau (when there are two or more such blocks).
+
+    Returns
+    -------
+    ContrastCurve
+        Falsy, with a message, when no gray range rises above the noise.
+    """
+    g, d = np.asarray(gray, float), np.asarray(depth, float)
+    s = None if sigma is None else np.asarray(sigma, float)
+    if g.ndim != 1 or d.shape != g.shape or (s is not None and s.shape != g.shape):
+        raise InputError(
+            f"contrast curve fit needs 1-D gray, depth (and sigma) of one length; got shapes {g.shape}, "
+            f"{d.shape}{'' if s is None else f', {s.shape}'}"
+        )
+    keep = np.isfinite(d) & (True if s is None else np.isfinite(s))
+    g, d = g[keep], d[keep]
+    s = None if s is None else np.maximum(s[keep], 1e-15)
+    unique, inverse = np.unique(g, return_inverse=True)
+    if min_points < 3:
+        raise InputError(f"min_points must be >= 3 (the noise estimate needs neighbours); got {min_points}")
+    if len(unique) < min_points:
+        raise InputError(
+            f"contrast curve fit needs at least {min_points} distinct gray levels with a finite depth; "
+            f"got {len(unique)}; measure more step-wedge patches"
+        )
+    if unique.min() < 0 or unique.max() > n_levels - 1:
+        raise InputError(f"gray levels span {unique.min()}..{unique.max()}, outside 0..{n_levels - 1}")
+    w = np.ones_like(d) if s is None else s**-2.0
+    weight = np.bincount(inverse, w)
+    mean = np.bincount(inverse, w * d) / weight
+    noise = local_noise(unique, mean) if s is None else float(np.median(s))
+    fit, starts = pool_adjacent_violators(mean, weight)
+    stops = np.append(starts[1:], len(unique))
+    value = fit[starts]
+    block_weight = np.add.reduceat(weight, starts)
+    centre = np.add.reduceat(weight * unique, starts) / block_weight
+    n_dead = int(np.sum(value <= k * noise))  # value increases, so these lead
+    n_sat = int(np.sum(value[n_dead:] >= value[-1] - k * noise))
+    knots = [(unique[stops[n_dead - 1] - 1], 0.0)] if n_dead else []
+    live = slice(n_dead, len(value) - n_sat)
+    knots += list(zip(centre[live], value[live]))
+    if n_sat and len(value) > n_dead:
+        sat = slice(len(value) - n_sat, None)
+        knots.append((unique[starts[sat][0]], np.average(value[sat], weights=block_weight[sat])))
+    knots_gray, knots_depth = (
+        (np.array(c, float) for c in zip(*knots)) if knots else (np.zeros(1), np.zeros(1))
+    )
+    ok = len(knots) >= 2
+    message = (
+        f"monotone fit of {len(unique)} gray levels through {len(knots)} knots; "
+        f"noise σ = {noise * 1e9:.2f} nm; depth 0..{knots_depth[-1] * 1e6:.4f} µm"
+        if ok
+        else f"depth does not rise by more than {k}σ = {k * noise * 1e9:.2f} nm anywhere in gray "
+        f"{unique.min():g}..{unique.max():g} (depth {d.min() * 1e6:.4f}..{d.max() * 1e6:.4f} µm); "
+        "check the sign (depth > 0 where resist is removed) and the dose range"
+    )
+    return ContrastCurve(
+        gray=g,
+        depth=d,
+        sigma=s,
+        noise=noise,
+        knots_gray=knots_gray,
+        knots_depth=knots_depth,
+        dead_zone=float(knots_gray[0]) if n_dead else None,
+        saturation=float(knots_gray[-1]) if n_sat > 1 and ok else None,
+        n_levels=n_levels,
+        ok=ok,
+        message=message,
+    )
+
+
+def calibrate(
+    depth_map: np.ndarray, wedge: StepWedge, *, erode: int | None = None, **fit: Any
+) -> ContrastCurve:
+    """Measure a registered step-wedge depth map and fit its contrast curve.
+
+    Parameters
+    ----------
+    depth_map : numpy.ndarray
+        (H, W) depth in metres (positive = removed), aligned with ``wedge.image``.
+    wedge : StepWedge
+        The written layout.
+    erode : int, optional
+        See :func:`measure_patches`.
+    **fit
+        Passed to :func:`fit_contrast_curve` (``min_points``, ``k``).
+
+    Returns
+    -------
+    ContrastCurve
+        Weighted by the patch medians' standard errors.
+    """
+    patches = measure_patches(depth_map, wedge, erode)
+    return fit_contrast_curve(
+        patches.gray, patches.depth, patches.standard_error, n_levels=wedge.n_levels, **fit
+    )

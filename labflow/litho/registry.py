@@ -1,0 +1,50 @@
+"""The lithography models of Table S2 by name: ``build_model("neural", r=8)``."""
+
+from __future__ import annotations
+
+import difflib
+import inspect
+from typing import Any
+
+from labflow.errors import InputError
+from labflow.litho.base import LithoModel
+from labflow.litho.neural import Conventional, NearestUpsample, NeuralLitho
+from labflow.litho.physical import PhysicalLitho
+
+MODELS: dict[str, type[LithoModel]] = {
+    cls.name: cls for cls in (Conventional, NearestUpsample, PhysicalLitho, NeuralLitho)
+}
+
+
+def model_names() -> list[str]:
+    """Registered model names, sorted."""
+    return sorted(MODELS)
+
+
+def build_model(name: str, **options: Any) -> LithoModel:
+    """Build a registered litho model; ``build_model(**model.config)`` rebuilds ``model``.
+
+    Parameters
+    ----------
+    name : str
+        One of :func:`model_names`.
+    **options
+        Constructor arguments of that model (see its class).
+
+    Returns
+    -------
+    LithoModel
+    """
+    if name not in MODELS:
+        close = difflib.get_close_matches(name, MODELS, n=3)
+        hint = f"did you mean {', '.join(repr(c) for c in close)}? " if close else ""
+        raise InputError(f"unknown litho model {name!r}; {hint}known: {', '.join(model_names())}")
+    cls = MODELS[name]
+    accepted = list(inspect.signature(cls).parameters)
+    unknown = sorted(set(options) - set(accepted))
+    if unknown:
+        raise InputError(
+            f"litho model {name!r} has no option {', '.join(unknown)}; "
+            f"its options: {', '.join(accepted) or 'none'}"
+        )
+    return cls(**options)

@@ -1,0 +1,260 @@
+"""Training a litho model on (layout, AFM) pairs: random crops, a split by scan, early stopping."""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from labflow.errors import InputError
+from labflow.litho.base import LithoModel
+from labflow.litho.registry import build_model
+
+Pair = tuple[str, np.ndarray, np.ndarray]
+"""(scan id, layout heights (H, W) in metres, AFM heights (s·H, s·W) in metres)."""
+
+Progress = Callable[[int, float, float], None]
+"""Called after each epoch with (epoch, training loss, validation loss)."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How to train.
+
+    Attributes
+    ----------
+    crop : int
+        Side of the random layout crops, input pixels (AFM crops are ``scale`` times larger).
+    batch : int
+        Crops per Adam step.
+    steps_per_epoch : int
+        Adam steps between validations.
+    max_epochs : int
+        Upper bound on epochs.
+    patience : int
+        Stop after this many epochs without a lower validation loss.
+    lr : float
+        Adam learning rate.
+    loss : {"mse", "huber"}
+        Training and validation loss.
+    huber_delta : float
+        Huber transition, metres.
+    val_fraction : float
+        Fraction of the scans (not crops) held out for validation.
+    seed : int
+        Seeds the model initialisation, the split and the crops.
+    unit : float
+        Residuals are divided by this (metres) before the loss.
+    """
+
+    crop: int = 64
+    batch: int = 8
+    steps_per_epoch: int = 50
+    max_epochs: int = 40
+    patience: int = 5
+    lr: float = 1e-3
+    loss: Literal["mse", "huber"] = "mse"
+    huber_delta: float = 50e-9
+    val_fraction: float = 0.2
+    seed: int = 0
+    unit: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if self.loss not in ("mse", "huber"):
+            raise InputError(f"training loss must be 'mse' or 'huber'; got {self.loss!r}")
+        sizes = {k: getattr(self, k) for k in ("crop", "batch", "steps_per_epoch", "max_epochs", "patience")}
+        if (
+            min(sizes.values()) < 1
+            or not 0 < self.val_fraction < 1
+            or min(self.lr, self.unit, self.huber_delta) <= 0
+        ):
+            raise InputError(
+                f"training config needs {', '.join(sizes)} >= 1 (got {sizes}), 0 < val_fraction < 1 "
+                f"(got {self.val_fraction}) and lr, unit, huber_delta > 0"
+            )
+
+
+@dataclass
+class TrainResult:
+    """A trained model's weights, how it was trained, and how well it does on validation scans.
+
+    Attributes
+    ----------
+    state_dict : dict
+        Weights at the epoch of lowest validation loss.
+    model_config : dict
+        ``build_model(**model_config)`` rebuilds the architecture.
+    config : dict
+        The :class:`TrainConfig` used, as a dict.
+    train_scans, val_scans : list of str
+        The split.
+    train_loss, val_loss : list of float
+        Loss per epoch (in ``unit``²).
+    best_epoch : int
+        Epoch whose weights were kept.
+    val_rmse : float
+        Root-mean-square error over all validation pixels, metres.
+    val_psnr : float
+        10·log10(range² / MSE), dB, range = max − min of the validation AFM heights.
+    """
+
+    state_dict: dict[str, torch.Tensor]
+    model_config: dict[str, Any]
+    config: dict[str, Any]
+    train_scans: list[str]
+    val_scans: list[str]
+    train_loss: list[float] = field(default_factory=list)
+    val_loss: list[float] = field(default_factory=list)
+    best_epoch: int = 0
+    val_rmse: float = math.nan
+    val_psnr: float = math.nan
+
+    @property
+    def val_rmse_nm(self) -> float:
+        """Validation RMSE, nanometres."""
+        return self.val_rmse * 1e9
+
+    def model(self) -> LithoModel:
+        """The trained model, rebuilt and loaded."""
+        model = build_model(**self.model_config)
+        model.load_state_dict(self.state_dict)
+        return model
+
+
+def split_by_scan(scans: Sequence[str], val_fraction: float, seed: int) -> tuple[list[str], list[str]]:
+    """Split distinct scan ids into training and validation sets.
+
+    Parameters
+    ----------
+    scans : sequence of str
+        Scan id of each pair (repeats allowed).
+    val_fraction : float
+        Fraction of distinct scans to validate on; at least one scan on each side.
+    seed : int
+        Seed of the shuffle.
+
+    Returns
+    -------
+    (list of str, list of str)
+        Sorted training and validation scan ids.
+    """
+    unique = sorted(set(scans))
+    if len(unique) < 2:
+        raise InputError(f"a split by scan needs at least 2 distinct scans; got {len(unique)} ({unique})")
+    n_val = min(len(unique) - 1, max(1, round(val_fraction * len(unique))))
+    order = np.random.default_rng(seed).permutation(len(unique))
+    val = sorted(unique[i] for i in order[:n_val])
+    return sorted(set(unique) - set(val)), val
+
+
+def _tensor(a: np.ndarray) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(a, np.float32))[None, None]
+
+
+def _check_pairs(pairs: Sequence[Pair], scale: int, crop: int) -> None:
+    for scan, layout, afm in pairs:
+        want = (scale * layout.shape[0], scale * layout.shape[1])
+        if layout.ndim != 2 or afm.shape != want or min(layout.shape) < crop:
+            raise InputError(
+                f"pair of scan {scan!r}: layout {layout.shape} and AFM {afm.shape} must be 2-D with AFM = "
+                f"{scale}× layout = {want} and layout sides >= crop {crop} px"
+            )
+
+
+def _loss(pred: torch.Tensor, target: torch.Tensor, cfg: TrainConfig) -> torch.Tensor:
+    if cfg.loss == "huber":
+        return F.huber_loss(pred / cfg.unit, target / cfg.unit, delta=cfg.huber_delta / cfg.unit)
+    return F.mse_loss(pred / cfg.unit, target / cfg.unit)
+
+
+def evaluate(model: LithoModel, pairs: Sequence[Pair]) -> tuple[float, float]:
+    """RMSE (metres) and PSNR (dB, peak = range of the AFM heights) of a model on whole pairs."""
+    squared, count, lo, hi = 0.0, 0, math.inf, -math.inf
+    with torch.no_grad():
+        for _, layout, afm in pairs:
+            residual = model(_tensor(layout)).double() - _tensor(afm).double()
+            squared += float(residual.square().sum())
+            count += residual.numel()
+            lo, hi = min(lo, float(afm.min())), max(hi, float(afm.max()))
+    mse = squared / count
+    return math.sqrt(mse), 10 * math.log10((hi - lo) ** 2 / mse)
+
+
+def _mean_loss(model: LithoModel, pairs: Sequence[Pair], cfg: TrainConfig) -> float:
+    with torch.no_grad():
+        return float(np.mean([_loss(model(_tensor(x)), _tensor(y), cfg).item() for _, x, y in pairs]))
+
+
+def train(
+    pairs: Sequence[Pair],
+    model: dict[str, Any] | LithoModel,
+    config: TrainConfig = TrainConfig(),
+    progress: Progress | None = None,
+) -> TrainResult:
+    """Train a litho model on (scan id, layout, AFM) pairs, validating on held-out scans.
+
+    Parameters
+    ----------
+    pairs : sequence of (str, numpy.ndarray, numpy.ndarray)
+        Scan id, layout heights (H, W) and registered AFM heights (s·H, s·W), metres.
+    model : dict or LithoModel
+        A registry config (built after seeding, so the initialisation is reproducible) or a model
+        to train in place.
+    config : TrainConfig
+        Crops, optimiser, loss, early stopping and seed.
+    progress : callable, optional
+        ``progress(epoch, train_loss, val_loss)`` after each epoch.
+
+    Returns
+    -------
+    TrainResult
+        Deterministic on CPU for a given seed.
+    """
+    torch.manual_seed(config.seed)
+    net = build_model(**model) if isinstance(model, dict) else model
+    _check_pairs(pairs, net.scale, config.crop)
+    train_scans, val_scans = split_by_scan([p[0] for p in pairs], config.val_fraction, config.seed)
+    train_pairs = [p for p in pairs if p[0] in train_scans]
+    val_pairs = [p for p in pairs if p[0] in val_scans]
+    rng = np.random.default_rng(config.seed)
+    optimiser = torch.optim.Adam(net.parameters(), lr=config.lr)
+    result = TrainResult(copy.deepcopy(net.state_dict()), net.config, asdict(config), train_scans, val_scans)
+    best, c, s = math.inf, config.crop, net.scale
+    for epoch in range(config.max_epochs):
+        net.train()
+        losses = []
+        for _ in range(config.steps_per_epoch):
+            xs, ys = [], []
+            for i in rng.integers(len(train_pairs), size=config.batch):
+                _, layout, afm = train_pairs[i]
+                y0, x0 = (int(rng.integers(n - c + 1)) for n in layout.shape)
+                xs.append(layout[y0 : y0 + c, x0 : x0 + c])
+                ys.append(afm[s * y0 : s * (y0 + c), s * x0 : s * (x0 + c)])
+            optimiser.zero_grad()
+            loss = _loss(
+                net(torch.as_tensor(np.stack(xs)[:, None], dtype=torch.float32)),
+                torch.as_tensor(np.stack(ys)[:, None], dtype=torch.float32),
+                config,
+            )
+            loss.backward()
+            optimiser.step()
+            losses.append(loss.item())
+        net.eval()
+        val = _mean_loss(net, val_pairs, config)
+        result.train_loss.append(float(np.mean(losses)))
+        result.val_loss.append(val)
+        if progress:
+            progress(epoch, result.train_loss[-1], val)
+        if val < best:
+            best, result.best_epoch, result.state_dict = val, epoch, copy.deepcopy(net.state_dict())
+        elif epoch - result.best_epoch >= config.patience:
+            break
+    net.load_state_dict(result.state_dict)
+    result.val_rmse, result.val_psnr = evaluate(net, val_pairs)
+    return result

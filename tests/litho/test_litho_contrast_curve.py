@@ -1,0 +1,125 @@
+"""Contrast-curve calibration: the real pyMOE curve and a simulated step wedge with known truth."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from labflow.errors import InputError
+from labflow.litho.contrast_curve import (
+    ContrastCurve,
+    calibrate,
+    fit_contrast_curve,
+    local_noise,
+    measure_patches,
+)
+from labflow.litho.step_wedge import step_wedge
+
+
+@pytest.fixture(scope="module")
+def pymoe(shared_data):
+    """(gray, depth in metres) of the real 128-level curve; depth = −thickness change."""
+    gray, thickness_um = np.loadtxt(
+        shared_data / "calibration" / "pymoe_calibration_128_levels.csv", delimiter=",", unpack=True
+    )
+    return gray, -thickness_um * 1e-6
+
+
+def _steps_around(curve: ContrastCurve, depth: np.ndarray) -> np.ndarray:
+    """Depth gap between the two invertible levels that bracket each depth, metres."""
+    table = curve.forward(curve.invertible_levels)
+    upper = np.clip(np.searchsorted(table, depth), 1, len(table) - 1)
+    return table[upper] - table[upper - 1]
+
+
+def test_real_curve_is_monotone_invertible_and_within_noise(pymoe):
+    gray, depth = pymoe
+    assert np.any(np.diff(depth) < 0)  # the raw data is non-monotonic (levels 121, 126)
+    curve = fit_contrast_curve(gray, depth, n_levels=128)
+    assert curve and curve.n_points == 128
+    dense = curve.forward(np.linspace(0, 127, 5000))
+    assert np.all(np.diff(dense) >= 0)
+    levels = curve.invertible_levels
+    assert len(levels) >= 120  # nearly every level stays distinguishable
+    np.testing.assert_array_equal(curve.inverse(curve.forward(levels))[0], levels)
+    wanted = np.linspace(curve.forward(0), curve.max_depth, 2001)
+    written, error = curve.inverse(wanted)
+    np.testing.assert_allclose(curve.forward(written) - wanted, error, atol=1e-18)
+    assert np.all(np.abs(error) <= 0.5 * _steps_around(curve, wanted) + 1e-15)
+    # "Within noise": σ from the local-smoother residual (local_noise, reasoning in its docstring)
+    # is the scatter of one point about the smooth curve; the fit must not leave more than that.
+    sigma = local_noise(gray, depth)
+    assert 0.5e-9 < sigma < 10e-9  # a few nm on a 1.85 µm curve
+    rms = np.sqrt(np.mean(curve.residuals**2))
+    assert rms <= sigma, f"fit RMS {rms * 1e9:.2f} nm exceeds the point noise {sigma * 1e9:.2f} nm"
+    assert np.max(np.abs(curve.residuals)) <= 4 * sigma
+
+
+def test_inverse_clips_to_the_calibrated_range(pymoe):
+    curve = fit_contrast_curve(*pymoe, n_levels=128)
+    levels, error = curve.inverse(np.array([-1e-6, 0.0, 5e-6]))
+    assert levels.tolist() == [0, 0, 127]
+    assert error[0] > 0 and error[2] == pytest.approx(curve.max_depth - 5e-6)
+
+
+def test_round_trip_through_json(pymoe):
+    curve = fit_contrast_curve(*pymoe, n_levels=128)
+    again = ContrastCurve.from_dict(json.loads(json.dumps(curve.to_dict())))
+    grid = np.linspace(-5, 140, 777)
+    np.testing.assert_array_equal(again.forward(grid), curve.forward(grid))
+    assert again.message == curve.message and bool(again) and again.n_levels == 128
+
+
+def _smoothstep_curve(gray, dead=150.0, full=850.0, depth=1.6e-6):
+    t = np.clip((np.asarray(gray, float) - dead) / (full - dead), 0, 1)
+    return depth * t * t * (3 - 2 * t)
+
+
+def test_recovers_a_known_curve_from_a_simulated_step_wedge():
+    wedge = step_wedge(patch=40, gap=16)
+    rng = np.random.default_rng(7)
+    noise = 5e-9
+    depth_map = _smoothstep_curve(wedge.image) + 30e-9 + rng.normal(0, noise, wedge.image.shape)
+    depth_map[rng.random(depth_map.shape) < 0.02] = np.nan  # AFM dropouts
+    crosses = wedge.image == 1023
+    y0, y1, x0, x1 = wedge.patches[-1].bbox
+    crosses[y0:y1, x0:x1] = False
+    depth_map[crosses] = 3e-6  # fiducials etched through; must not bias the reference
+    patches = measure_patches(depth_map, wedge)
+    assert patches.reference == pytest.approx(30e-9, abs=1e-9)
+    curve = calibrate(depth_map, wedge)
+    assert curve, curve.message
+    # Each patch median is good to ~3 standard errors; between patches the PCHIP interpolant of a
+    # smooth curve sampled every ~21 levels adds well under 1 nm.
+    se = patches.standard_error
+    assert np.all(np.abs(curve.forward(wedge.grays) - _smoothstep_curve(wedge.grays)) <= 4 * se + 1e-10)
+    levels = np.arange(1024)
+    assert np.max(np.abs(curve.forward(levels) - _smoothstep_curve(levels))) < 2e-9
+    assert curve.dead_zone is not None and 130 <= curve.dead_zone <= 150
+    assert curve.saturation is not None and 850 <= curve.saturation <= 875
+    assert np.all(curve.forward([0, 50, curve.dead_zone]) == 0)
+
+
+def test_too_few_patches_is_refused_with_the_count():
+    with pytest.raises(InputError, match="at least 5 distinct gray levels.*got 3") as info:
+        fit_contrast_curve(np.array([1, 2, 3]), np.array([0.1, 0.2, 0.3]) * 1e-6)
+    assert "\n" not in str(info.value)
+
+
+def test_a_curve_without_depth_is_falsy_and_says_why():
+    gray = np.arange(0, 100, 10.0)
+    curve = fit_contrast_curve(gray, -gray * 1e-8)  # heights passed instead of depths
+    assert not curve
+    assert "check the sign" in curve.message
+    with pytest.raises(InputError, match="cannot be inverted"):
+        curve.inverse(1e-7)
+
+
+def test_measurement_refuses_a_misregistered_map():
+    wedge = step_wedge((2, 2), patch=16, gap=8, levels=[1, 2, 3, 4])
+    with pytest.raises(InputError, match=r"\(10, 10\).*register"):
+        measure_patches(np.zeros((10, 10)), wedge)
+    with pytest.raises(InputError, match="erode=8"):
+        measure_patches(np.zeros(wedge.image.shape), wedge, erode=8)

@@ -1,0 +1,59 @@
+"""The step-wedge layout: patches, levels, gaps and registration crosses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from labflow.errors import InputError
+from labflow.litho.step_wedge import step_wedge
+
+
+def test_default_wedge_is_fig_s1():
+    wedge = step_wedge()
+    grays = wedge.grays
+    assert wedge.image.dtype == np.uint16
+    assert len(wedge.patches) == 49 and grays[0] == 1 and grays[-1] == 1023
+    assert np.all(np.diff(grays) > 0)
+    assert {(p.row, p.col) for p in wedge.patches} == {(r, c) for r in range(7) for c in range(7)}
+
+
+def test_patches_are_uniform_and_everything_else_unexposed_but_the_crosses():
+    wedge = step_wedge((3, 4), patch=20, gap=6, n_levels=128, levels=range(10, 130, 10))
+    covered = np.zeros(wedge.image.shape, bool)
+    for p in wedge.patches:
+        y0, y1, x0, x1 = p.bbox
+        assert (y1 - y0, x1 - x0) == (20, 20)
+        assert np.all(wedge.image[y0:y1, x0:x1] == p.gray)
+        covered[y0:y1, x0:x1] = True
+    outside = wedge.image[~covered]
+    assert set(np.unique(outside)) == {0, 127}  # unexposed reference and the crosses at L-1
+
+
+def test_crosses_are_centred_on_the_reported_fiducials_and_clear_of_patches():
+    wedge = step_wedge((2, 2), patch=30, gap=10, n_levels=256, levels=[1, 2, 3, 4], margin=40)
+    cross = wedge.image == 255
+    half = 40 // 2
+    for cy, cx in wedge.fiducials:
+        ys, xs = np.nonzero(cross[cy - half : cy + half, cx - half : cx + half])
+        assert ys.size > 0
+        assert (ys.mean() + cy - half, xs.mean() + cx - half) == pytest.approx((cy, cx), abs=1e-9)
+    for p in wedge.patches:
+        y0, y1, x0, x1 = p.bbox
+        assert not cross[y0:y1, x0:x1].any()
+    assert step_wedge((2, 2), levels=[1, 2, 3, 4], fiducials=False).fiducials == ()
+
+
+@pytest.mark.parametrize(
+    "kwargs, words",
+    [
+        ({"levels": [1, 2, 3]}, "49 values"),
+        ({"shape": (1, 2), "levels": [1, 1024]}, "0..1023"),
+        ({"shape": (1, 2), "levels": [1, 2], "gap": 4, "fiducial_size": 20}, "enlarge the margin"),
+        ({"shape": (7, 7), "n_levels": 20}, "cannot spread 49"),
+    ],
+)
+def test_bad_wedges_are_refused_in_one_line(kwargs, words):
+    with pytest.raises(InputError, match=words) as info:
+        step_wedge(**kwargs)
+    assert "\n" not in str(info.value)
