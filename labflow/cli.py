@@ -308,8 +308,30 @@ def _run(store: Path, name: str, *layers: dict[str, Any], as_json: bool) -> None
 
 afm_app = typer.Typer(no_args_is_help=True, help="AFM scans: ingest vendor files, level them.")
 layout_app = typer.Typer(no_args_is_help=True, help="Layouts for the writer.")
+dataset_app = typer.Typer(no_args_is_help=True, help="Pair data sets for litho-model training.")
 app.add_typer(afm_app, name="afm")
 app.add_typer(layout_app, name="layout")
+app.add_typer(dataset_app, name="dataset")
+
+
+@dataset_app.command("build")
+def dataset_build(scans: Annotated[list[str], typer.Argument(help="Registered afm_scan records.")],
+                  input_pitch: Annotated[str, typer.Option(help="Litho model input pitch, e.g. 1um.")],
+                  output_pitch: Annotated[str, typer.Option(help="Its output pitch, e.g. 250nm.")],
+                  crop: Annotated[int, typer.Option(help="Crop side, input pixels.")] = 64,
+                  stride: Annotated[int, typer.Option(help="Crop spacing, input pixels; 0 = crop.")] = 0,
+                  name: Annotated[str, typer.Option(help="Record name.")] = "pairs",
+                  store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    """Cut aligned (layout, AFM) crops from registered scans into a dataset record.
+
+    Example: labflow dataset build afm_scan:FOV11-Height-on-FOV11 --input-pitch 100nm --output-pitch 100nm
+    """
+    from labflow.units import parse_length
+
+    _run(store, "dataset.build", {
+        "scans": scans, "input_pitch_m": parse_length(input_pitch, "--input-pitch"),
+        "output_pitch_m": parse_length(output_pitch, "--output-pitch"), "crop_px": crop,
+        "stride_px": stride, "name": name}, as_json=as_json)
 
 
 @afm_app.command("ingest")
@@ -346,6 +368,38 @@ def afm_level(scan: Annotated[str, typer.Argument(help="afm_scan record.")],
     if step:
         params["steps"] = step
     _run(store, "afm.level", params, as_json=as_json)
+
+
+@afm_app.command("register")
+def afm_register(scan: Annotated[str, typer.Argument(help="afm_scan record (heights).")],
+                 layout: Annotated[str, typer.Option(help="layout record the scan imaged.")],
+                 motion: Annotated[str, typer.Option(help="affine or homography.")] = "homography",
+                 drift: Annotated[bool, typer.Option(help="Correct slow drift line by line.")] = False,
+                 overlay: Annotated[Optional[Path], typer.Option(
+                     help="Also write the check image (layout magenta, scan green) to this PNG.")] = None,
+                 store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    """Register a scan to its layout; store it resampled onto the layout grid with the transform.
+
+    Example: labflow afm register afm_scan:FOV11-Height --layout layout:FOV11 --overlay check.png
+    """
+    from labflow.recipes.runner import run_recipe
+
+    s = _open(store)
+    with _progress("afm.register") as progress:
+        result = run_recipe(s, "afm.register", {"scan": scan, "layout": layout, "motion": motion,
+                                                "drift": drift}, progress=progress)
+    (rec,) = result.outputs
+    reg = rec.metadata["registration"]
+    if overlay is not None:
+        from labflow.report.html import write_png
+
+        write_png(overlay, rec.read("overlay"))
+    if as_json:
+        _print_json({"run": _summary(result.run), "output": _summary(rec), "registration": reg})
+        return
+    typer.echo(f"{rec.ref}  {rec.short_id}  ncc {reg['ncc']:.4f}  residual {reg['residual']:.4f}  "
+               f"{reg['method']}")
+    typer.echo("scan px -> layout px: " + json.dumps(reg["matrix_scan_px_to_layout_px"]))
 
 
 @layout_app.command("import")

@@ -403,6 +403,20 @@ def warp_to_layout(scan: np.ndarray, result: Registration,
     return np.where(valid, warped, np.nan), valid
 
 
+def refined(result: Registration, factor: int) -> Registration:
+    """``result`` re-expressed for a layout grid ``factor`` times finer (pitch / ``factor``).
+
+    With pixel centres at integers, layout pixel ``x`` sits at fine pixel ``factor·x + (factor−1)/2``;
+    warping through the returned registration onto ``factor``× the layout shape samples the scan
+    at the finer pitch instead of interpolating an already-warped image.
+    """
+    if int(factor) != factor or factor < 1:
+        raise InputError(f"grid refinement factor must be an integer >= 1; got {factor!r}")
+    k, c = float(factor), (factor - 1) / 2
+    to_fine = np.array([[k, 0.0, c], [0.0, k, c], [0.0, 0.0, 1.0]])
+    return replace(result, matrix=to_fine @ np.asarray(result.matrix))
+
+
 def corner_error(result: Registration | Placement, true_matrix: np.ndarray,
                  scan_shape: tuple[int, int]) -> np.ndarray:
     """Distance, in layout pixels, between where ``result`` and ``true_matrix`` put each of the

@@ -15,6 +15,11 @@ from labflow.errors import NotFoundError
 RECIPES: dict[str, str] = {
     "afm.ingest": "labflow.recipes.afm_ingest",
     "afm.level": "labflow.recipes.afm_level",
+    "afm.register": "labflow.recipes.afm_register",
+    "calibrate.contrast-curve": "labflow.recipes.calibrate_contrast",
+    "dataset.build": "labflow.recipes.dataset_build",
+    "layout.step-wedge": "labflow.recipes.layout_step_wedge",
+    "litho.train": "labflow.recipes.litho_train",
     "layout.import": "labflow.recipes.layout_import",
     "design.fresnel-lens": "labflow.recipes.design_lens",
     "layout.from-design": "labflow.recipes.layout_from_design",

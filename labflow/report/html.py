@@ -24,6 +24,16 @@ def png_bytes(image: np.ndarray, gamma: float = 1.0) -> bytes:
     return buf.tobytes()
 
 
+def write_png(path: Path, image: np.ndarray) -> Path:
+    """Save an 8-bit gray or RGB image (rows, columns[, 3]) as PNG."""
+    import cv2
+
+    rgb = np.asarray(image, dtype=np.uint8)
+    if not cv2.imwrite(str(path), rgb[..., ::-1] if rgb.ndim == 3 else rgb):
+        raise OSError(f"cannot write PNG {path}")
+    return Path(path)
+
+
 @dataclass
 class Report:
     """An HTML page built section by section; :meth:`write` saves it as one file."""

@@ -1,0 +1,69 @@
+"""Recipe ``afm.register``: an AFM scan resampled onto its layout's grid, with the transform found."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from labflow.errors import InputError
+from labflow.recipes.runner import RunContext
+from labflow.store import Array
+
+
+@dataclass(frozen=True)
+class Params:
+    """Parameters. ``motion``: the ECC model; homography matched the real scans best.
+
+    ``upsample`` > 1 resamples the scan onto a grid finer than the layout (pitch / upsample), for
+    litho models that predict at a finer output pitch. ``drift`` adds a per-line correction along the slow-scan axis (kept only where it raises the
+    correlation); ``min_ncc`` is the correlation below which the registration counts as failed.
+    """
+
+    scan: str
+    layout: str
+    motion: Literal["affine", "homography"] = "homography"
+    drift: bool = False
+    max_scale_error: float = 0.08
+    min_ncc: float = 0.5
+    upsample: int = 1  # sample the scan on a grid this many times finer than the layout's
+
+
+def run(ctx: RunContext, p: Params) -> None:
+    """Register the scan to the layout (coarse NCC search, then ECC) and store it on the layout grid."""
+    import numpy as np
+
+    from labflow.afm.register import overlay, refined, register, warp_to_layout
+
+    scan = ctx.input(p.scan, "afm_scan")
+    layout = ctx.input(p.layout, "layout")
+    if scan.metadata["z_unit"] != "m":
+        raise InputError(f"{scan.ref} holds {scan.metadata['channel']} in {scan.metadata['z_unit']}; "
+                         f"register a height channel (m)")
+    gray = layout.read("gray").astype(np.float64)
+    z = scan.read("height")
+    result = register(z, gray, tuple(scan.metadata["pitch_m"]), tuple(layout.metadata["pitch_m"]),
+                      motion=p.motion, drift=p.drift, max_scale_error=p.max_scale_error,
+                      min_ncc=p.min_ncc)
+    if not result:
+        raise InputError(f"registering {scan.ref} to {layout.ref} failed: {result.message}")
+    k = p.upsample
+    warped, valid = warp_to_layout(z, refined(result, k), (gray.shape[0] * k, gray.shape[1] * k))
+    ctx.progress("registered", 1.0)
+    info = layout.arrays["gray"]
+    pitch = (info.pitch[0] / k, info.pitch[1] / k)
+    origin = None if info.origin is None else (info.origin[0] - (k - 1) / 2 * pitch[0],
+                                               info.origin[1] - (k - 1) / 2 * pitch[1])
+    on_layout = warped.reshape(gray.shape[0], k, gray.shape[1], k).mean(axis=(1, 3))  # for the overlay
+    registration = {
+        "layout": layout.id, "matrix_scan_px_to_layout_px": np.asarray(result.matrix).tolist(),
+        "convention": "x = column, y = row, pixel centres at integers",
+        "ncc": float(result.ncc), "residual": float(result.residual), "overlap": float(result.overlap),
+        "method": result.method, "k90": int(result.k90), "mirror": bool(result.mirror),
+        "polarity": int(result.polarity), "scale": float(result.scale),
+        "coarse_ncc": float(result.coarse_ncc), "message": result.message, "upsample": k}
+    ctx.put("afm_scan", f"{scan.name}-on-{layout.name}"[:128], {
+        **scan.metadata, "pitch_m": list(pitch), "registration": registration},
+        {"height": Array(np.where(valid, warped, 0.0), "m", pitch=pitch, origin=origin),
+         "valid": Array(valid, "1", pitch=pitch, origin=origin),
+         "overlay": Array(overlay(gray, on_layout, result.polarity), "1")},
+        parents=[scan.id, layout.id])

@@ -1,0 +1,81 @@
+"""Recipe ``dataset.build``: aligned (layout, AFM) crops for litho-model training, from registered scans."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from labflow.errors import InputError
+from labflow.recipes.runner import RunContext
+from labflow.store import Array
+
+
+@dataclass(frozen=True)
+class Params:
+    """Parameters (SI). ``scans``: ``afm_scan`` records made by ``afm.register``.
+
+    Inputs are the layout heights (gray level × ``level_height_m``) on the litho model's input
+    grid, ``input_pitch_m``; targets are the registered AFM heights on its output grid,
+    ``output_pitch_m`` (input pitch / r). Crops are ``crop_px`` input pixels square, every
+    ``stride_px`` (default: ``crop_px``), kept only where the scan covers the whole crop.
+    """
+
+    scans: tuple[str, ...]
+    input_pitch_m: float
+    output_pitch_m: float
+    crop_px: int = 64
+    stride_px: int = 0
+    name: str = "pairs"
+
+
+def run(ctx: RunContext, p: Params) -> None:
+    """Cut aligned crops from each registered scan and its layout into one ``dataset`` record."""
+    import numpy as np
+
+    from labflow.optics.grid import Grid, integer_ratio, resample
+
+    r, coarser = integer_ratio(p.input_pitch_m, p.output_pitch_m)
+    if coarser != 1:
+        raise InputError(f"output pitch {p.output_pitch_m:g} m is coarser than the input pitch "
+                         f"{p.input_pitch_m:g} m; the litho model predicts at the input pitch / r")
+    stride = p.stride_px or p.crop_px
+    if p.crop_px < 1 or stride < 1:
+        raise InputError(f"dataset.build: crop_px = {p.crop_px} and stride_px = {stride} must be >= 1")
+    inputs, targets, pairs = [], [], []
+    for ref in p.scans:
+        scan = ctx.input(ref, "afm_scan")
+        reg = scan.metadata.get("registration")
+        if not reg:
+            raise InputError(f"{scan.ref} is not registered to a layout; run `labflow afm register` first")
+        layout = ctx.input(reg["layout"], "layout")
+        step = layout.metadata.get("level_height_m")
+        if not step:
+            raise InputError(f"{layout.ref} has no level_height_m, so its heights are unknown; "
+                             f"import it with --level-height")
+        gray = layout.read("gray")
+        lay_grid = Grid(gray.shape, tuple(layout.metadata["pitch_m"]))
+        x = resample(gray.astype(np.float64) * step, lay_grid, lay_grid.resampled(p.input_pitch_m),
+                     mode="nearest")
+        z, valid = scan.read("height"), scan.read("valid")
+        scan_grid = Grid(z.shape, tuple(scan.metadata["pitch_m"]))
+        out_grid = scan_grid.resampled(p.output_pitch_m)
+        y = resample(z, scan_grid, out_grid, mode="area")
+        ok = resample(valid.astype(np.float64), scan_grid, out_grid, mode="area") > 0.999
+        if y.shape != (x.shape[0] * r, x.shape[1] * r):
+            raise InputError(f"{scan.ref} on the output grid is {y.shape}, but {layout.ref} on the input "
+                             f"grid is {x.shape} x {r}; register the scan to this layout again")
+        for y0 in range(0, x.shape[0] - p.crop_px + 1, stride):
+            for x0 in range(0, x.shape[1] - p.crop_px + 1, stride):
+                out = np.s_[y0 * r:(y0 + p.crop_px) * r, x0 * r:(x0 + p.crop_px) * r]
+                if ok[out].all():
+                    inputs.append(x[y0:y0 + p.crop_px, x0:x0 + p.crop_px])
+                    targets.append(y[out])
+                    pairs.append({"scan": scan.id, "layout": layout.id, "crop_px": [y0, x0]})
+    if not pairs:
+        raise InputError(f"no {p.crop_px} px crop lies fully inside the registered scans; use a smaller "
+                         f"crop_px")
+    ctx.put("dataset", p.name, {
+        "input_pitch_m": [p.input_pitch_m] * 2, "output_pitch_m": [p.output_pitch_m] * 2, "pairs": pairs,
+        "extra": {"upsample_ratio": r, "crop_px": p.crop_px, "stride_px": stride}},
+        {"inputs": Array(np.stack(inputs).astype(np.float32), "m", pitch=(p.input_pitch_m,) * 2),
+         "targets": Array(np.stack(targets).astype(np.float32), "m", pitch=(p.output_pitch_m,) * 2)},
+        parents=sorted({q["scan"] for q in pairs} | {q["layout"] for q in pairs}))
