@@ -1,0 +1,93 @@
+"""Synthetic lab data with known ground truth: a "fabricated" master and its "AFM scan".
+
+Used by ``labflow demo`` and by tests, where the truth must be known to check what labflow
+recovers. The fabrication model is the textbook one: the dose of each gray level is blurred by a
+Gaussian proximity kernel, then a contrast curve with a dead zone, a power law and saturation turns
+dose into removed depth. The AFM samples the surface on its own, slightly rotated, scaled and
+shifted grid, adds a tilt plane, line offsets and white noise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ContrastTruth:
+    """A known contrast curve: depth = max_depth · clip((dose − dead) / (sat − dead), 0, 1) ** gamma.
+
+    ``dose`` is the gray level over L − 1 (0..1); depths in metres.
+    """
+
+    dead_zone: float = 0.08
+    saturation: float = 0.92
+    max_depth_m: float = 1.2e-6
+    gamma: float = 1.4
+
+    def depth(self, dose: np.ndarray) -> np.ndarray:
+        """Removed depth (m) for relative dose(s) 0..1."""
+        t = np.clip((np.asarray(dose, float) - self.dead_zone) / (self.saturation - self.dead_zone), 0, 1)
+        return self.max_depth_m * t**self.gamma
+
+
+def fabricate(gray: np.ndarray, levels: int, pitch_m: float, blur_sigma_m: float,
+              curve: ContrastTruth) -> np.ndarray:
+    """Depth (m) written into the resist master by a layout of gray levels.
+
+    Parameters
+    ----------
+    gray
+        Gray levels 0..levels−1 on the writer grid.
+    levels
+        Number of gray levels L.
+    pitch_m
+        Writer pixel pitch, metres.
+    blur_sigma_m
+        Standard deviation of the Gaussian dose blur (proximity effect), metres.
+    curve
+        The contrast curve dose → depth.
+    """
+    from scipy.ndimage import gaussian_filter
+
+    dose = gaussian_filter(np.asarray(gray, float) / (levels - 1), blur_sigma_m / pitch_m, mode="constant")
+    return curve.depth(dose)
+
+
+def afm_scan(surface: np.ndarray, surface_pitch_m: float, shape: tuple[int, int], scan_pitch_m: float,
+             *, centre_px: tuple[float, float], angle_deg: float = 0.0, tilt: tuple[float, float] = (0, 0),
+             line_offset_m: float = 0.0, noise_m: float = 0.0, seed: int = 0) -> np.ndarray:
+    """Heights (m) an AFM records on its own grid over ``surface`` (heights, m).
+
+    Parameters
+    ----------
+    surface, surface_pitch_m
+        The true surface and its pixel pitch, metres.
+    shape, scan_pitch_m
+        Scan size (rows, columns) and the scan's true pixel pitch, metres.
+    centre_px
+        Where the scan's centre falls on the surface, (x, y) in surface pixels.
+    angle_deg
+        Rotation of the scan axes against the surface axes, degrees.
+    tilt
+        Plane added, (dz/dx, dz/dy) in metres per scan pixel.
+    line_offset_m, noise_m
+        Standard deviation of a random offset per scan line and of white noise, metres.
+    seed
+        Seed of the random offsets and noise.
+    """
+    import cv2
+
+    k = scan_pitch_m / surface_pitch_m
+    a = np.deg2rad(angle_deg)
+    rot = k * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    centre_scan = np.array([(shape[1] - 1) / 2, (shape[0] - 1) / 2])
+    to_surface = np.c_[rot, np.asarray(centre_px) - rot @ centre_scan]  # scan px -> surface px
+    z = cv2.warpAffine(np.asarray(surface, np.float64), to_surface, (shape[1], shape[0]),
+                       flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REFLECT)
+    rng = np.random.default_rng(seed)
+    yy, xx = np.indices(shape)
+    z = z + tilt[0] * xx + tilt[1] * yy
+    z = z + rng.normal(0, line_offset_m, (shape[0], 1)) + rng.normal(0, noise_m, shape)
+    return z
