@@ -15,7 +15,8 @@ class Params:
     """Parameters. ``motion``: the ECC model; homography matched the real scans best.
 
     ``upsample`` > 1 resamples the scan onto a grid finer than the layout (pitch / upsample), for
-    litho models that predict at a finer output pitch. ``drift`` adds a per-line correction along the slow-scan axis (kept only where it raises the
+    litho models that predict at a finer output pitch. ``drift`` adds a per-line correction
+    along the slow-scan axis (kept only where it raises the
     correlation); ``min_ncc`` is the correlation below which the registration counts as failed.
     """
 

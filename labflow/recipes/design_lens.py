@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from labflow.recipes.material_calibration import resolve_material
 from labflow.recipes.runner import RunContext
 from labflow.store import Array
 
@@ -29,13 +30,12 @@ def run(ctx: RunContext, p: Params) -> None:
     from labflow.optics import (
         Grid,
         check_phase_gradient,
-        get_material,
         height_from_phase,
         lens_phase,
         wrap_phase,
     )
 
-    material = get_material(p.material)
+    material = resolve_material(ctx, p.material)
     n = int(np.ceil(max(p.window_m, p.diameter_m) / p.pitch_m))
     grid = Grid((n, n), (p.pitch_m, p.pitch_m), origin=(-n * p.pitch_m / 2, -n * p.pitch_m / 2))
     phase = lens_phase(grid, p.design_wavelength_m, p.focal_length_m)

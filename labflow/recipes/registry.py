@@ -17,6 +17,7 @@ RECIPES: dict[str, str] = {
     "afm.level": "labflow.recipes.afm_level",
     "afm.register": "labflow.recipes.afm_register",
     "calibrate.contrast-curve": "labflow.recipes.calibrate_contrast",
+    "calibrate.material": "labflow.recipes.material_calibration",
     "dataset.build": "labflow.recipes.dataset_build",
     "layout.step-wedge": "labflow.recipes.layout_step_wedge",
     "litho.train": "labflow.recipes.litho_train",

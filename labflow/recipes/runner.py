@@ -38,9 +38,12 @@ class RunContext:
         return rec
 
     def put(self, kind: str, name: str, metadata: Mapping[str, Any],
-            arrays: Mapping[str, Array] | None = None, parents: Sequence[str] = ()) -> Record:
-        """Store an output record and note it as an output of the run."""
-        rec = self.store.put(kind, name, metadata, arrays, parents)
+            arrays: Mapping[str, Array] | None = None, parents: Sequence[str] | None = None) -> Record:
+        """Store an output record and note it as an output of the run.
+
+        ``parents`` default to every record the run has read so far.
+        """
+        rec = self.store.put(kind, name, metadata, arrays, list(self.inputs) if parents is None else parents)
         self.outputs.append(rec.id)
         return rec
 

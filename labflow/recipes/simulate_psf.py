@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from labflow.errors import InputError
+from labflow.recipes.material_calibration import resolve_material
 from labflow.recipes.runner import RunContext
 from labflow.store import Array
 
@@ -26,7 +27,7 @@ def run(ctx: RunContext, p: Params) -> None:
     import numpy as np
     import torch
 
-    from labflow.optics import Grid, angular_spectrum, get_material, phase_from_height
+    from labflow.optics import Grid, angular_spectrum, phase_from_height
 
     layout = ctx.input(p.layout, "layout")
     step = layout.metadata.get("level_height_m")
@@ -41,7 +42,7 @@ def run(ctx: RunContext, p: Params) -> None:
     origin = info.origin or (0.0, 0.0)
     grid = Grid((ny, nx), pitch, origin=(origin[0] - pitch[0] / 2, origin[1] - pitch[1] / 2))
     lam = torch.tensor(p.wavelengths_m, dtype=torch.float64)
-    phase = phase_from_height(height, lam, get_material(p.material))
+    phase = phase_from_height(height, lam, resolve_material(ctx, p.material))
     field_in = torch.polar(torch.ones_like(phase), phase)
     if p.aperture_diameter_m:
         r2 = torch.as_tensor(grid.y[:, None] ** 2 + grid.x[None, :] ** 2)

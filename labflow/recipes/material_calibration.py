@@ -1,0 +1,75 @@
+"""Recipe ``calibrate.material``: a measured n(λ) CSV fitted to Cauchy or Sellmeier, as a calibration.
+
+Recipes that take a ``material`` accept a preset name (``OrmoComp``, ``fused silica``, …) or a
+reference to such a record (``calibration:my-resist``), resolved by :func:`resolve_material`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from labflow.errors import InputError
+from labflow.recipes.runner import RunContext
+from labflow.store import Array, Record
+
+
+@dataclass(frozen=True)
+class Params:
+    """Parameters. ``file``: CSV with a ``wavelength_nm`` (or ``_um``, ``_m``) column and an ``n`` column."""
+
+    file: str
+    name: str
+    model: Literal["cauchy", "sellmeier"] = "cauchy"
+    terms: int = 3
+
+
+def material_from_record(rec: Record):
+    """The Cauchy or Sellmeier model stored in a ``dispersion`` calibration record."""
+    from labflow.optics.materials import Cauchy, Sellmeier
+
+    if rec.metadata.get("calibration_type") != "dispersion":
+        raise InputError(f"{rec.ref} is a {rec.metadata.get('calibration_type')} calibration, "
+                         f"not a material dispersion")
+    p = dict(rec.metadata["params"])
+    cls = {"cauchy": Cauchy, "sellmeier": Sellmeier}[p.pop("model")]
+    fields = {f.name for f in dataclasses.fields(cls)}
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in p.items() if k in fields})
+
+
+def resolve_material(ctx: RunContext, name: str):
+    """A preset material by name, or the model of a ``calibration`` record (noted as a run input)."""
+    from labflow.optics import get_material
+
+    if ":" in name or "@" in name:
+        return material_from_record(ctx.input(name, "calibration"))
+    return get_material(name)
+
+
+def run(ctx: RunContext, p: Params) -> None:
+    """Fit a measured refractive-index table and store the material as a calibration record."""
+    import numpy as np
+
+    from labflow.optics import fit_cauchy, fit_sellmeier, parse_index_csv
+
+    path = Path(p.file)
+    if not path.is_file():
+        raise InputError(f"index CSV {path} does not exist")
+    wavelength, n = parse_index_csv(path.read_text())
+    fit = (fit_cauchy if p.model == "cauchy" else fit_sellmeier)(wavelength, n, p.terms, name=p.name)
+    if not fit:
+        raise InputError(f"{p.model} fit of {path.name} failed: {fit.message}")
+    model = fit.model
+    params = {"model": p.model, **{k: list(v) if isinstance(v, tuple) else v
+                                   for k, v in dataclasses.asdict(model).items()
+                                   if not (isinstance(v, float) and not np.isfinite(v))}}
+    params["valid_range"] = [float(wavelength.min()), float(wavelength.max())]
+    ctx.put("calibration", p.name, {
+        "calibration_type": "dispersion", "description": f"{fit.method} of {path.name}",
+        "params": params,
+        "quality": {"rms_residual": fit.rms_residual, "max_residual": fit.max_residual,
+                    "n_points": fit.n_points, "method": fit.method}},
+        {"wavelength_m": Array(wavelength, "m"), "n_measured": Array(n, "1"),
+         "n_fitted": Array(np.asarray(model.n(wavelength), float), "1")})
