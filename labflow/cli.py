@@ -37,6 +37,9 @@ class _Group(TyperGroup):
         except LabflowError as e:
             typer.echo(f"labflow: error: {e}", err=True)
             raise typer.Exit(e.exit_code) from None
+        except BrokenPipeError:  # output piped into `head` and the like: stop quietly
+            sys.stderr.close()
+            raise typer.Exit(0) from None
         except OSError as e:
             typer.echo(f"labflow: error: {e}", err=True)
             raise typer.Exit(2) from None
@@ -312,6 +315,73 @@ dataset_app = typer.Typer(no_args_is_help=True, help="Pair data sets for litho-m
 app.add_typer(afm_app, name="afm")
 app.add_typer(layout_app, name="layout")
 app.add_typer(dataset_app, name="dataset")
+litho_app = typer.Typer(no_args_is_help=True, help="Lithography models: train them on pair data sets.")
+calibrate_app = typer.Typer(no_args_is_help=True, help="Calibrations: contrast curve, materials.")
+app.add_typer(litho_app, name="litho")
+app.add_typer(calibrate_app, name="calibrate")
+
+SetOpt = Annotated[Optional[list[str]], typer.Option(
+    "--set", help="Another recipe parameter: KEY=VALUE (TOML value). Repeatable.")]
+
+
+@litho_app.command("train")
+def litho_train(dataset: Annotated[str, typer.Option(help="dataset record of aligned pairs.")],
+                model: Annotated[str, typer.Option(
+                    help="neural (Table S1), physical, nearest or conventional.")] = "neural",
+                set_: SetOpt = None, store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    """Train a litho model on a pair data set (split by scan) into a litho_model record.
+
+    Example: labflow litho train --dataset dataset:pairs --model neural --set max_epochs=50
+    """
+    from labflow.recipes.params import parse_overrides
+
+    _run(store, "litho.train", {"dataset": dataset, "model": model}, parse_overrides(set_ or []),
+         as_json=as_json)
+
+
+@calibrate_app.command("contrast-curve")
+def calibrate_contrast(scan: Annotated[str, typer.Option(help="Step-wedge scan registered to its layout.")],
+                       wedge: Annotated[str, typer.Option(help="The step-wedge layout record.")],
+                       set_: SetOpt = None, store: StoreOpt = DEFAULT_STORE,
+                       as_json: JsonOpt = False) -> None:
+    """Fit the writer's monotone contrast curve (gray level -> depth) from a step-wedge scan.
+
+    Example: labflow calibrate contrast-curve --scan afm_scan:wedge-on-step-wedge --wedge layout:step-wedge
+    """
+    from labflow.recipes.params import parse_overrides
+
+    _run(store, "calibrate.contrast-curve", {"scan": scan, "wedge": wedge}, parse_overrides(set_ or []),
+         as_json=as_json)
+
+
+@calibrate_app.command("material")
+def calibrate_material(csv: Annotated[Path, typer.Argument(help="CSV: wavelength_nm (or _um, _m), n.")],
+                       name: Annotated[str, typer.Option(help="Material (record) name.")],
+                       model: Annotated[str, typer.Option(help="cauchy or sellmeier.")] = "cauchy",
+                       terms: Annotated[int, typer.Option(help="Number of terms.")] = 3,
+                       store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    """Fit a measured refractive index table; recipes then take material = "calibration:NAME".
+
+    Example: labflow calibrate material ormocomp-measured.csv --name ormocomp-lot7 --model sellmeier
+    """
+    _run(store, "calibrate.material", {"file": str(csv), "name": name, "model": model, "terms": terms},
+         as_json=as_json)
+
+
+@layout_app.command("step-wedge")
+def layout_step_wedge(pitch: Annotated[str, typer.Option(help="Writer pixel pitch, e.g. 1um.")] = "1um",
+                      levels: Annotated[int, typer.Option(help="Gray levels of the writer.")] = 1024,
+                      name: Annotated[str, typer.Option(help="Record name.")] = "step-wedge",
+                      set_: SetOpt = None, store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    """Make the 7x7 step-wedge test layout (supplement Fig. S1) for contrast-curve calibration.
+
+    Example: labflow layout step-wedge --pitch 1um --set patch_px=64 --set gap_px=32
+    """
+    from labflow.recipes.params import parse_overrides
+    from labflow.units import parse_length
+
+    _run(store, "layout.step-wedge", {"pitch_m": parse_length(pitch, "--pitch"), "levels": levels,
+                                      "name": name}, parse_overrides(set_ or []), as_json=as_json)
 
 
 @dataset_app.command("build")

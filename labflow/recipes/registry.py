@@ -19,6 +19,7 @@ RECIPES: dict[str, str] = {
     "calibrate.contrast-curve": "labflow.recipes.calibrate_contrast",
     "calibrate.material": "labflow.recipes.material_calibration",
     "dataset.build": "labflow.recipes.dataset_build",
+    "dataset.import-pairs": "labflow.recipes.dataset_import_pairs",
     "layout.step-wedge": "labflow.recipes.layout_step_wedge",
     "litho.train": "labflow.recipes.litho_train",
     "layout.import": "labflow.recipes.layout_import",

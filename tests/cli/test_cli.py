@@ -35,8 +35,12 @@ def filled(tmp_path):
 
 
 def _commands():
-    top = [c.name or c.callback.__name__ for c in app.registered_commands]
-    return [[n.replace("_", "-")] for n in top] + [["store", "rebuild"]]
+    def name(c):
+        return (c.name or c.callback.__name__).replace("_", "-")
+
+    top = [[name(c)] for c in app.registered_commands]
+    return top + [[g.name, name(c)] for g in app.registered_groups
+                  for c in g.typer_instance.registered_commands]
 
 
 @pytest.mark.parametrize("command", _commands(), ids=" ".join)
