@@ -1,0 +1,103 @@
+"""Recipe ``layout.step-wedge``: the step-wedge test pattern that calibrates the writer's contrast curve."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from labflow.errors import InputError
+from labflow.recipes.runner import RunContext
+from labflow.store import Array
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from labflow.litho.step_wedge import StepWedge
+
+
+@dataclass(frozen=True)
+class Params:
+    """Parameters. ``levels``: gray levels of the writer (1024 for the DWL 66+ grayscale mode).
+
+    ``patch_px`` and ``gap_px`` are the patch side and the unexposed gap between patches, in writer
+    pixels of ``pitch_m``; the unexposed margin (the zero-depth reference, with the registration
+    crosses in its corners) is twice the gap.
+    """
+
+    name: str = "step-wedge"
+    pitch_m: float = 1e-6
+    levels: int = 1024
+    patch_px: int = 64
+    gap_px: int = 32
+    rows: int = 7
+    cols: int = 7
+
+
+def patch_table(wedge: StepWedge) -> list[list[int]]:
+    """The wedge's patches as ``[row, col, gray, y0, x0, y1, x1]`` rows (pixels, half-open boxes)."""
+    return [[p.row, p.col, p.gray, p.bbox[0], p.bbox[2], p.bbox[1], p.bbox[3]] for p in wedge.patches]
+
+
+def wedge_from_table(gray: np.ndarray, extra: Mapping[str, Any], levels: int, where: str) -> StepWedge:
+    """Rebuild the :class:`~labflow.litho.step_wedge.StepWedge` of a stored step-wedge layout.
+
+    Parameters
+    ----------
+    gray : numpy.ndarray
+        (H, W) gray levels of the layout record.
+    extra : mapping
+        The record's ``extra`` metadata, with ``patches`` (rows of :func:`patch_table`) and
+        ``fiducials`` ((y, x) pixel centres).
+    levels : int
+        Number of gray levels L of the writer.
+    where : str
+        The record's reference, for messages.
+
+    Returns
+    -------
+    StepWedge
+
+    Raises
+    ------
+    InputError
+        If the table is missing or a patch box does not hold its gray level in ``gray``.
+    """
+    from labflow.litho.step_wedge import Patch, StepWedge
+
+    if not extra.get("patches"):
+        raise InputError(f"{where} has no step-wedge patch table (extra.patches); "
+                         f"make the wedge with recipe layout.step-wedge")
+    patches = []
+    for row, col, level, y0, x0, y1, x1 in extra["patches"]:
+        box = gray[y0:y1, x0:x1]
+        if box.shape != (y1 - y0, x1 - x0) or box.size == 0 or (box != level).any():
+            raise InputError(f"{where}: patch ({row}, {col}) box y {y0}..{y1}, x {x0}..{x1} does not "
+                             f"hold gray {level} in the {gray.shape} image; the table and image disagree")
+        patches.append(Patch(row, col, level, (y0, y1, x0, x1)))
+    fiducials = tuple((int(y), int(x)) for y, x in extra.get("fiducials", ()))
+    return StepWedge(gray, tuple(patches), fiducials, levels)
+
+
+def run(ctx: RunContext, p: Params) -> None:
+    """Draw a rows × cols step wedge with gray levels spread over 1..L-1 (supplement Fig. S1).
+
+    The layout holds depth levels (``polarity = "depth"``); its ``extra`` metadata keeps the patch
+    table and the fiducial centres, from which :func:`wedge_from_table` rebuilds the wedge.
+    """
+    from labflow.litho.step_wedge import step_wedge
+
+    if p.pitch_m <= 0:
+        raise InputError(f"layout.step-wedge: pitch_m = {p.pitch_m} m; give the writer's pixel pitch > 0")
+    wedge = step_wedge((p.rows, p.cols), p.patch_px, p.gap_px, n_levels=p.levels)
+    grays = wedge.grays
+    pitch = (p.pitch_m, p.pitch_m)
+    ctx.progress("drawn", 1.0)
+    ctx.put("layout", p.name, {
+        "description": f"{p.rows}x{p.cols} step wedge, gray {grays.min()}..{grays.max()} of {p.levels}, "
+                       f"{p.patch_px} px patches, {p.gap_px} px gaps, crosses at gray {p.levels - 1}",
+        "pitch_m": list(pitch), "levels": p.levels, "polarity": "depth",
+        "extra": {"patches": patch_table(wedge), "patch_columns": ["row", "col", "gray", "y0", "x0",
+                                                                   "y1", "x1"],
+                  "fiducials": [list(f) for f in wedge.fiducials], "margin_px": 2 * p.gap_px}},
+        {"gray": Array(wedge.image, "1", pitch=pitch, origin=(0.0, 0.0))})

@@ -1,0 +1,170 @@
+"""Recipe ``litho.train``: a litho model fitted to (layout, AFM) pairs, validated on held-out scans."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING, Any, Literal
+
+from labflow.errors import InputError
+from labflow.recipes.runner import RunContext
+from labflow.store import Array, Record
+
+if TYPE_CHECKING:
+    import numpy as np
+    import torch
+
+FIXED = ("nearest", "conventional")
+"""Models without weights: evaluated on the same held-out scans, not trained."""
+
+
+@dataclass(frozen=True)
+class Params:
+    """Parameters. ``f0``, ``fi``, ``n_blocks``: the neural model of Table S1 (paper defaults).
+
+    ``sigma_m``: starting blur σ of the physical model, metres. ``crop`` is the side of the random
+    training crops in input pixels; ``val_fraction`` is the share of *scans* held out.
+    ``nearest`` and ``conventional`` have no weights and are only evaluated.
+    """
+
+    dataset: str
+    model: Literal["neural", "physical", "nearest", "conventional"] = "neural"
+    name: str = ""
+    f0: int = 100
+    fi: int = 100
+    n_blocks: int = 2
+    sigma_m: float = 1e-6
+    crop: int = 64
+    batch: int = 8
+    steps_per_epoch: int = 40
+    max_epochs: int = 25
+    patience: int = 5
+    lr: float = 2e-3
+    loss: Literal["mse", "huber"] = "mse"
+    seed: int = 0
+    val_fraction: float = 0.2
+
+
+def upsample_ratio(input_pitch: list[float], output_pitch: list[float], where: str) -> int:
+    """The integer r = input pitch / output pitch, the same on both axes.
+
+    Raises
+    ------
+    InputError
+        Naming both pitches, when the ratio is not one allowed integer.
+    """
+    from labflow.litho.base import UPSAMPLE_RATIOS
+
+    ratios = [a / b for a, b in zip(input_pitch, output_pitch)]
+    r = round(ratios[0])
+    if any(abs(q - r) > 1e-6 * r for q in ratios) or r not in UPSAMPLE_RATIOS:
+        raise InputError(f"{where}: input pitch {input_pitch} m / output pitch {output_pitch} m = "
+                         f"{[f'{q:.4g}' for q in ratios]} is not one integer ratio in {UPSAMPLE_RATIOS} on "
+                         f"both axes; rebuild the dataset with output pitch = input pitch / r")
+    return r
+
+
+def load_litho_model(record: Record) -> torch.nn.Module:
+    """Rebuild the trained model of a ``litho_model`` record, weights loaded, in eval mode.
+
+    Parameters
+    ----------
+    record : Record
+        Written by ``litho.train``: ``config.model`` rebuilds the architecture, arrays ``w.<name>``
+        hold the state-dict tensors.
+
+    Returns
+    -------
+    LithoModel
+        Layout heights (B, 1, H, W) in metres → heights (B, 1, rH, rW) in metres.
+    """
+    import torch
+
+    from labflow.litho.registry import build_model
+
+    if record.kind != "litho_model":
+        raise InputError(f"{record.ref} is a {record.kind}, but a litho_model is needed here")
+    model = build_model(**record.metadata["config"]["model"])
+    weights = {k[2:]: torch.from_numpy(record.read(k)) for k in record.arrays if k.startswith("w.")}
+    model.load_state_dict(weights)
+    return model.eval()
+
+
+def _model_config(p: Params, r: int, pitch: list[float], inputs: np.ndarray,
+                  targets: np.ndarray) -> dict[str, Any]:
+    """The registry config of the model to train (inputs, targets: layout and AFM heights, m)."""
+    if p.model == "neural":
+        return {"name": "neural", "f0": p.f0, "fi": p.fi, "n_blocks": p.n_blocks, "r": r}
+    if p.model == "physical":
+        if pitch[0] != pitch[1]:
+            raise InputError(f"the physical model needs a square input pitch; the dataset has {pitch} m")
+        return {"name": "physical", "sigma": p.sigma_m, "pitch": pitch[0], "r": r,
+                "x_max": float(inputs.max()) or 1e-6, "y_max": float(targets.max()) or 1e-6}
+    if p.model == "conventional" and r != 1:
+        raise InputError(f"model 'conventional' predicts on the input grid (r = 1); this dataset has "
+                         f"r = {r}: use 'nearest'")
+    return {"name": "nearest", "r": r} if p.model == "nearest" else {"name": "conventional"}
+
+
+def run(ctx: RunContext, p: Params) -> None:
+    """Train a litho model on a dataset's pairs, split by scan, and compare it with nearest upsampling.
+
+    The split holds out whole scans (``pairs[i]["scan"]``), never crops of a training scan. Losses
+    are stored in m² (residuals in metres); weights as arrays ``w.<state-dict name>``.
+    """
+    import numpy as np
+
+    from labflow.litho.registry import build_model
+    from labflow.litho.train import TrainConfig, TrainResult, evaluate, split_by_scan, train
+
+    ds = ctx.input(p.dataset, "dataset")
+    pin, pout = ds.metadata["input_pitch_m"], ds.metadata["output_pitch_m"]
+    r = upsample_ratio(pin, pout, ds.ref)
+    if ds.arrays["inputs"].units != "m":
+        raise InputError(f"{ds.ref} inputs are in '{ds.arrays['inputs'].units}'; litho.train needs layout "
+                         f"heights in m")
+    inputs, targets = ds.read("inputs").astype(np.float32), ds.read("targets").astype(np.float32)
+    meta = ds.metadata["pairs"]
+    n, h, w = inputs.shape
+    if targets.shape != (n, r * h, r * w) or len(meta) != n:
+        raise InputError(f"{ds.ref}: inputs {inputs.shape}, targets {targets.shape} and {len(meta)} pairs "
+                         f"must be (N, H, W), (N, {r}·H, {r}·W) and N (r = {r} from the pitches)")
+    if any("scan" not in m for m in meta):
+        raise InputError(f"{ds.ref}: every entry of 'pairs' needs a 'scan' id (the split is by scan)")
+    pairs = [(str(m["scan"]), x, y) for m, x, y in zip(meta, inputs, targets)]
+    config = TrainConfig(crop=p.crop, batch=p.batch, steps_per_epoch=p.steps_per_epoch,
+                         max_epochs=p.max_epochs, patience=p.patience, lr=p.lr, loss=p.loss,
+                         val_fraction=p.val_fraction, seed=p.seed)
+    model_config = _model_config(p, r, pin, inputs, targets)
+
+    def progress(epoch: int, train_loss: float, val_loss: float) -> None:
+        ctx.progress(f"epoch {epoch + 1}: loss {train_loss:.4g}, validation {val_loss:.4g} µm²",
+                     (epoch + 1) / p.max_epochs)
+
+    if p.model in FIXED:
+        net = build_model(**model_config)
+        split = split_by_scan([s for s, _, _ in pairs], p.val_fraction, p.seed)
+        result = TrainResult({}, net.config, asdict(config), *split)
+        result.val_rmse, result.val_psnr = evaluate(net, [q for q in pairs if q[0] in result.val_scans])
+    else:
+        result = train(pairs, model_config, config, progress)
+    val_pairs = [q for q in pairs if q[0] in result.val_scans]
+    nearest_rmse, nearest_psnr = evaluate(build_model("nearest", r=r), val_pairs)
+    trained = result.model()
+    to_m2 = config.unit**2
+    arrays = {f"w.{k}": Array(v.detach().cpu().numpy().astype(np.float32), "1")
+              for k, v in trained.state_dict().items()}
+    if result.val_loss:
+        arrays |= {"train_loss": Array(np.array(result.train_loss) * to_m2, "m^2"),
+                   "val_loss": Array(np.array(result.val_loss) * to_m2, "m^2")}
+    ctx.put("litho_model", (p.name or f"{ds.name}-{p.model}")[:128], {
+        "model": p.model, "config": {"model": trained.config, "training": result.config},
+        "input_pitch_m": pin, "output_pitch_m": pout, "upsample_ratio": r,
+        "metrics": {"val_rmse_nm": result.val_rmse_nm, "val_psnr_db": result.val_psnr,
+                    "nearest_val_rmse_nm": nearest_rmse * 1e9, "nearest_val_psnr_db": nearest_psnr,
+                    "best_epoch": result.best_epoch},
+        "training": {"train_scans": result.train_scans, "val_scans": result.val_scans,
+                     "train_pairs": len(pairs) - len(val_pairs), "val_pairs": len(val_pairs),
+                     "epochs": len(result.val_loss), "loss": p.loss, "loss_units": "m^2",
+                     "train_loss_last_m2": result.train_loss[-1] * to_m2 if result.train_loss else None,
+                     "val_loss_best_m2": min(result.val_loss) * to_m2 if result.val_loss else None}},
+        arrays, parents=[ds.id])
