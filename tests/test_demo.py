@@ -25,6 +25,13 @@ def test_demo_runs_the_loop_and_its_focus_is_airy(tmp_path):
     # first dark ring of a uniformly lit circular aperture at its focus: 1.22 lambda f / D; the
     # 1 um sampling and 1024-level quantisation keep it within 2 % (measured: 0.3 %)
     assert check["first_zero_m"] == pytest.approx(check["airy_first_zero_m"], rel=0.02)
+    # the step wedge: the curve recovered through ingest, levelling and registration matches the
+    # synthetic truth to a few nm over 0..1.2 um (3 nm pixel noise, patches of 16 px eroded)
+    assert out["contrast_curve_error_rms_m"] < 5e-9
+    assert out["registration_ncc"] > 0.7  # gray vs a nonlinear depth: not 1 even when aligned
+    m = out["litho_metrics"]
+    assert m["val_rmse_nm"] < 0.5 * m["nearest_val_rmse_nm"]
+    assert {"afm_scan", "calibration", "dataset", "litho_model"} <= set(kinds)
     sim = store.get("simulation:demo-lens@latest")
     assert [r.kind for r in store.produced_by(sim.id)] == ["run"]
     again = CliRunner().invoke(app, ["demo", "--store", str(tmp_path / "demo")])
