@@ -287,10 +287,13 @@ class Store:
         with self.catalog.connect() as con:
             for (rel,) in con.execute("SELECT path FROM pending").fetchall():
                 path = self.root / rel
-                if path.exists():
-                    header = h5layout.read_header(path)
-                    if not con.execute("SELECT 1 FROM records WHERE id=?", (header["id"],)).fetchone():
-                        self.catalog.insert(con, header, rel)
+                try:
+                    header = h5layout.read_header(path) if path.exists() else None
+                except IntegrityError:
+                    header = None  # left in place; `verify` lists it as untracked, rebuild as a problem
+                known = header and con.execute("SELECT 1 FROM records WHERE id=?", (header["id"],)).fetchone()
+                if header and not known:
+                    self.catalog.insert(con, header, rel)
                 con.execute("DELETE FROM pending WHERE path=?", (rel,))
         for part in self.tmp_dir.glob("*.part"):
             pid = part.name.split("-", 1)[0]
