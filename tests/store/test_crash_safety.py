@@ -80,7 +80,13 @@ def test_two_writers_at_once_both_succeed(tmp_path):
     root = tmp_path / "labstore"
     Store.create(root)
     procs = [_start(root, tag, 12) for tag in ("a", "b")]
+    reads = 0
+    while any(p.poll() is None for p in procs):  # a reader at the same time never waits or fails
+        for rec in Store.open(root).log():
+            assert rec.read("height").shape == rec.arrays["height"].shape
+            reads += 1
     outs = [p.communicate(timeout=300) for p in procs]
+    assert reads > 0
     assert [p.returncode for p in procs] == [0, 0], [o[1] for o in outs]
     committed = _committed(outs[0][0]) + _committed(outs[1][0])
     assert len(committed) == 24
