@@ -34,8 +34,9 @@ def test_core_modules_never_import_the_store_or_the_cli():
 
 
 def test_cli_does_no_maths():
-    imports = _imports(PKG / "cli.py")
-    assert not {"numpy", "torch", "scipy", "cv2"} & {n.split(".")[0] for n in imports}
+    for path in (PKG / "cli").glob("*.py"):
+        imports = _imports(path)
+        assert not {"numpy", "torch", "scipy", "cv2"} & {n.split(".")[0] for n in imports}, path
 
 
 def test_every_package_is_listed_in_pyproject():

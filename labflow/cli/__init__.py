@@ -1,0 +1,16 @@
+"""The ``labflow`` command: a thin layer over the library. Each command parses, calls, prints.
+
+Exit codes: 0 success; 1 ``verify`` found damage; 2 a user error (bad input, unknown record,
+schema violation, unusable store), printed as one line on stderr without a traceback.
+"""
+
+from labflow.cli import lab, records, running  # noqa: F401  (each module adds its commands to the app)
+from labflow.cli.common import app
+
+
+def main() -> None:
+    """Entry point of the ``labflow`` console script."""
+    app()
+
+
+__all__ = ["app", "main"]

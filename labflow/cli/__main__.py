@@ -1,0 +1,5 @@
+"""``python -m labflow.cli``."""
+
+from labflow.cli import main
+
+main()

@@ -1,0 +1,102 @@
+"""What every command shares: the app, its error handling, options, output and running recipes."""
+
+from __future__ import annotations
+
+import json
+import sys
+import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated, Any, Optional
+
+import typer
+from typer.core import TyperGroup
+
+from labflow.errors import LabflowError
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    typer.echo(f"labflow: warning: {message}", err=True)
+
+
+class _Group(TyperGroup):
+    """Turn labflow's user errors into one line on stderr and their exit code; warnings likewise."""
+
+    def invoke(self, ctx: typer.Context) -> Any:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("default")
+                warnings.showwarning = _show_warning
+                return super().invoke(ctx)
+        except LabflowError as e:
+            typer.echo(f"labflow: error: {e}", err=True)
+            raise typer.Exit(e.exit_code) from None
+        except BrokenPipeError:  # output piped into `head` and the like: stop quietly
+            sys.stderr.close()
+            raise typer.Exit(0) from None
+        except OSError as e:
+            typer.echo(f"labflow: error: {e}", err=True)
+            raise typer.Exit(2) from None
+
+
+app = typer.Typer(cls=_Group, no_args_is_help=True, add_completion=False, help=(
+    "labflow: a diffractive-optics lab's designs, fabrication and measurements as one versioned "
+    "record. Every command takes --store DIR (default $LABFLOW_STORE, else ./labstore)."))
+StoreOpt = Annotated[Path, typer.Option("--store", envvar="LABFLOW_STORE", show_envvar=True,
+                                        help="Store folder.")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")]
+DEFAULT_STORE = Path("labstore")
+
+
+def open_store(path: Path):
+    from labflow.store import Store
+    return Store.open(path)
+
+
+def record_summary(rec) -> dict[str, Any]:
+    return {"id": rec.id, "ref": rec.ref, "kind": rec.kind, "name": rec.name,
+            "version": rec.version, "created": rec.created, "parents": list(rec.parents)}
+
+
+def print_json(data: Any) -> None:
+    typer.echo(json.dumps(data, indent=2, default=str))
+
+
+SetOpt = Annotated[Optional[list[str]], typer.Option(
+    "--set", help="Another recipe parameter: KEY=VALUE (TOML value). Repeatable.")]
+
+
+def stderr_console():
+    from rich.console import Console
+    return Console(stderr=True)
+
+
+@contextmanager
+def progress_bar(description: str) -> Iterator[Callable[[str, float], None]]:
+    """A transient progress bar on stderr; yields ``update(message, fraction done)``."""
+    from rich.progress import Progress
+
+    with Progress(transient=True, console=stderr_console()) as bar:
+        task = bar.add_task(description, total=1.0)
+        yield lambda message, fraction: bar.update(task, completed=fraction,
+                                                   description=f"{description}: {message}")
+
+
+def run_and_print(store: Path, name: str, *layers: dict[str, Any], as_json: bool) -> None:
+    """Run a recipe with progress on stderr, then print its run record and outputs."""
+    from labflow.recipes.runner import run_recipe
+
+    s = open_store(store)
+    with progress_bar(name) as progress:
+        result = run_recipe(s, name, *layers, progress=progress)
+    if as_json:
+        print_json({"run": record_summary(result.run),
+                    "outputs": [record_summary(r) for r in result.outputs]})
+        return
+    typer.echo(f"{result.run.ref}  {result.run.short_id}  "
+               f"{result.run.metadata['wall_time_s']:.2f} s")
+    for rec in result.outputs:
+        typer.echo(f"  -> {rec.ref}  {rec.short_id}")
+
+

@@ -1,0 +1,65 @@
+"""Commands that run recipes: recipes, run, demo."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from labflow.cli.common import DEFAULT_STORE, JsonOpt, StoreOpt, app, print_json, run_and_print
+
+
+@app.command()
+def recipes(as_json: JsonOpt = False) -> None:
+    """List the recipes `labflow run` knows, with their parameters and defaults.
+
+    Example: labflow recipes --json
+    """
+    import dataclasses
+
+    from labflow.recipes.registry import load_recipe, recipe_names, summary
+
+    if as_json:
+        print_json({name: {"summary": summary(name), "params": {
+            f.name: (None if f.default is dataclasses.MISSING else f.default)
+            for f in dataclasses.fields(load_recipe(name).Params)}} for name in recipe_names()})
+        return
+    for name in recipe_names():
+        typer.echo(f"{name:24s} {summary(name)}")
+
+
+@app.command()
+def run(recipe_file: Annotated[Path, typer.Argument(help="Recipe TOML file.")],
+        store: StoreOpt = DEFAULT_STORE,
+        set_: Annotated[Optional[list[str]], typer.Option(
+            "--set", help="Override a parameter: KEY=VALUE (TOML value). Repeatable.")] = None,
+        as_json: JsonOpt = False) -> None:
+    """Run a recipe file and record the run (parameters: defaults, then file, then --set).
+
+    Example: labflow run recipes/fresnel_lens.toml --set focal_length_m=0.05
+    """
+    from labflow.recipes.params import parse_overrides
+    from labflow.recipes.runner import load_recipe_file
+
+    name, params = load_recipe_file(recipe_file)
+    run_and_print(store, name, params, parse_overrides(set_ or []), as_json=as_json)
+
+
+@app.command()
+def demo(store: Annotated[Optional[Path], typer.Option(
+            "--store", help="New folder for the demo store (default: a new labflow-demo-* folder).")] = None,
+         as_json: JsonOpt = False) -> None:
+    """Run the lab's whole loop on synthesised data in a new store, and write a report.
+
+    Example: labflow demo --store /tmp/labflow-demo
+    """
+    from labflow.demo import run_demo
+
+    result = run_demo(store, echo=None if as_json else typer.echo)
+    if as_json:
+        print_json(result)
+    else:
+        typer.echo(f"store:  {result['store']}\nreport: {result['report']}")
+
+
