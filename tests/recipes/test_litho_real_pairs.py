@@ -16,6 +16,8 @@ def test_learned_models_beat_nearest_on_held_out_real_scans(tmp_path, shared_dat
     scans; with F = 32 and 40 epochs, neural 50.4 nm. Both sit at what looks like the floor set by
     the data (the tiles' own registration is good to a few pixels only), so the test asks the neural
     model to be within 5 % of the physical one, not below it: a strict order would be a coin toss.
+    The full Table S1 model (F = 100, 30 epochs, `benchmarks/train_litho_full.py`) does beat it:
+    47.1 nm against 49.1 nm (physical) and 104.8 nm (nearest), see results/litho_full_training.json.
     """
     store = Store.create(tmp_path / "labstore")
     (dataset,) = run_recipe(store, "dataset.import-pairs",
