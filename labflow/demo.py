@@ -1,11 +1,11 @@
 """``labflow demo``: the lab's loop on synthesised data, in a new store, with an HTML report.
 
-1. Design: a Fresnel lens is designed, turned into writer gray levels, and its replica's PSF is
-   simulated at three wavelengths by band-limited angular-spectrum propagation (the focus at the
-   design wavelength is checked against the Airy pattern).
-2. Calibration: a step wedge is "written" through a known contrast curve and proximity blur, its
+1. Calibration: a step wedge is "written" through a known contrast curve and proximity blur, its
    master "scanned" by an AFM (rotated, scaled, tilted, noisy), and the scan file ingested,
    levelled, registered to the layout and turned into a contrast curve, compared with the truth.
+2. Design: a Fresnel lens is designed, turned into writer gray levels through that measured
+   curve, and the PSF of the replica it writes is simulated at three wavelengths by band-limited
+   angular-spectrum propagation (the focus at the design wavelength is checked against Airy).
 3. Litho model: random layouts are "fabricated" and "scanned" at twice the layout resolution,
    registered, cut into a pair data set, and a small neural litho model (Table S1) is trained on it
    and compared with nearest-neighbour upsampling on held-out scans.
@@ -57,14 +57,14 @@ class _Demo:
         return result.outputs
 
 
-def _lens(demo: _Demo) -> dict[str, Any]:
+def _lens(demo: _Demo, curve) -> dict[str, Any]:
     from labflow.capture.psf import centroid, first_minimum_radius, radial_profile
 
     (design,) = demo.run("design.fresnel-lens", {
         "name": "demo-lens", "focal_length_m": FOCAL_LENGTH_M, "diameter_m": DIAMETER_M,
         "design_wavelength_m": DESIGN_WAVELENGTH_M, "window_m": 2 * DIAMETER_M,
         "pitch_m": WRITER_PITCH_M})
-    (layout,) = demo.run("layout.from-design", {"design": design.id, "levels": LEVELS})
+    (layout,) = demo.run("layout.from-design", {"design": design.id, "calibration": curve.id})
     (sim,) = demo.run("simulate.psf", {"layout": layout.id, "distance_m": FOCAL_LENGTH_M,
                                        "wavelengths_m": list(WAVELENGTHS_M),
                                        "aperture_diameter_m": DIAMETER_M})
@@ -160,7 +160,8 @@ def run_demo(root: Path | None = None, echo: Callable[[str], Any] | None = None)
         raise StoreError(f"{root} exists and is not empty; the demo makes a new store, give a new folder")
     root.mkdir(parents=True, exist_ok=True)
     demo = _Demo(root, echo or (lambda text: None))
-    lens, calib, litho = _lens(demo), _calibration(demo), _litho(demo)
+    calib = _calibration(demo)
+    lens, litho = _lens(demo, calib["curve"]), _litho(demo)
     verify = demo.store.verify()
     bundle = export_bundle(demo.store, [lens["simulation"].id, litho["model"].id], root / "demo-bundle.h5")
     report = _report(demo, lens, calib, litho, verify, len(bundle))
@@ -181,13 +182,22 @@ def _report(demo: _Demo, lens: dict, calib: dict, litho: dict, verify, n_bundle:
     rep = Report("labflow demo: design, calibration and litho model on synthesised data")
     rep.text(f"Store: {store.root}. Every record was made by a recipe; `labflow lineage "
              f"{litho['model'].ref} --store {store.root}` prints the history of the litho model.")
-    rep.heading("1. A Fresnel lens: design, layout and simulated PSF")
+    rep.heading("1. Contrast curve from a step wedge")
+    reg = calib["scan"].metadata["registration"]
+    rep.image(calib["wedge"].read("gray"), f"{calib['wedge'].ref}: the step-wedge layout")
+    rep.image(calib["scan"].read("overlay"), f"registered scan (green) on the layout (magenta): "
+              f"NCC {reg['ncc']:.4f}, scale {reg['scale']:.4f}")
+    if "plot" in calib["curve"].arrays:
+        rep.image(calib["curve"].read("plot"), f"{calib['curve'].ref}: the fitted contrast curve", width_px=480)
+    rep.text(f"RMS difference between the fitted curve and the true one over the levels between dead zone "
+             f"and saturation: {calib['fit_error_rms_m'] * 1e9:.2f} nm (true depth 0..1.2 µm).")
+    rep.heading("2. A Fresnel lens: design, layout through the contrast curve, simulated PSF")
     design, layout, sim = lens["design"], lens["layout"], lens["simulation"]
     h = design.read("height")
     rep.image(h, f"{design.ref}: height 0 (black) to {h.max() * 1e6:.3f} µm, pitch "
               f"{design.arrays['height'].pitch[0] * 1e6:g} µm")
-    rep.image(layout.read("gray"), f"{layout.ref}: gray levels, one level = "
-              f"{layout.metadata['level_height_m'] * 1e9:.3f} nm")
+    rep.image(layout.read("gray"), f"{layout.ref}: gray levels through the measured contrast curve, "
+              f"quantisation RMS {layout.metadata['extra']['quantisation_rms_m'] * 1e9:.2f} nm")
     psf = sim.read("intensity")
     cy, cx, crop = psf.shape[1] // 2, psf.shape[2] // 2, 40
     for lam, image in zip(WAVELENGTHS_M, psf, strict=True):
@@ -200,15 +210,6 @@ def _report(demo: _Demo, lens: dict, calib: dict, litho: dict, verify, n_bundle:
               [[f"{c['wavelength_m'] * 1e9:.0f}", f"{c['focal_length_m'] * 1e3:.2f}",
                 f"{c['first_zero_m'] * 1e6:.2f}", f"{c['airy_first_zero_m'] * 1e6:.2f}", f"{c['peak']:.4f}"]
                for c in lens["psf_checks"]])
-    rep.heading("2. Contrast curve from a step wedge")
-    reg = calib["scan"].metadata["registration"]
-    rep.image(calib["wedge"].read("gray"), f"{calib['wedge'].ref}: the step-wedge layout")
-    rep.image(calib["scan"].read("overlay"), f"registered scan (green) on the layout (magenta): "
-              f"NCC {reg['ncc']:.4f}, scale {reg['scale']:.4f}")
-    if "plot" in calib["curve"].arrays:
-        rep.image(calib["curve"].read("plot"), f"{calib['curve'].ref}: the fitted contrast curve", width_px=480)
-    rep.text(f"RMS difference between the fitted curve and the true one over the levels between dead zone "
-             f"and saturation: {calib['fit_error_rms_m'] * 1e9:.2f} nm (true depth 0..1.2 µm).")
     rep.heading("3. A neural litho model trained on synthetic fabricated pairs")
     m = litho["model"].metadata["metrics"]
     rep.table(["metric", "value"], [[k, f"{v:.4g}" if isinstance(v, float) else v] for k, v in m.items()])

@@ -32,6 +32,19 @@ def test_demo_runs_the_loop_and_its_focus_is_airy(tmp_path):
     m = out["litho_metrics"]
     assert m["val_rmse_nm"] < 0.5 * m["nearest_val_rmse_nm"]
     assert {"afm_scan", "calibration", "dataset", "litho_model"} <= set(kinds)
+    # the lens layout was made through the measured curve: its error is at most half a level's step
+    layout, cal = store.get("layout:demo-lens@latest"), store.get("calibration:contrast-demo-wedge")
+    assert cal.id in layout.parents and "level_height_m" not in layout.metadata
+    assert layout.metadata["extra"]["quantisation_max_m"] <= cal.read("quantisation_error_m").max() + 1e-12
+    # a design deeper than the calibrated curve reaches is refused, and nothing is stored
+    from labflow.errors import InputError
+    from labflow.recipes.runner import run_recipe
+    (deep,) = run_recipe(store, "design.fresnel-lens", {"name": "ir-lens", "design_wavelength_m": 1.55e-6,
+                                                        "diameter_m": 1e-4}).outputs
+    before = len(store.log())
+    with pytest.raises(InputError, match=r"needs 3\.\d+ µm of depth but .* reaches 1\.\d+ µm"):
+        run_recipe(store, "layout.from-design", {"design": deep.id, "calibration": cal.id})
+    assert len(store.log()) == before
     sim = store.get("simulation:demo-lens@latest")
     assert [r.kind for r in store.produced_by(sim.id)] == ["run"]
     again = CliRunner().invoke(app, ["demo", "--store", str(tmp_path / "demo")])

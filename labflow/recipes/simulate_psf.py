@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from labflow.errors import InputError
 from labflow.recipes.material_calibration import resolve_material
 from labflow.recipes.runner import RunContext
-from labflow.store import Array
+from labflow.store import Array, Record
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 @dataclass(frozen=True)
@@ -22,6 +26,25 @@ class Params:
     name: str = ""
 
 
+def written_depth(ctx: RunContext, layout: Record) -> np.ndarray:
+    """Depth (m) the layout writes: linear levels, or its contrast-curve parent's forward curve."""
+    import numpy as np
+
+    gray = layout.read("gray")
+    step = layout.metadata.get("level_height_m")
+    if step:
+        return gray.astype(np.float64) * step
+    for parent in layout.parents:
+        rec = ctx.store.get(parent)
+        if rec.kind == "calibration" and rec.metadata["calibration_type"] == "contrast_curve":
+            from labflow.litho.contrast_curve import ContrastCurve
+
+            ctx.input(rec.id)
+            return np.asarray(ContrastCurve.from_dict(rec.metadata["params"]).forward(gray), np.float64)
+    raise InputError(f"{layout.ref} has neither level_height_m nor a contrast-curve parent, so the depth "
+                     f"it writes is unknown")
+
+
 def run(ctx: RunContext, p: Params) -> None:
     """Simulate the replica's PSF at a distance: thin element with dispersion, then BL-ASM."""
     import numpy as np
@@ -30,13 +53,10 @@ def run(ctx: RunContext, p: Params) -> None:
     from labflow.optics import Grid, angular_spectrum, phase_from_height
 
     layout = ctx.input(p.layout, "layout")
-    step = layout.metadata.get("level_height_m")
-    if not step:
-        raise InputError(f"{layout.ref} has no level_height_m; simulate.psf needs linear depth levels")
     if not p.wavelengths_m or min(p.wavelengths_m) <= 0:
         raise InputError(f"simulate.psf: wavelengths_m = {list(p.wavelengths_m)} must be positive metres")
     info = layout.arrays["gray"]
-    height = torch.as_tensor(layout.read("gray").astype(np.float64) * step)  # replica height = depth
+    height = torch.as_tensor(written_depth(ctx, layout))  # the replica's height is the master's depth
     ny, nx = height.shape
     pitch = info.pitch
     origin = info.origin or (0.0, 0.0)
