@@ -77,5 +77,4 @@ def run(ctx: RunContext, p: Params) -> None:
         "input_pitch_m": [p.input_pitch_m] * 2, "output_pitch_m": [p.output_pitch_m] * 2, "pairs": pairs,
         "extra": {"upsample_ratio": r, "crop_px": p.crop_px, "stride_px": stride}},
         {"inputs": Array(np.stack(inputs).astype(np.float32), "m", pitch=(p.input_pitch_m,) * 2),
-         "targets": Array(np.stack(targets).astype(np.float32), "m", pitch=(p.output_pitch_m,) * 2)},
-        parents=sorted({q["scan"] for q in pairs} | {q["layout"] for q in pairs}))
+         "targets": Array(np.stack(targets).astype(np.float32), "m", pitch=(p.output_pitch_m,) * 2)})
