@@ -24,6 +24,8 @@ from labflow.litho.step_wedge import StepWedge
 
 MAD_TO_SIGMA = 1.4826  # σ of a normal distribution per unit median absolute deviation
 MEDIAN_EFFICIENCY = 1.2533  # standard error of a median / that of a mean, normal data
+MAD_RELATIVE_ERROR = 1.167  # √n × relative standard error of a MAD σ, normal data (efficiency 0.367)
+SCATTER_MIN_LEVELS = 9  # the cubic scatter estimate then has at least 5 residuals
 NOISE_FLOOR_M = 1e-12  # 1 pm: below any AFM's height resolution, far above float64 rounding of µm
 
 
@@ -43,6 +45,10 @@ class PatchDepths:
         Finite pixels used per patch.
     reference : float
         Median of the unexposed reference region, metres (already subtracted).
+    reference_sigma : float
+        MAD-based pixel spread of the reference region, metres.
+    reference_count : int
+        Finite reference pixels.
     """
 
     gray: np.ndarray
@@ -50,11 +56,18 @@ class PatchDepths:
     sigma: np.ndarray
     count: np.ndarray
     reference: float
+    reference_sigma: float = 0.0
+    reference_count: int = 1
 
     @property
     def standard_error(self) -> np.ndarray:
         """Standard error of each patch median, metres."""
         return MEDIAN_EFFICIENCY * self.sigma / np.sqrt(self.count)
+
+    @property
+    def reference_standard_error(self) -> float:
+        """Standard error of the reference median, metres: that of the measured gray-0 point."""
+        return MEDIAN_EFFICIENCY * self.reference_sigma / math.sqrt(self.reference_count)
 
 
 def _median_mad(values: np.ndarray) -> tuple[float, float]:
@@ -96,7 +109,7 @@ def measure_patches(depth_map: np.ndarray, wedge: StepWedge, erode: int | None =
     reference = ~maximum_filter(wedge.image > 0, size=2 * erode + 1) & finite
     if not reference.any():
         raise InputError("step wedge has no finite unexposed reference pixels; widen the margin or gap")
-    ref_median, _ = _median_mad(depth_map[reference])
+    ref_median, ref_sigma = _median_mad(depth_map[reference])
     rows = []
     for p in wedge.patches:
         y0, y1, x0, x1 = p.bbox
@@ -105,34 +118,45 @@ def measure_patches(depth_map: np.ndarray, wedge: StepWedge, erode: int | None =
         median, spread = _median_mad(values) if values.size else (np.nan, np.nan)
         rows.append((p.gray, median - ref_median, spread, values.size))
     gray, depth, sigma, count = (np.array(c) for c in zip(*rows))
-    return PatchDepths(gray, depth, sigma, count, ref_median)
+    return PatchDepths(gray, depth, sigma, count, ref_median, ref_sigma, int(reference.sum()))
 
 
-def local_noise(gray: np.ndarray, depth: np.ndarray) -> float:
-    """Noise σ of densely sampled points on a smooth curve, from a local linear smoother.
+def local_noise(gray: np.ndarray, depth: np.ndarray, half: int = 1) -> float:
+    """Noise σ of densely sampled points on a smooth curve, from a local polynomial predictor.
 
-    Each interior point is predicted by linear interpolation between its two neighbours; on a
-    smooth curve that prediction is exact up to a curvature term (≈ f''·Δg²/8) that is far below
-    the noise when levels are densely sampled, so the residual is noise with variance
-    σ²·(1 + a² + b²) (a, b the interpolation weights). The MAD of the scaled residuals, taken about
-    their median (which absorbs a slowly varying curvature bias), gives σ robustly against the few
-    outliers that make a measured curve non-monotonic.
+    Each interior point is predicted by the polynomial through its ``half`` neighbours on each
+    side (linear for ``half`` = 1, cubic for 2). On a smooth curve that prediction is exact up to
+    a derivative term (≈ f''·Δg²/8 for the line, ∝ f''''·Δg⁴ for the cubic), so the residual is
+    noise with variance σ²·(1 + Σ wⱼ²), wⱼ the interpolation weights. The MAD of the scaled
+    residuals, taken about their median (which absorbs a slowly varying bias), gives σ robustly
+    against the few outliers that make a measured curve non-monotonic and against the knees of a
+    dead zone or a saturation. The cubic needs more points, but stays unbiased where the curve
+    bends by more than the noise over a few levels.
 
     Parameters
     ----------
     gray : numpy.ndarray
-        (n,) strictly increasing gray levels, n >= 3.
+        (n,) strictly increasing gray levels, n >= 2·half + 1.
     depth : numpy.ndarray
         (n,) depths, metres.
+    half : int
+        Neighbours on each side used for the prediction.
 
     Returns
     -------
     float
         Estimated per-point noise σ, metres.
     """
-    a = (gray[2:] - gray[1:-1]) / (gray[2:] - gray[:-2])
-    residual = depth[1:-1] - (a * depth[:-2] + (1 - a) * depth[2:])
-    return _median_mad(residual / np.sqrt(1 + a**2 + (1 - a) ** 2))[1]
+    offsets = [o for o in range(-half, half + 1) if o]
+    at = np.arange(half, len(gray) - half)
+    nodes = np.stack([gray[at + o] for o in offsets])
+    weights = np.ones_like(nodes)
+    for j in range(len(offsets)):  # Lagrange basis polynomials of the neighbours, at gray[at]
+        for k in range(len(offsets)):
+            if j != k:
+                weights[j] *= (gray[at] - nodes[k]) / (nodes[j] - nodes[k])
+    residual = depth[at] - sum(w * depth[at + o] for w, o in zip(weights, offsets))
+    return _median_mad(residual / np.sqrt(1 + (weights**2).sum(0)))[1]
 
 
 def plateau_start(
@@ -187,7 +211,8 @@ class ContrastCurve:
     gray, depth : numpy.ndarray
         The fitted points: gray level and depth (metres, positive = removed).
     sigma : numpy.ndarray or None
-        Per-point standard error used for the 1/σ² weights, metres; None for equal weights.
+        Per-point standard error used for the 1/σ² weights (any patch-to-patch scatter
+        included), metres; None for equal weights.
     noise : float
         Typical per-point noise σ, metres (median of ``sigma``, or :func:`local_noise`).
     knots_gray, knots_depth : numpy.ndarray
@@ -353,6 +378,7 @@ def fit_contrast_curve(
     n_levels: int = 1024,
     min_points: int = 5,
     k: float = 3.0,
+    reference: float | None = None,
 ) -> ContrastCurve:
     """Fit a monotone, invertible contrast curve to measured (gray, depth) points.
 
@@ -364,16 +390,26 @@ def fit_contrast_curve(
         (n,) depth removed, metres (positive = removed); NaN points are dropped.
     sigma : numpy.ndarray, optional
         (n,) standard error of each depth, metres; weights are 1/σ² (equal weights if omitted).
+        Where the levels scatter about a smooth curve by more than these errors say, the excess
+        variance is added to every point: patch-to-patch variation (dose drift, development
+        non-uniformity) that the pixel noise inside each patch cannot show. The scatter is the
+        cubic :func:`local_noise` of the level means; it counts as excess when it exceeds their
+        median standard error by ``k`` of its own relative errors (1.167/√m for the MAD of m
+        residuals, normal data), with at least :data:`SCATTER_MIN_LEVELS` levels.
     n_levels : int
         Number of gray levels L of the writer.
     min_points : int
-        Fewest distinct gray levels accepted.
+        Fewest distinct gray levels accepted (the reference point not counted).
     k : float
         Detection threshold in noise σ. Levels whose monotone fit lies within ``k`` σ of 0 form
         the dead zone; the longest run of top levels above it (two or more) whose depths agree
         with one value at that significance forms the saturated plateau
         (:func:`plateau_start`). σ is the noise estimate, at least :data:`NOISE_FLOOR_M`, so
         exact (noise-free) synthetic data is detected too.
+    reference : float, optional
+        Standard error (metres) of the unexposed reference that the depths are measured from. The
+        reference region is where the writer wrote gray 0 (a step wedge's margin and gaps), so it
+        is the measured point (gray 0, depth 0) and is added as one, unless a point has gray 0.
 
     Returns
     -------
@@ -406,11 +442,22 @@ def fit_contrast_curve(
             f"contrast curve fit needs at least {min_points} distinct gray levels with a finite depth; "
             f"got {len(unique)}; measure more step-wedge patches"
         )
+    if reference is not None and not np.any(g == 0):
+        g, d = np.r_[0.0, g], np.r_[0.0, d]
+        s = None if s is None else np.r_[max(reference, 1e-15), s]
+        unique, inverse = np.unique(g, return_inverse=True)
     if unique.min() < 0 or unique.max() > n_levels - 1:
         raise InputError(f"gray levels span {unique.min()}..{unique.max()}, outside 0..{n_levels - 1}")
     w = np.ones_like(d) if s is None else s**-2.0
     weight = np.bincount(inverse, w)
     mean = np.bincount(inverse, w * d) / weight
+    if s is not None and len(unique) >= SCATTER_MIN_LEVELS:  # scatter the errors do not cover
+        scatter, stated = local_noise(unique, mean, half=2), float(np.median(weight**-0.5))
+        if scatter > stated * (1 + k * MAD_RELATIVE_ERROR / math.sqrt(len(unique) - 4)):
+            s = np.sqrt(s**2 + scatter**2 - stated**2)
+            w = s**-2.0
+            weight = np.bincount(inverse, w)
+            mean = np.bincount(inverse, w * d) / weight
     noise = local_noise(unique, mean) if s is None else float(np.median(s))
     tol = k * max(noise, NOISE_FLOOR_M)
     # σ of each level's mean: local_noise already measures level means; sigma gives 1/√Σσ⁻².
@@ -478,9 +525,9 @@ def calibrate(
     Returns
     -------
     ContrastCurve
-        Weighted by the patch medians' standard errors.
+        Weighted by the patch medians' standard errors (plus any patch-to-patch scatter); the
+        unexposed reference is the measured point of gray 0 (see ``reference`` in :func:`fit_contrast_curve`).
     """
     patches = measure_patches(depth_map, wedge, erode)
-    return fit_contrast_curve(
-        patches.gray, patches.depth, patches.standard_error, n_levels=wedge.n_levels, **fit
-    )
+    return fit_contrast_curve(patches.gray, patches.depth, patches.standard_error, n_levels=wedge.n_levels,
+                              reference=patches.reference_standard_error, **fit)

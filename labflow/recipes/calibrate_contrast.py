@@ -141,8 +141,8 @@ def run(ctx: RunContext, p: Params) -> None:
         raise InputError(f"{scan.ref} is {height.shape} px but wedge {layout.ref} is {wedge.image.shape} px; "
                          f"register the scan onto this wedge with afm.register")
     patches = measure_patches(np.where(valid, -height, np.nan), wedge, p.erode_px or None)
-    curve = fit_contrast_curve(patches.gray, patches.depth, patches.standard_error,
-                               n_levels=wedge.n_levels, min_points=p.min_points)
+    curve = fit_contrast_curve(patches.gray, patches.depth, patches.standard_error, n_levels=wedge.n_levels,
+                               min_points=p.min_points, reference=patches.reference_standard_error)
     if not curve:
         raise InputError(f"contrast curve from {scan.ref} on {layout.ref} failed: {curve.message}")
     ctx.progress("fitted", 1.0)

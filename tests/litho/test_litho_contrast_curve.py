@@ -206,3 +206,54 @@ def test_require_in_range_passes_the_calibrated_ends_and_refuses_beyond(pymoe):
         assert "re-make the layout through this curve, or calibrate over a wider gray range" in message
     with pytest.raises(InputError, match=r": 2 of 3 pixels"):
         curve.require_in_range(np.array([4, 60, 120]), "layout:x@1")
+
+
+# --- patch-to-patch scatter and the unexposed reference as gray 0 ------------------------------
+
+def _scattered_wedge(tau: float, seed: int, dead: float = 150.0):
+    """A simulated wedge scan: smoothstep depth, 5 nm pixel noise, and a τ offset per patch."""
+    wedge = step_wedge(patch=40, gap=16)
+    rng = np.random.default_rng(seed)
+    written = np.where(wedge.image > 0, _smoothstep_curve(wedge.image, dead=dead), 0.0)  # unexposed: 0
+    depth_map = written + rng.normal(0, 5e-9, wedge.image.shape)
+    for p in wedge.patches:
+        y0, y1, x0, x1 = p.bbox
+        depth_map[y0:y1, x0:x1] += rng.normal(0, tau)
+    return wedge, depth_map
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_patch_to_patch_scatter_widens_the_point_sigma_and_keeps_the_knees(seed):
+    """3 nm per-patch scatter on 0.2 nm pixel-noise standard errors: both knees are still found.
+
+    Weighted by the pixel-noise standard errors alone (0.2 nm), the dead-zone and plateau tests
+    would hold the curve to 0.6 nm and find neither knee (measured: dead zone at 65..86, no
+    saturation). With the scatter estimated from the levels and added, the point σ is the
+    scatter's, and the knees lie where the truth is within the k = 3 tolerance of 0 and of the top.
+    """
+    tau = 3e-9
+    wedge, depth_map = _scattered_wedge(tau, seed)
+    curve = calibrate(depth_map, wedge)
+    assert 0.4 * tau < curve.noise < 2.5 * tau, curve.noise  # MAD of ~45 residuals: ±20 % per σ
+    tol = 6 * curve.noise  # 3σ of the test plus 3σ of the level's own scatter
+    assert 129 <= curve.dead_zone and _smoothstep_curve(curve.dead_zone) <= tol, curve.dead_zone
+    assert curve.saturation <= 874 and _smoothstep_curve(curve.saturation) >= 1.6e-6 - tol, curve.saturation
+    wedge, quiet_map = _scattered_wedge(0.0, seed)  # the same wedge without scatter
+    quiet = calibrate(quiet_map, wedge)
+    assert curve.noise > 3 * quiet.noise and quiet.noise < 0.4e-9  # pixel noise only: 5 nm / √1500
+
+
+def test_the_unexposed_reference_is_the_measured_gray_0():
+    # The lowest patch (gray 1) already removes resist: no dead zone, and gray 0 is the reference.
+    wedge, depth_map = _scattered_wedge(0.0, seed=3, dead=-100.0)
+    curve = calibrate(depth_map, wedge)
+    assert curve.gray_range == (0.0, 1023.0) and curve.dead_zone == 0.0
+    assert curve.forward(0) == 0
+    assert curve.forward(1) == pytest.approx(_smoothstep_curve(1, dead=-100), abs=1e-9)
+    assert curve.inverse(0.0)[0] == 0
+    curve.require_in_range(np.zeros((4, 4)), "a layout with an unexposed frame")  # gray 0 passes
+    patches = measure_patches(depth_map, wedge)
+    se = 1.2533 * 5e-9 / np.sqrt(patches.reference_count)  # a median of N(0, 5 nm) pixels
+    assert patches.reference_standard_error == pytest.approx(se, rel=0.1)
+    with pytest.raises(InputError, match="at least 5 distinct gray levels.*got 4"):  # reference not counted
+        fit_contrast_curve(patches.gray[:4], patches.depth[:4], patches.standard_error[:4], reference=1e-10)

@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 
 from labflow.cli import app
 from labflow.errors import InputError
-from labflow.litho.contrast_curve import ContrastCurve
+from labflow.litho.contrast_curve import ContrastCurve, fit_contrast_curve
 from labflow.litho.registry import build_model
 from labflow.litho.step_wedge import step_wedge, wedge_from_table
 from labflow.litho.train import TrainConfig, train
@@ -126,7 +126,9 @@ def test_contrast_curve_recovers_the_known_curve_within_the_noise(chain):
     gray, depth, count = cal.read("patch_gray"), cal.read("patch_depth_m"), cal.read("patch_count")
     # The patch the scan misses is left out, not read as the zeros stored outside `valid`.
     assert np.isnan(depth[24]) and count[24] == 0
-    assert quality["n_points"] == curve.n_points == 48 and quality["patches_measured"] == 48
+    # 48 measured patches plus the unexposed reference, the measured point of gray 0
+    assert quality["n_points"] == curve.n_points == 49 and quality["patches_measured"] == 48
+    assert curve.gray[0] == 0 and curve.depth[0] == 0 and curve.gray_range == (0.0, 1023.0)
     # Each patch median of n iid N(0, σ²) pixels has standard error 1.2533 σ / √n (≈ 0.13 nm for
     # the 30 × 30 px interior left after the default 5 px erosion, which also clears the 4 px blur
     # kernel). PCHIP passes through the live points, so at the patch levels the curve must be
@@ -220,33 +222,47 @@ def lens_layout(chain):
     return store, cal, layout
 
 
-def _put_layout_like(store: Store, layout, name: str, gray: np.ndarray):
+def _put_layout_like(store: Store, layout, name: str, gray: np.ndarray, parents=None):
     """A layout with ``layout``'s metadata and parents (so its contrast-curve parent) but other levels."""
     meta = {k: v for k, v in layout.metadata.items() if k in ("pitch_m", "levels", "polarity")}
     return store.put("layout", name, {**meta, "description": f"{name}: edited from {layout.ref}"},
                      {"gray": Array(gray.astype(np.uint16), "1", pitch=(PITCH, PITCH))},
-                     parents=list(layout.parents))
+                     parents=list(parents or layout.parents))
 
 
 def test_simulate_psf_refuses_gray_levels_outside_the_calibrated_range(lens_layout, tmp_path):
     store, cal, layout = lens_layout
     curve = ContrastCurve.from_dict(cal.metadata["params"])
-    assert curve.gray_range == (1.0, 1023.0)  # the Fig. S1 wedge: its lowest patch is gray 1
-    gray = layout.read("gray")
-    assert gray.min() >= 1  # through the curve: inside its range, by construction
-    # A frame of gray 0 added by hand: level 0 was never measured, so its depth is extrapolated.
-    framed = _put_layout_like(store, layout, "lens-framed", np.pad(gray, 8))
+    assert curve.gray_range == (0.0, 1023.0)  # the Fig. S1 wedge (gray 1..1023) and its reference
+    # The same measurement with the patches below gray 300 left out: calibrated on gray 300..1023.
+    keep = curve.gray >= 300
+    narrow = fit_contrast_curve(curve.gray[keep], curve.depth[keep], curve.sigma[keep], n_levels=1024)
+    narrow_cal = store.put("calibration", "contrast-narrow", {**cal.metadata, "params": narrow.to_dict()},
+                           {k: Array(cal.read(k), info.units) for k, info in cal.arrays.items()},
+                           parents=list(cal.parents))
+    lo = narrow.gray_range[0]
+    gray = np.pad(layout.read("gray"), 8)  # with an unexposed frame of gray 0
+    edited = _put_layout_like(store, layout, "lens-narrow", gray, parents=[layout.parents[0], narrow_cal.id])
     recipe = tmp_path / "psf.toml"
-    recipe.write_text(f'recipe = "simulate.psf"\n[params]\nlayout = "{framed.ref}"\ndistance_m = 1e-3\n')
+    recipe.write_text(f'recipe = "simulate.psf"\n[params]\nlayout = "{edited.ref}"\ndistance_m = 1e-3\n')
     before = [r.id for r in store.log()]
     out = invoke("run", recipe, "--store", store.root)
     assert out.exit_code == 2, out.output
     assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.output, out.stderr
-    n_frame = framed.arrays["gray"].shape[0] * framed.arrays["gray"].shape[1] - gray.size
-    assert (f"{framed.ref} through {cal.ref}: {n_frame} of {n_frame + gray.size} pixels have gray levels "
-            f"outside the calibrated range 1..1023 (found 0..{gray.max()})") in out.stderr, out.stderr
+    outside = int(np.count_nonzero(gray < lo))
+    assert (f"{edited.ref} through {narrow_cal.ref}: {outside} of {gray.size} pixels have gray levels "
+            f"outside the calibrated range {lo:g}..1023 (found 0..{gray.max()})") in out.stderr, out.stderr
     assert "re-make the layout through this curve, or calibrate over a wider gray range" in out.stderr
     assert [r.id for r in store.log()] == before
+
+
+def test_simulate_psf_maps_an_unexposed_frame_to_zero_depth(lens_layout):
+    store, cal, layout = lens_layout
+    gray = layout.read("gray")
+    framed = _put_layout_like(store, layout, "lens-framed", np.pad(gray, 8))
+    depth = written_depth(RunContext(store), framed)
+    assert np.all(depth[:8] == 0) and np.all(depth[:, -8:] == 0)  # gray 0: the measured reference
+    np.testing.assert_array_equal(depth[8:-8, 8:-8], written_depth(RunContext(store), layout))
 
 
 def test_simulate_psf_maps_levels_at_both_calibrated_ends(lens_layout):
