@@ -75,6 +75,14 @@ class LithoModel(torch.nn.Module, ABC):
     def predict(self, x: torch.Tensor) -> torch.Tensor:
         """The model proper, on a validated (B, 1, H, W) tensor in metres."""
 
+    def shift_heights(self, offset: float) -> None:
+        """Add a constant ``offset`` (metres) to every predicted height, in place.
+
+        Models with learnt parameters implement it through their own offset term; the fixed
+        models have none to shift.
+        """
+        raise InputError(f"litho model '{self.name}' has no height offset to shift")
+
     @property
     @abstractmethod
     def receptive_field(self) -> int:

@@ -129,6 +129,11 @@ class NeuralLitho(LithoModel):
             features = out + features if out.shape == features.shape else out
         return self.shuffle(self.project(features) + x) * self.height_scale
 
+    def shift_heights(self, offset: float) -> None:
+        """Add ``offset`` metres to every output through the projection bias."""
+        with torch.no_grad():
+            self.project.bias += offset / self.height_scale
+
     @property
     def receptive_field(self) -> int:
         """``2·ceil((N + 1) / factor) + 1``: N + 1 stacked 3×3 convolutions on the input grid."""

@@ -188,6 +188,11 @@ class PhysicalLitho(LithoModel):
             return self.blur(upsample_nearest(self.curve(x), self.scale))
         return self.curve(self.blur(upsample_nearest(x, self.scale)))
 
+    def shift_heights(self, offset: float) -> None:
+        """Add ``offset`` metres to every output through the curve's offset (the blur keeps constants)."""
+        with torch.no_grad():
+            self.curve.offset += offset / self.curve.y_max
+
     @property
     def receptive_field(self) -> int:
         """``2·ceil(kernel radius / scale) + 1`` input pixels, from the current blur σ."""

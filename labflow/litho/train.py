@@ -19,6 +19,8 @@ from labflow.litho.registry import build_model
 Pair = tuple[str, np.ndarray, np.ndarray]
 """(scan id, layout heights (H, W) in metres, AFM heights (s·H, s·W) in metres)."""
 
+AUGMENTS = ("none", "flips", "dihedral")
+
 Progress = Callable[[int, float, float], None]
 """Called after each epoch with (epoch, training loss, validation loss)."""
 
@@ -45,6 +47,15 @@ class TrainConfig:
         Training and validation loss.
     huber_delta : float
         Huber transition, metres.
+    augment : {"none", "flips", "dihedral"}
+        Random symmetry applied to each (layout, AFM) crop pair: none; a mirror in x and/or y
+        (keeps the writer's axes, so an axis-aligned anisotropy survives); or any of the 8
+        rotations and mirrors of the square (also swaps x and y: only for an isotropic process).
+    piston_free : bool
+        Remove each crop's (and each validation tile's) mean residual before the loss, so only
+        the shape is fitted; after training, the one constant offset that best fits the training
+        tiles is added to the model. For AFM heights without an absolute zero (each scan levelled
+        and offset on its own), where the per-scan offset is noise the model cannot predict.
     val_fraction : float
         Fraction of the scans (not crops) held out for validation.
     seed : int
@@ -61,6 +72,8 @@ class TrainConfig:
     lr: float = 1e-3
     loss: Literal["mse", "huber"] = "mse"
     huber_delta: float = 50e-9
+    augment: Literal["none", "flips", "dihedral"] = "none"
+    piston_free: bool = False
     val_fraction: float = 0.2
     seed: int = 0
     unit: float = 1e-6
@@ -68,6 +81,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.loss not in ("mse", "huber"):
             raise InputError(f"training loss must be 'mse' or 'huber'; got {self.loss!r}")
+        if self.augment not in AUGMENTS:
+            raise InputError(f"training augment must be one of {', '.join(AUGMENTS)}; got {self.augment!r}")
         sizes = {k: getattr(self, k) for k in ("crop", "batch", "steps_per_epoch", "max_epochs", "patience")}
         if (
             min(sizes.values()) < 1
@@ -167,10 +182,37 @@ def _check_pairs(pairs: Sequence[Pair], scale: int, crop: int) -> None:
             )
 
 
+def _symmetry(
+    a: np.ndarray, b: np.ndarray, augment: str, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """The same random mirror (and, for "dihedral", transpose) of a layout crop and its AFM crop."""
+    if augment == "none":
+        return a, b
+    flip_y, flip_x, swap = rng.integers(2, size=3)
+    if flip_y:
+        a, b = a[::-1], b[::-1]
+    if flip_x:
+        a, b = a[:, ::-1], b[:, ::-1]
+    return (a.T, b.T) if augment == "dihedral" and swap else (a, b)
+
+
 def _loss(pred: torch.Tensor, target: torch.Tensor, cfg: TrainConfig) -> torch.Tensor:
+    residual = (pred - target) / cfg.unit
+    if cfg.piston_free:
+        residual = residual - residual.mean(dim=(-2, -1), keepdim=True)
     if cfg.loss == "huber":
-        return F.huber_loss(pred / cfg.unit, target / cfg.unit, delta=cfg.huber_delta / cfg.unit)
-    return F.mse_loss(pred / cfg.unit, target / cfg.unit)
+        return F.huber_loss(residual, torch.zeros_like(residual), delta=cfg.huber_delta / cfg.unit)
+    return residual.square().mean()
+
+
+def mean_residual(model: LithoModel, pairs: Sequence[Pair]) -> float:
+    """Mean of prediction − AFM over all pixels of whole pairs, metres."""
+    total, count = 0.0, 0
+    with torch.no_grad():
+        for _, layout, afm in pairs:
+            total += float((model(_tensor(layout)).double() - _tensor(afm).double()).sum())
+            count += afm.size
+    return total / count
 
 
 def evaluate(model: LithoModel, pairs: Sequence[Pair]) -> tuple[float, float]:
@@ -249,8 +291,10 @@ def train(
             for i in rng.integers(len(train_pairs), size=config.batch):
                 _, layout, afm = train_pairs[i]
                 y0, x0 = (int(rng.integers(n - c + 1)) for n in layout.shape)
-                xs.append(layout[y0 : y0 + c, x0 : x0 + c])
-                ys.append(afm[s * y0 : s * (y0 + c), s * x0 : s * (x0 + c)])
+                x, y = _symmetry(layout[y0 : y0 + c, x0 : x0 + c],
+                                 afm[s * y0 : s * (y0 + c), s * x0 : s * (x0 + c)], config.augment, rng)
+                xs.append(x)
+                ys.append(y)
             optimiser.zero_grad()
             loss = _loss(
                 net(torch.as_tensor(np.stack(xs)[:, None], dtype=torch.float32)),
@@ -271,5 +315,8 @@ def train(
         elif epoch - result.best_epoch >= config.patience:
             break
     net.load_state_dict(result.state_dict)
+    if config.piston_free:
+        net.shift_heights(-mean_residual(net, train_pairs))
+        result.state_dict = copy.deepcopy(net.state_dict())
     result.val_rmse, result.val_psnr = evaluate(net, val_pairs)
     return result

@@ -13,9 +13,11 @@ from labflow.store import Array
 class Params:
     """Parameters (SI). ``scans``: ``afm_scan`` records made by ``afm.register``.
 
-    Inputs are the layout heights (gray level × ``level_height_m``) on the litho model's input
-    grid, ``input_pitch_m``; targets are the registered AFM heights on its output grid,
-    ``output_pitch_m`` (input pitch / r). Crops are ``crop_px`` input pixels square, every
+    Inputs are the heights the layout writes on the litho model's input grid, ``input_pitch_m``:
+    gray level × ``level_height_m``, or the depth its contrast-curve parent maps each level to.
+    Targets are the registered AFM heights on its output grid, ``output_pitch_m`` (input pitch /
+    r), in the layout's sense: a scan registered with polarity −1 (the resist master, whose pits
+    are the written depth) enters negated. Crops are ``crop_px`` input pixels square, every
     ``stride_px`` (default: ``crop_px``), kept only where the scan covers the whole crop.
     """
 
@@ -32,6 +34,7 @@ def run(ctx: RunContext, p: Params) -> None:
     import numpy as np
 
     from labflow.optics.grid import Grid, integer_ratio, resample
+    from labflow.recipes.simulate_psf import written_depth
 
     r, coarser = integer_ratio(p.input_pitch_m, p.output_pitch_m)
     if coarser != 1:
@@ -47,15 +50,10 @@ def run(ctx: RunContext, p: Params) -> None:
         if not reg:
             raise InputError(f"{scan.ref} is not registered to a layout; run `labflow afm register` first")
         layout = ctx.input(reg["layout"], "layout")
-        step = layout.metadata.get("level_height_m")
-        if not step:
-            raise InputError(f"{layout.ref} has no level_height_m, so its heights are unknown; "
-                             f"import it with --level-height")
-        gray = layout.read("gray")
-        lay_grid = Grid(gray.shape, tuple(layout.metadata["pitch_m"]))
-        x = resample(gray.astype(np.float64) * step, lay_grid, lay_grid.resampled(p.input_pitch_m),
-                     mode="nearest")
-        z, valid = scan.read("height"), scan.read("valid")
+        written = written_depth(ctx, layout)
+        lay_grid = Grid(written.shape, tuple(layout.metadata["pitch_m"]))
+        x = resample(written, lay_grid, lay_grid.resampled(p.input_pitch_m), mode="nearest")
+        z, valid = np.sign(reg.get("polarity", 1)) * scan.read("height"), scan.read("valid")
         scan_grid = Grid(z.shape, tuple(scan.metadata["pitch_m"]))
         out_grid = scan_grid.resampled(p.output_pitch_m)
         y = resample(z, scan_grid, out_grid, mode="area")
@@ -69,7 +67,8 @@ def run(ctx: RunContext, p: Params) -> None:
                 if ok[out].all():
                     inputs.append(x[y0:y0 + p.crop_px, x0:x0 + p.crop_px])
                     targets.append(y[out])
-                    pairs.append({"scan": scan.id, "layout": layout.id, "crop_px": [y0, x0]})
+                    pairs.append({"scan": scan.id, "layout": layout.id, "crop_px": [y0, x0],
+                                  "target_sign": int(np.sign(reg.get("polarity", 1)))})
     if not pairs:
         raise InputError(f"no {p.crop_px} px crop lies fully inside the registered scans; use a smaller "
                          f"crop_px")

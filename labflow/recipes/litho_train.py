@@ -23,6 +23,9 @@ class Params:
 
     ``sigma_m``: starting blur σ of the physical model, metres. ``crop`` is the side of the random
     training crops in input pixels; ``val_fraction`` is the share of *scans* held out.
+    ``augment``: random mirrors of the crops ("flips", keeps the writer's axes) or all 8 square
+    symmetries ("dihedral"). ``piston_free``: fit the shape only, ignoring each crop's mean residual,
+    then refit one offset over the training scans; for AFM heights without an absolute zero.
     ``nearest`` and ``conventional`` have no weights and are only evaluated.
     """
 
@@ -40,6 +43,8 @@ class Params:
     patience: int = 5
     lr: float = 2e-3
     loss: Literal["mse", "huber"] = "mse"
+    augment: Literal["none", "flips", "dihedral"] = "none"
+    piston_free: bool = False
     seed: int = 0
     val_fraction: float = 0.2
 
@@ -133,6 +138,7 @@ def run(ctx: RunContext, p: Params) -> None:
     pairs = [(str(m["scan"]), x, y) for m, x, y in zip(meta, inputs, targets)]
     config = TrainConfig(crop=p.crop, batch=p.batch, steps_per_epoch=p.steps_per_epoch,
                          max_epochs=p.max_epochs, patience=p.patience, lr=p.lr, loss=p.loss,
+                         augment=p.augment, piston_free=p.piston_free,
                          val_fraction=p.val_fraction, seed=p.seed)
     model_config = _model_config(p, r, pin, inputs, targets)
 

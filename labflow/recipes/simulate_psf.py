@@ -51,7 +51,8 @@ def written_depth(ctx: RunContext, layout: Record) -> np.ndarray:
             curve.require_in_range(gray, f"{layout.ref} through {rec.ref}")
             return np.asarray(curve.forward(gray), np.float64)
     raise InputError(f"{layout.ref} has neither level_height_m nor a contrast-curve parent, so the depth "
-                     f"it writes is unknown")
+                     f"it writes is unknown; import it with --level-height, or make it through a calibration "
+                     f"with layout.from-design")
 
 
 def run(ctx: RunContext, p: Params) -> None:

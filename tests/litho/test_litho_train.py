@@ -11,7 +11,15 @@ import torch
 from labflow.errors import InputError
 from labflow.io.litho_pairs import load_litho_pairs
 from labflow.litho.registry import build_model
-from labflow.litho.train import TrainConfig, evaluate, piston_free_rmse, split_by_scan, train
+from labflow.litho.train import (
+    TrainConfig,
+    _symmetry,
+    evaluate,
+    mean_residual,
+    piston_free_rmse,
+    split_by_scan,
+    train,
+)
 
 
 def _synthetic_pairs(n_scans: int = 4, tiles: int = 2, size: int = 24):
@@ -94,16 +102,25 @@ def test_bad_training_input_is_refused(make, words):
 
 
 @pytest.mark.slow
-def test_neural_model_beats_both_baselines_on_held_out_real_scans(shared_data):
+def test_neural_model_beats_both_baselines_on_scans_unseen_even_by_early_stopping(shared_data):
+    """A harder split than the recipe test's: held out FOV43, FOV61, FOV64, FOV71 and FOV73.
+
+    Four of the five come from the FOV6x/7x scans, whose AFM-to-layout slope (0.50) differs from
+    that of FOV1x-4x (0.67), and which leaves only four of that kind among the 15 training scans.
+    Measured: neural 54.6 nm RMSE against physical 59.6 nm and nearest 112.5 nm; with each tile's
+    mean residual removed 27.6, 27.5 and 77.5 nm. The shapes tie (0.4 %), so the shape test allows
+    the neural model 2 % above the physical one; the RMSE order is strict.
+    """
     start = time.perf_counter()
     pairs = load_litho_pairs(shared_data / "litho_pairs" / "registered")
     assert len(pairs) == 96 and all(x.shape == y.shape == (256, 256) for _, x, y in pairs)
     scans = sorted({p[0] for p in pairs})
-    _, held_out = split_by_scan(scans, 0.2, seed=1)  # 5 of 24 scans, never seen in training
+    # 5 of 24 scans never seen in training nor in early stopping (train() holds out 4 more of its
+    # own); another split than the recipe test's (seed 1), so CI measures two.
+    _, held_out = split_by_scan(scans, 0.2, seed=2)
     fit_pairs = [p for p in pairs if p[0] not in held_out]
     test_pairs = [p for p in pairs if p[0] in held_out]
 
-    nearest = evaluate(build_model("nearest", r=1), test_pairs)[0]
     physical_cfg = {
         "name": "physical",
         "sigma": 0.2e-6,
@@ -112,23 +129,24 @@ def test_neural_model_beats_both_baselines_on_held_out_real_scans(shared_data):
         "n_knots": 14,
         "x_max": 1.3e-6,
     }
-    physical_run = TrainConfig(crop=64, batch=16, steps_per_epoch=25, max_epochs=30, patience=5, lr=0.03)
+    shape_only = {"augment": "flips", "piston_free": True, "max_epochs": 60, "patience": 10, "crop": 64}
+    physical_run = TrainConfig(batch=16, steps_per_epoch=25, lr=0.03, **shape_only)
     physical = train(fit_pairs, physical_cfg, physical_run)
     neural_cfg = {"name": "neural", "f0": 16, "fi": 16, "n_blocks": 2, "r": 1}  # Table S1, fewer features
-    neural_run = TrainConfig(crop=64, batch=8, steps_per_epoch=40, max_epochs=25, patience=5, lr=2e-3)
+    neural_run = TrainConfig(batch=8, steps_per_epoch=40, lr=2e-3, **shape_only)
     neural = train(fit_pairs, neural_cfg, neural_run)
-    rmse = {
-        "nearest": nearest,
-        "physical": evaluate(physical.model(), test_pairs)[0],
-        "neural": evaluate(neural.model(), test_pairs)[0],
-    }
+    models = {"nearest": build_model("nearest", r=1), "physical": physical.model(), "neural": neural.model()}
+    rmse = {name: evaluate(model, test_pairs)[0] * 1e9 for name, model in models.items()}
+    shape = {name: piston_free_rmse(model, test_pairs) * 1e9 for name, model in models.items()}
     report = (
-        f"held-out scans {held_out}: RMSE neural {rmse['neural'] * 1e9:.1f} nm, physical "
-        f"{rmse['physical'] * 1e9:.1f} nm (σ = {physical.model().blur.sigma[0] * 1e9:.0f} nm), "
-        f"nearest {rmse['nearest'] * 1e9:.1f} nm; {time.perf_counter() - start:.0f} s"
+        f"held-out scans {held_out}: RMSE neural {rmse['neural']:.1f} nm, physical {rmse['physical']:.1f} nm "
+        f"(σ = {physical.model().blur.sigma[0] * 1e9:.0f} nm), nearest {rmse['nearest']:.1f} nm; each tile's "
+        f"mean removed: {shape['neural']:.1f}, {shape['physical']:.1f}, {shape['nearest']:.1f} nm; "
+        f"{time.perf_counter() - start:.0f} s"
     )
     print(report)
     assert rmse["neural"] < rmse["physical"] < rmse["nearest"], report
+    assert shape["neural"] < 1.02 * shape["physical"] and shape["physical"] < shape["nearest"], report
 
 
 def test_piston_free_rmse_ignores_a_constant_offset_per_tile_but_not_shape():
@@ -143,3 +161,56 @@ def test_piston_free_rmse_ignores_a_constant_offset_per_tile_but_not_shape():
     tilted = [(s, x, x + 20e-9 * np.arange(16, dtype=np.float32)[None, :]) for s, x, _ in pairs]
     ramp = 20e-9 * np.arange(16)
     assert piston_free_rmse(nearest, tilted) == pytest.approx(np.std(ramp), rel=1e-4)  # shape error stays
+
+
+@pytest.mark.parametrize("augment, images", [("none", 1), ("flips", 4), ("dihedral", 8)])
+def test_augment_moves_layout_and_afm_together(augment, images):
+    rng = np.random.default_rng(0)
+    layout = rng.random((5, 5))  # no symmetry of its own: each of the 8 images is distinct
+    seen = set()
+    for _ in range(200):  # P(missing one of 8 images) < 8·(7/8)^200 ≈ 2e-11
+        x, y = _symmetry(layout, np.kron(layout, np.ones((2, 2))), augment, rng)
+        np.testing.assert_array_equal(y, np.kron(x, np.ones((2, 2))))  # the AFM (2× grid) follows
+        seen.add(np.ascontiguousarray(x).tobytes())
+    assert len(seen) == images
+    with pytest.raises(InputError, match="augment must be one of none, flips, dihedral"):
+        TrainConfig(augment="rotate")
+
+
+@pytest.mark.parametrize(
+    "config",
+    [{"name": "neural", "f0": 4, "fi": 4, "n_blocks": 1, "r": 2},
+     {"name": "physical", "sigma": 0.3e-6, "pitch": 0.5e-6, "r": 2, "order": "curve_then_blur"},
+     {"name": "physical", "sigma": 0.3e-6, "pitch": 0.5e-6, "r": 1}],
+)
+def test_shift_heights_adds_a_constant_to_every_prediction(config):
+    torch.manual_seed(0)
+    model = build_model(**config)
+    x = torch.rand(2, 1, 9, 9) * 1e-6
+    with torch.no_grad():
+        before = model(x)
+        model.shift_heights(-70e-9)
+        torch.testing.assert_close(model(x), before - 70e-9, rtol=0, atol=1e-12)
+    with pytest.raises(InputError, match="no height offset"):
+        build_model("nearest", r=2).shift_heights(1e-9)
+
+
+def test_piston_free_training_ignores_per_scan_offsets_and_refits_one():
+    """AFM tiles offset by up to ±200 nm per scan: the shape is still learnt, the mean offset refit."""
+    rng = np.random.default_rng(7)
+    offsets = {f"scan{i}": rng.uniform(-200e-9, 200e-9) for i in range(6)}
+    pairs = [(s, x, y + np.float32(offsets[s])) for s, x, y in _synthetic_pairs(n_scans=6, tiles=2)]
+    physical = {"name": "physical", "sigma": 0.3e-6, "pitch": 0.5e-6, "r": 1, "n_knots": 3, "x_max": 1e-6}
+    runs = {
+        free: train(pairs, physical, TrainConfig(crop=16, batch=6, steps_per_epoch=25, max_epochs=8,
+                                                 patience=8, lr=0.03, val_fraction=0.34, piston_free=free))
+        for free in (False, True)
+    }
+    result = runs[True]
+    train_pairs = [p for p in pairs if p[0] in result.train_scans]
+    val_pairs = [p for p in pairs if p[0] in result.val_scans]
+    assert abs(mean_residual(result.model(), train_pairs)) < 1e-12  # the refit offset, least squares
+    shape = {free: piston_free_rmse(run.model(), val_pairs) for free, run in runs.items()}
+    sigma = result.model().blur.sigma[0]
+    assert shape[True] < 0.5 * shape[False], shape
+    assert sigma == pytest.approx(0.6e-6, rel=0.1), sigma  # the truth's blur, found despite the offsets

@@ -9,28 +9,31 @@ from labflow.store import Store
 
 
 @pytest.mark.slow
-def test_learned_models_beat_nearest_on_held_out_real_scans(tmp_path, shared_data):
-    """Both learned models far beat nearest upsampling; the reduced neural model matches the physical one.
+def test_neural_model_beats_physical_and_nearest_on_held_out_real_scans(tmp_path, shared_data):
+    """The reduced Table S1 model (F = 16) beats the fitted physical model and nearest upsampling.
 
-    Measured here: neural 51.4 nm (F = 16), physical 50.8 nm, nearest 104.8 nm RMSE on 5 held-out
-    scans; with F = 32 and 40 epochs, neural 50.4 nm. Both sit at what looks like the floor set by
-    the data (the tiles' own registration is good to a few pixels only), so the test asks the neural
-    model to be within 5 % of the physical one, not below it: a strict order would be a coin toss.
-    The full Table S1 model (F = 100, 30 epochs, `benchmarks/train_litho_full.py`) does beat it:
-    47.1 nm against 49.1 nm (physical) and 104.8 nm (nearest), see results/litho_full_training.json.
+    Each AFM tile has its own height zero (its scan's minimum), so the per-scan offset (113..204 nm
+    across scans) is noise no layout-driven model can predict. Both learned models are therefore
+    trained on the shape (``piston_free``: each crop's mean residual removed) with one offset refit
+    over the training scans, and on random mirrors of the crops (``augment = "flips"``, which keeps
+    the writer's axes). Measured here (5 held-out scans, split seed 1): neural 46.3 nm RMSE, 28.8 nm
+    with each tile's mean residual removed; physical 51.3 / 30.2 nm; nearest 104.8 / 77.4 nm. The
+    same settings on the splits of seeds 0 and 2: neural 43.6 / 26.9 and 54.0 / 25.8 nm, physical
+    46.8 / 27.6 and 58.3 / 26.6 nm. Trained on raw heights instead, early stopping follows the
+    offsets of the validation scans and neural (51.4 nm) and physical (50.8 nm) are level.
     """
     store = Store.create(tmp_path / "labstore")
     (dataset,) = run_recipe(store, "dataset.import-pairs",
                             {"folder": str(shared_data / "litho_pairs" / "registered")}).outputs
     assert dataset.arrays["inputs"].shape == (96, 256, 256)
-    common = {"dataset": dataset.id, "crop": 64, "seed": 1, "val_fraction": 0.2, "patience": 5}
+    common = {"dataset": dataset.id, "crop": 64, "seed": 1, "val_fraction": 0.2, "patience": 10,
+              "max_epochs": 60, "augment": "flips", "piston_free": True}
     # Table S1 with fewer features (CI budget); r = 1 because layout and AFM share the 0.1 um grid
     (neural,) = run_recipe(store, "litho.train", {**common, "model": "neural", "f0": 16, "fi": 16,
                                                   "n_blocks": 2, "batch": 8, "steps_per_epoch": 40,
-                                                  "max_epochs": 25, "lr": 2e-3}).outputs
+                                                  "lr": 2e-3}).outputs
     (physical,) = run_recipe(store, "litho.train", {**common, "model": "physical", "sigma_m": 0.2e-6,
-                                                    "batch": 16, "steps_per_epoch": 25, "max_epochs": 30,
-                                                    "lr": 0.03}).outputs
+                                                    "batch": 16, "steps_per_epoch": 25, "lr": 0.03}).outputs
     n, p = neural.metadata["metrics"], physical.metadata["metrics"]
     held_out = neural.metadata["training"]["val_scans"]
     assert held_out == physical.metadata["training"]["val_scans"] and len(held_out) >= 4
@@ -39,5 +42,6 @@ def test_learned_models_beat_nearest_on_held_out_real_scans(tmp_path, shared_dat
                f"residual removed: neural {n['val_rmse_piston_free_nm']:.1f} nm, physical "
                f"{p['val_rmse_piston_free_nm']:.1f} nm, nearest {n['nearest_val_rmse_piston_free_nm']:.1f} nm")
     print(message)
-    assert max(n["val_rmse_nm"], p["val_rmse_nm"]) < 0.6 * n["nearest_val_rmse_nm"], message
-    assert n["val_rmse_nm"] < 1.05 * p["val_rmse_nm"], message
+    assert n["val_rmse_nm"] < p["val_rmse_nm"] < n["nearest_val_rmse_nm"], message
+    assert (n["val_rmse_piston_free_nm"] < p["val_rmse_piston_free_nm"]
+            < n["nearest_val_rmse_piston_free_nm"]), message

@@ -265,6 +265,27 @@ def test_simulate_psf_maps_an_unexposed_frame_to_zero_depth(lens_layout):
     np.testing.assert_array_equal(depth[8:-8, 8:-8], written_depth(RunContext(store), layout))
 
 
+def test_dataset_build_takes_a_layout_made_through_the_curve_and_a_master_scan(lens_layout):
+    """Inputs: the depth each gray level writes through the curve; targets: the master scan, negated."""
+    store, cal, layout = lens_layout
+    scan, _ = put_master_scan(store, layout)  # registered with polarity -1: pits are lower
+    params = {"scans": [scan.id], "input_pitch_m": PITCH, "output_pitch_m": PITCH, "crop_px": 16}
+    result = run_recipe(store, "dataset.build", {**params, "name": "lens-pairs"})
+    (ds,) = result.outputs
+    assert cal.id in result.run.metadata["inputs"]  # the curve is an input of the run: lineage
+    written, height = written_depth(RunContext(store), layout), scan.read("height")
+    x, y = ds.read("inputs"), ds.read("targets")
+    assert len(ds.metadata["pairs"]) == len(x) >= 4
+    for pair, xi, yi in zip(ds.metadata["pairs"], x, y, strict=True):
+        y0, x0 = pair["crop_px"]
+        crop = np.s_[y0:y0 + 16, x0:x0 + 16]
+        assert pair["target_sign"] == -1 and y0 >= 12  # the scan misses the top 12 rows
+        np.testing.assert_array_equal(xi, written[crop].astype(np.float32))
+        np.testing.assert_array_equal(yi, (-height[crop]).astype(np.float32))
+    fabricated = np.corrcoef(x.ravel(), y.ravel())[0, 1]
+    assert fabricated > 0.95, fabricated  # depth written and depth measured agree in sense
+
+
 def test_simulate_psf_maps_levels_at_both_calibrated_ends(lens_layout):
     store, cal, layout = lens_layout
     curve = ContrastCurve.from_dict(cal.metadata["params"])
