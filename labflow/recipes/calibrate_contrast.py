@@ -112,7 +112,9 @@ def run(ctx: RunContext, p: Params) -> None:
     The master's scan shows written pits as lower heights, so depth = −height (the core
     subtracts the unexposed reference); pixels outside the scan's ``valid`` mask are left out.
     ``quantisation_error_m[g]`` is half the depth step from level g to g + 1: the largest error
-    left when a depth between the two is written with the nearer level.
+    left when a depth between the two is written with the nearer level. ``depth_per_level`` holds
+    every level; ``level_calibrated`` marks those inside the measured gray range (the others hold
+    the depth of the nearer end, an extrapolation that layouts are refused for).
     """
     import numpy as np
 
@@ -164,6 +166,7 @@ def run(ctx: RunContext, p: Params) -> None:
         "extra": {"erode_px": p.erode_px, "min_points": p.min_points, "depth_sign": "depth = -height"}},
         {"knots_gray": Array(curve.knots_gray, "1"), "knots_depth_m": Array(curve.knots_depth, "m"),
          "depth_per_level": Array(depth, "m"),
+         "level_calibrated": Array((levels >= curve.gray_range[0]) & (levels <= curve.gray_range[1]), "1"),
          "quantisation_error_m": Array(np.diff(depth, append=depth[-1]) / 2, "m"),
          "patch_gray": Array(patches.gray.astype(np.float64), "1"),
          "patch_depth_m": Array(patches.depth, "m"), "patch_sigma_m": Array(patches.sigma, "m"),

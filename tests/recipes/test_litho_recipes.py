@@ -156,10 +156,11 @@ def test_contrast_calibration_arrays_and_units(chain):
     *_, result = chain
     (cal,) = result.outputs
     units = {name: info.units for name, info in cal.arrays.items()}
-    assert units == {"knots_gray": "1", "knots_depth_m": "m", "depth_per_level": "m",
+    assert units == {"knots_gray": "1", "knots_depth_m": "m", "depth_per_level": "m", "level_calibrated": "1",
                      "quantisation_error_m": "m", "patch_gray": "1", "patch_depth_m": "m",
                      "patch_sigma_m": "m", "patch_count": "1", "plot": "1"}
     assert cal.arrays["depth_per_level"].shape == cal.arrays["quantisation_error_m"].shape == (1024,)
+    assert cal.read("level_calibrated").all()  # gray 0 (the reference) to 1023 (the top patch)
     curve = ContrastCurve.from_dict(cal.metadata["params"])
     np.testing.assert_array_equal(cal.read("knots_gray"), curve.knots_gray)
     # quantisation_error_m[g]: the error left by writing the depth midway between levels g, g + 1.
