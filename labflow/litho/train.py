@@ -180,6 +180,12 @@ def _check_pairs(pairs: Sequence[Pair], scale: int, crop: int) -> None:
                 f"pair of scan {scan!r}: layout {layout.shape} and AFM {afm.shape} must be 2-D with AFM = "
                 f"{scale}× layout = {want} and layout sides >= crop {crop} px"
             )
+        bad = int(np.count_nonzero(~np.isfinite(afm))) + int(np.count_nonzero(~np.isfinite(layout)))
+        if bad:
+            raise InputError(
+                f"pair of scan {scan!r}: {bad} NaN or infinite heights in the layout or AFM; cut pairs only "
+                f"where the scan is valid (dataset.build does) or fill the gaps first"
+            )
 
 
 def _symmetry(

@@ -94,6 +94,11 @@ def test_early_stopping_keeps_the_best_epoch():
             lambda: train(_synthetic_pairs(2, 1), {"name": "neural", "r": 2}, TrainConfig(crop=8)),
             "AFM = 2× layout",
         ),
+        (
+            lambda: train([(s, x, np.where(x > 0.9e-6, np.nan, y)) for s, x, y in _synthetic_pairs(2, 1)],
+                          TINY, TrainConfig(crop=8)),
+            r"pair of scan 'scan0': \d+ NaN or infinite heights",
+        ),
     ],
 )
 def test_bad_training_input_is_refused(make, words):
