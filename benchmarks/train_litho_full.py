@@ -49,6 +49,7 @@ def main() -> None:
                                     "max_epochs": args.epochs, "lr": 1e-3},
                 "physical": {"model": "physical", "sigma_m": 0.2e-6, "batch": 16,
                              "max_epochs": args.epochs, "lr": 0.03}}
+        results["common"] = {k: v for k, v in common.items() if k != "dataset"}
         for label, params in runs.items():
             t0 = time.perf_counter()
             (model,) = run_recipe(store, "litho.train", {**common, **params}).outputs
