@@ -53,7 +53,8 @@ def run(ctx: RunContext, p: Params) -> None:
         written = written_depth(ctx, layout)
         lay_grid = Grid(written.shape, tuple(layout.metadata["pitch_m"]))
         x = resample(written, lay_grid, lay_grid.resampled(p.input_pitch_m), mode="nearest")
-        z, valid = np.sign(reg.get("polarity", 1)) * scan.read("height"), scan.read("valid")
+        sign = int(np.sign(reg.get("polarity", 1)))  # -1: the master, whose pits are the written depth
+        z, valid = sign * scan.read("height"), scan.read("valid")
         scan_grid = Grid(z.shape, tuple(scan.metadata["pitch_m"]))
         out_grid = scan_grid.resampled(p.output_pitch_m)
         y = resample(z, scan_grid, out_grid, mode="area")
@@ -68,7 +69,7 @@ def run(ctx: RunContext, p: Params) -> None:
                     inputs.append(x[y0:y0 + p.crop_px, x0:x0 + p.crop_px])
                     targets.append(y[out])
                     pairs.append({"scan": scan.id, "layout": layout.id, "crop_px": [y0, x0],
-                                  "target_sign": int(np.sign(reg.get("polarity", 1)))})
+                                  "target_sign": sign})
     if not pairs:
         raise InputError(f"no {p.crop_px} px crop lies fully inside the registered scans; use a smaller "
                          f"crop_px")
