@@ -6,7 +6,7 @@ import copy
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import numpy as np
 import torch
@@ -19,7 +19,8 @@ from labflow.litho.registry import build_model
 Pair = tuple[str, np.ndarray, np.ndarray]
 """(scan id, layout heights (H, W) in metres, AFM heights (s·H, s·W) in metres)."""
 
-AUGMENTS = ("none", "flips", "dihedral")
+Augment = Literal["none", "flips", "dihedral"]
+AUGMENTS: tuple[str, ...] = get_args(Augment)
 
 Progress = Callable[[int, float, float], None]
 """Called after each epoch with (epoch, training loss, validation loss)."""
@@ -72,7 +73,7 @@ class TrainConfig:
     lr: float = 1e-3
     loss: Literal["mse", "huber"] = "mse"
     huber_delta: float = 50e-9
-    augment: Literal["none", "flips", "dihedral"] = "none"
+    augment: Augment = "none"
     piston_free: bool = False
     val_fraction: float = 0.2
     seed: int = 0
@@ -211,25 +212,29 @@ def _loss(pred: torch.Tensor, target: torch.Tensor, cfg: TrainConfig) -> torch.T
     return residual.square().mean()
 
 
+def _residuals(model: LithoModel, pairs: Sequence[Pair]):
+    """Prediction − AFM (float64 tensor, metres) of each whole pair, with the pair's AFM array."""
+    with torch.no_grad():
+        for _, layout, afm in pairs:
+            yield model(_tensor(layout)).double() - _tensor(afm).double(), afm
+
+
 def mean_residual(model: LithoModel, pairs: Sequence[Pair]) -> float:
     """Mean of prediction − AFM over all pixels of whole pairs, metres."""
     total, count = 0.0, 0
-    with torch.no_grad():
-        for _, layout, afm in pairs:
-            total += float((model(_tensor(layout)).double() - _tensor(afm).double()).sum())
-            count += afm.size
+    for residual, _ in _residuals(model, pairs):
+        total += float(residual.sum())
+        count += residual.numel()
     return total / count
 
 
 def evaluate(model: LithoModel, pairs: Sequence[Pair]) -> tuple[float, float]:
     """RMSE (metres) and PSNR (dB, peak = range of the AFM heights) of a model on whole pairs."""
     squared, count, lo, hi = 0.0, 0, math.inf, -math.inf
-    with torch.no_grad():
-        for _, layout, afm in pairs:
-            residual = model(_tensor(layout)).double() - _tensor(afm).double()
-            squared += float(residual.square().sum())
-            count += residual.numel()
-            lo, hi = min(lo, float(afm.min())), max(hi, float(afm.max()))
+    for residual, afm in _residuals(model, pairs):
+        squared += float(residual.square().sum())
+        count += residual.numel()
+        lo, hi = min(lo, float(afm.min())), max(hi, float(afm.max()))
     mse = squared / count
     return math.sqrt(mse), 10 * math.log10((hi - lo) ** 2 / mse)
 
@@ -241,11 +246,9 @@ def piston_free_rmse(model: LithoModel, pairs: Sequence[Pair]) -> float:
     constant offset per tile says nothing about the litho model; this metric ignores it.
     """
     squared, count = 0.0, 0
-    with torch.no_grad():
-        for _, layout, afm in pairs:
-            residual = model(_tensor(layout)).double() - _tensor(afm).double()
-            squared += float((residual - residual.mean()).square().sum())
-            count += residual.numel()
+    for residual, _ in _residuals(model, pairs):
+        squared += float((residual - residual.mean()).square().sum())
+        count += residual.numel()
     return math.sqrt(squared / count)
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import TYPE_CHECKING, Any, Literal
 
 from labflow.errors import InputError
@@ -136,10 +136,7 @@ def run(ctx: RunContext, p: Params) -> None:
     if any("scan" not in m for m in meta):
         raise InputError(f"{ds.ref}: every entry of 'pairs' needs a 'scan' id (the split is by scan)")
     pairs = [(str(m["scan"]), x, y) for m, x, y in zip(meta, inputs, targets)]
-    config = TrainConfig(crop=p.crop, batch=p.batch, steps_per_epoch=p.steps_per_epoch,
-                         max_epochs=p.max_epochs, patience=p.patience, lr=p.lr, loss=p.loss,
-                         augment=p.augment, piston_free=p.piston_free,
-                         val_fraction=p.val_fraction, seed=p.seed)
+    config = TrainConfig(**{f.name: getattr(p, f.name) for f in fields(TrainConfig) if hasattr(p, f.name)})
     model_config = _model_config(p, r, pin, inputs, targets)
 
     def progress(epoch: int, train_loss: float, val_loss: float) -> None:

@@ -45,6 +45,17 @@ def smoothstep(gray: np.ndarray) -> np.ndarray:
     return DEPTH * t * t * (3 - 2 * t)
 
 
+def refused(store: Store, recipe, text: str) -> str:
+    """Run a recipe file through the CLI; assert exit 2, one stderr line, no traceback, store unchanged."""
+    recipe.write_text(text)
+    before = [r.id for r in store.log()]
+    out = invoke("run", recipe, "--store", store.root)
+    assert out.exit_code == 2, out.output
+    assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.output, out.stderr
+    assert [r.id for r in store.log()] == before
+    return out.stderr
+
+
 def put_master_scan(store: Store, wedge, *, scale: float = 1.0, polarity: int = -1,
                     layout_id: str | None = None, hole: tuple[slice, slice] | None = None, seed: int = 1):
     """Fabricate the wedge (blur σ = 1 px, then the resist curve) and store the master's scan on its grid.
@@ -199,13 +210,8 @@ def _bad_scan(store: Store, wedge, case: str) -> tuple[str, str]:
 def test_failed_calibrations_exit_2_with_one_line_and_store_nothing(chain, tmp_path, case, message):
     store, wedge, *_ = chain
     scan, layout = _bad_scan(store, wedge, case)
-    recipe = tmp_path / "cal.toml"
-    recipe.write_text(f'recipe = "calibrate.contrast-curve"\n[params]\nscan = "{scan}"\nwedge = "{layout}"\n')
-    before = [r.id for r in store.log()]
-    out = invoke("run", recipe, "--store", store.root)
-    assert out.exit_code == 2, out.output
-    assert message in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
-    assert [r.id for r in store.log()] == before
+    text = f'recipe = "calibrate.contrast-curve"\n[params]\nscan = "{scan}"\nwedge = "{layout}"\n'
+    assert message in refused(store, tmp_path / "cal.toml", text)
 
 
 # --- simulate.psf through the measured curve: gray levels inside its calibrated range only ------
@@ -244,17 +250,12 @@ def test_simulate_psf_refuses_gray_levels_outside_the_calibrated_range(lens_layo
     lo = narrow.gray_range[0]
     gray = np.pad(layout.read("gray"), 8)  # with an unexposed frame of gray 0
     edited = _put_layout_like(store, layout, "lens-narrow", gray, parents=[layout.parents[0], narrow_cal.id])
-    recipe = tmp_path / "psf.toml"
-    recipe.write_text(f'recipe = "simulate.psf"\n[params]\nlayout = "{edited.ref}"\ndistance_m = 1e-3\n')
-    before = [r.id for r in store.log()]
-    out = invoke("run", recipe, "--store", store.root)
-    assert out.exit_code == 2, out.output
-    assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.output, out.stderr
+    text = f'recipe = "simulate.psf"\n[params]\nlayout = "{edited.ref}"\ndistance_m = 1e-3\n'
+    stderr = refused(store, tmp_path / "psf.toml", text)
     outside = int(np.count_nonzero(gray < lo))
     assert (f"{edited.ref} through {narrow_cal.ref}: {outside} of {gray.size} pixels have gray levels "
-            f"outside the calibrated range {lo:g}..1023 (found 0..{gray.max()})") in out.stderr, out.stderr
-    assert "re-make the layout through this curve, or calibrate over a wider gray range" in out.stderr
-    assert [r.id for r in store.log()] == before
+            f"outside the calibrated range {lo:g}..1023 (found 0..{gray.max()})") in stderr, stderr
+    assert "re-make the layout through this curve, or calibrate over a wider gray range" in stderr
 
 
 def test_simulate_psf_maps_an_unexposed_frame_to_zero_depth(lens_layout):
@@ -461,13 +462,8 @@ def _bad_dataset(store: Store, case: str):
 def test_bad_datasets_exit_2_with_one_line_and_store_nothing(tmp_path, case, message):
     store = Store.create(tmp_path / "labstore")
     ds = _bad_dataset(store, case)
-    recipe = tmp_path / "train.toml"
-    recipe.write_text(f'recipe = "litho.train"\n[params]\ndataset = "{ds.id}"\nf0 = 4\nfi = 4\ncrop = 16\n')
-    before = [r.id for r in store.log()]
-    out = invoke("run", recipe, "--store", store.root)
-    assert out.exit_code == 2, out.output
-    assert message in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
-    assert [r.id for r in store.log()] == before
+    text = f'recipe = "litho.train"\n[params]\ndataset = "{ds.id}"\nf0 = 4\nfi = 4\ncrop = 16\n'
+    assert message in refused(store, tmp_path / "train.toml", text)
 
 
 @pytest.mark.parametrize("name, recipe", [("step_wedge", "layout.step-wedge"),
