@@ -417,6 +417,53 @@ def refined(result: Registration, factor: int) -> Registration:
     return replace(result, matrix=to_fine @ np.asarray(result.matrix))
 
 
+@dataclass(frozen=True)
+class OnLayout:
+    """A registered scan sampled on its layout's grid, or on one ``factor`` times finer.
+
+    ``height``: (factor·rows, factor·columns) in the scan's unit, 0 where the scan does not reach;
+    ``valid``: where it does; ``coarse``: the samples averaged back onto the layout's own pixels
+    (NaN where any is missing), for the :func:`overlay`; ``pitch`` (dy, dx) and ``origin`` (the
+    centre of pixel (0, 0), None when the layout has none) of the sampled grid, metres.
+    """
+
+    height: np.ndarray
+    valid: np.ndarray
+    coarse: np.ndarray
+    pitch: tuple[float, float]
+    origin: tuple[float, float] | None
+
+
+def sample_on_layout(scan: np.ndarray, result: Registration, layout_shape: tuple[int, int],
+                     layout_pitch: tuple[float, float], layout_origin: tuple[float, float] | None = None,
+                     factor: int = 1) -> OnLayout:
+    """The scan warped through ``result`` onto the layout grid refined ``factor`` times (:func:`refined`).
+
+    Parameters
+    ----------
+    scan : numpy.ndarray
+        The 2-D scan that was registered, any unit.
+    result : Registration
+        Its registration to the layout.
+    layout_shape : (int, int)
+        ``(rows, columns)`` of the layout.
+    layout_pitch : (float, float)
+        The layout's pitch, metres; the samples are ``factor`` times finer.
+    layout_origin : (float, float), optional
+        Centre of the layout's pixel (0, 0), metres; the fine grid's first centre is
+        ``(factor − 1) / 2`` fine pixels before it.
+    factor : int
+        Grid refinement, >= 1.
+    """
+    rows, cols = layout_shape
+    warped, valid = warp_to_layout(scan, refined(result, factor), (rows * factor, cols * factor))
+    pitch = (layout_pitch[0] / factor, layout_pitch[1] / factor)
+    origin = None if layout_origin is None else (layout_origin[0] - (factor - 1) / 2 * pitch[0],
+                                                 layout_origin[1] - (factor - 1) / 2 * pitch[1])
+    coarse = warped.reshape(rows, factor, cols, factor).mean(axis=(1, 3))
+    return OnLayout(np.where(valid, warped, 0.0), valid, coarse, pitch, origin)
+
+
 def corner_error(result: Registration | Placement, true_matrix: np.ndarray,
                  scan_shape: tuple[int, int]) -> np.ndarray:
     """Distance, in layout pixels, between where ``result`` and ``true_matrix`` put each of the

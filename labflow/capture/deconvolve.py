@@ -78,3 +78,26 @@ def psnr(a: np.ndarray, b: np.ndarray, peak: float = 1.0) -> float:
     """Peak signal-to-noise ratio between two images, dB: ``10 log10(peak² / mean((a − b)²))``."""
     mse = float(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2))
     return float("inf") if mse == 0 else 10 * np.log10(peak**2 / mse)
+
+
+def restore_both(image: np.ndarray, measured: np.ndarray, simulated: np.ndarray,
+                 nsr: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """A scene inverse-filtered with the measured and with the simulated PSFs (Fig. S6).
+
+    Parameters
+    ----------
+    image : numpy.ndarray
+        (C, H, W) linear image, full scale 1.
+    measured, simulated : numpy.ndarray
+        (C, h, w) PSFs, one per channel, each of unit sum.
+    nsr : float
+        Wiener noise-to-signal ratio.
+
+    Returns
+    -------
+    (with_measured, with_simulated, psnr_db)
+        The two restorations clipped to [0, 1], and their PSNR (dB, peak 1) against each other.
+    """
+    with_measured = np.clip(wiener_rgb(image, measured, nsr), 0, 1)
+    with_simulated = np.clip(wiener_rgb(image, simulated, nsr), 0, 1)
+    return with_measured, with_simulated, psnr(with_measured, with_simulated)

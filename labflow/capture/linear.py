@@ -209,3 +209,35 @@ def clipped(frame: RawFrame, fraction: float = 0.999) -> np.ndarray:
     planes = np.stack([(y[r::2, c::2] >= fraction * frame.white_level).astype(np.float32)
                        for r, c in _offsets(frame)])
     return demosaic(planes, frame) > 0
+
+
+WHITE_MAX_CLIPPED = 1e-3
+"""Largest share of a white reference's pixels that may sit at the white level (else its mask is false)."""
+
+
+def dark_reference(frame: RawFrame) -> tuple[np.ndarray, dict[str, float]]:
+    """A dark frame's hot-pixel map (:func:`find_hot_pixels`) and its quality: hot pixels, mean DN."""
+    hot = find_hot_pixels(frame.mosaic)
+    return hot, {"hot_pixels": int(hot.sum()), "mean_dn": float(np.mean(frame.mosaic))}
+
+
+def white_reference(frame: RawFrame, clipped: int) -> tuple[np.ndarray, dict[str, float]]:
+    """A white frame's B.4 shading mask (:func:`shading_mask`) and its range (``mask_min``, ``mask_max``).
+
+    Parameters
+    ----------
+    frame : RawFrame
+        The white (flat-field) reference, frames averaged.
+    clipped : int
+        Pixels at the white level in any of its frames (:func:`labflow.capture.raw.clipped_count`).
+
+    Raises
+    ------
+    InputError
+        If more than :data:`WHITE_MAX_CLIPPED` of the pixels are clipped: the mask would flatten there.
+    """
+    if clipped > WHITE_MAX_CLIPPED * frame.mosaic.size:
+        raise InputError(f"white reference {frame.source_name} is clipped in {clipped} pixels; "
+                         f"expose it below saturation so its shading mask is true")
+    mask = shading_mask(frame)
+    return mask, {"mask_min": float(mask.min()), "mask_max": float(mask.max())}

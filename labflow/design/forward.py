@@ -60,6 +60,39 @@ def curve_levels(curve) -> torch.Tensor:
     return torch.as_tensor(np.asarray(curve.forward(curve.invertible_levels), np.float64))
 
 
+def writable_levels(max_height: float, curve=None, n_levels: int = 1024, level_height: float = 0.0,
+                    curve_name: str = "the contrast curve") -> torch.Tensor:
+    """Depths (m, float64, increasing) the writer can write up to ``max_height``.
+
+    Parameters
+    ----------
+    max_height : float
+        The design's height range, metres; deeper levels are left out.
+    curve : labflow.litho.contrast_curve.ContrastCurve, optional
+        A measured contrast curve: its invertible levels (:func:`curve_levels`).
+    n_levels, level_height : int, float
+        Without a curve: ``n_levels`` linear levels of ``level_height`` metres (0: ``max_height /
+        (n_levels − 1)``, so the top level is ``max_height``).
+    curve_name : str
+        What the curve is, for messages.
+
+    Raises
+    ------
+    InputError
+        If fewer than 2 levels lie within ``max_height``.
+    """
+    if curve is not None:
+        table, where = curve_levels(curve), curve_name
+    else:
+        step = level_height or max_height / (n_levels - 1 if n_levels > 1 else 1)
+        table, where = linear_levels(n_levels, step), f"{n_levels} levels of {step:.4g} m"
+    table = table[table <= max_height * (1 + 1e-9)]
+    if len(table) < 2:
+        raise InputError(f"{where} gives fewer than 2 levels up to the {max_height:.4g} m height range; "
+                         f"raise max_height_m or use finer levels")
+    return table.to(torch.float64)
+
+
 class _NearestLevel(torch.autograd.Function):
     """Nearest entry of a sorted level table; the gradient passes straight through."""
 

@@ -16,6 +16,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 
 from labflow.design.forward import DesignForward
@@ -87,6 +88,32 @@ def check_target(target: torch.Tensor, where: str = "target") -> torch.Tensor:
     if not bool((target > 0).any()):
         raise InputError(f"{where} has no energy (all zero); a hologram needs somewhere to put light")
     return target
+
+
+def normalised_target(image: np.ndarray, where: str = "target") -> np.ndarray:
+    """A checked target intensity (:func:`check_target`) scaled to peak 1, float32."""
+    check_target(torch.as_tensor(image), where)
+    return (np.asarray(image, np.float64) / np.max(image)).astype(np.float32)
+
+
+def _objective(intensity: torch.Tensor, target: torch.Tensor, beta: float,
+               eps: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """B.2 loss and PSNR (dB) of ``intensity`` (W, h, w) against ``target``, each a mean over wavelengths."""
+    t = target.to(intensity.dtype).expand_as(intensity)
+    return hologram_loss(intensity, t, beta, eps).mean(), psnr(intensity.detach(), t).mean()
+
+
+def score(forward: DesignForward, heights: torch.Tensor, target: torch.Tensor, beta: float = 0.1,
+          eps: float = 1e-8) -> tuple[torch.Tensor, float, float]:
+    """What a design makes: its intensity (W, h, w) on the target window, B.2 loss and PSNR (dB).
+
+    The same objective :func:`design_hologram` minimises, without gradients: for designs found
+    another way (:func:`gs_heights`).
+    """
+    with torch.no_grad():
+        intensity = forward.intensity(heights, tuple(target.shape))
+        loss, quality = _objective(intensity, check_target(target), beta, eps)
+    return intensity, loss.item(), quality.item()
 
 
 def random_heights(shape: tuple[int, int], max_height: float, seed: int = 0) -> torch.Tensor:
@@ -168,10 +195,7 @@ def design_hologram(
     last_good = resume
 
     def evaluate(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        intensity = forward.intensity(x * max_height, tuple(target.shape))
-        t = target.to(intensity.dtype)
-        loss = hologram_loss(intensity, t.expand_as(intensity), beta, eps).mean()
-        return loss, psnr(intensity.detach(), t.expand_as(intensity)).mean()
+        return _objective(forward.intensity(x * max_height, tuple(target.shape)), target, beta, eps)
 
     for step in range(first, steps):
         adam.zero_grad()
@@ -250,6 +274,19 @@ def gerchberg_saxton(target: torch.Tensor, design_shape: tuple[int, int], iterat
         near = torch.fft.ifft2(torch.fft.ifftshift(torch.polar(amplitude, far.angle())))
         phase = near.angle()
     return wrap_phase(phase), errors
+
+
+def gs_heights(target: torch.Tensor, design_shape: tuple[int, int], wavelength: float, material,
+               max_height: float, iterations: int = 100, seed: int = 0) -> torch.Tensor:
+    """Heights (m, float32, in ``[0, max_height]``) of a Gerchberg–Saxton design of ``target``.
+
+    A target larger than the design grid is cropped to its centre first; the wrapped phase becomes
+    a height at ``wavelength`` (:func:`phase_to_heights`), clamped to the height range.
+    """
+    h, w = min(design_shape[0], target.shape[0]), min(design_shape[1], target.shape[1])
+    y0, x0 = target.shape[0] // 2 - h // 2, target.shape[1] // 2 - w // 2
+    phase, _ = gerchberg_saxton(target[y0:y0 + h, x0:x0 + w].cpu(), design_shape, iterations, seed)
+    return phase_to_heights(phase, wavelength, material).clamp(0, max_height)
 
 
 def phase_to_heights(phase: torch.Tensor, wavelength: float, material) -> torch.Tensor:

@@ -102,3 +102,53 @@ def bmp_palette_is_identity(path: Path) -> bool:
         return False
     pal = np.frombuffer(head, np.uint8, 1024, 54).reshape(256, 4)
     return bool(np.array_equal(pal[:, :3], np.repeat(np.arange(256, dtype=np.uint8)[:, None], 3, 1)))
+
+
+def read_gray_image(path: Path) -> np.ndarray:
+    """The gray levels of a bitmap/TIFF (PNG, BMP, TIFF) as a 2-D unsigned integer array.
+
+    A colour image is accepted only when its channels are equal (a gray image saved as RGB);
+    floating-point TIFFs must hold non-negative whole numbers (returned as uint32).
+
+    Raises
+    ------
+    InputError
+        If the file is not a readable image, its colour channels differ, or it holds fractional or
+        negative values.
+    """
+    import cv2
+
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise InputError(f"{path} is not an image OpenCV can read (PNG, BMP or TIFF of gray levels)")
+    if image.ndim == 3:
+        if not (image == image[..., :1]).all():
+            raise InputError(f"{path} is a colour image whose channels differ; a layout needs one "
+                             f"gray level per pixel")
+        image = image[..., 0]
+    if image.dtype.kind not in "ui":
+        if not np.array_equal(image, np.rint(image)) or image.min() < 0:
+            raise InputError(f"{path} holds non-integer or negative values; gray levels are integers")
+        image = image.astype(np.uint32)
+    return image
+
+
+def read_image_array(path: Path) -> np.ndarray:
+    """A 2-D array of numbers from a ``.npy`` file (no pickles) or a gray image, as float64.
+
+    Raises
+    ------
+    InputError
+        If a ``.npy`` file is not a plain numeric array, or the image is refused by
+        :func:`read_gray_image`.
+    """
+    if Path(path).suffix.lower() == ".npy":
+        try:
+            image = np.load(path, allow_pickle=False)
+        except ValueError as e:
+            raise InputError(f"{path} is not a plain numeric .npy array: {e}") from e
+        if image.dtype.kind not in "uif":
+            raise InputError(f"{path} holds {image.dtype} values; a target needs numbers")
+    else:
+        image = read_gray_image(path)
+    return np.asarray(image, np.float64)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Collection
+from collections.abc import Collection, Sequence
 from numbers import Real
 from typing import Any
 
@@ -27,6 +27,31 @@ def check_int(what: str, value: Any, allowed: Collection[int] | None = None, min
         choices = f"one of {sorted(allowed)}" if allowed else f"an integer >= {minimum}"
         raise InputError(f"{what} must be {choices}; got {value!r}")
     return int(value)
+
+
+def upsample_ratio(input_pitch: Sequence[float], output_pitch: Sequence[float],
+                   where: str = "dataset") -> int:
+    """The integer r = input pitch / output pitch, the same on both axes, one of :data:`UPSAMPLE_RATIOS`.
+
+    Parameters
+    ----------
+    input_pitch, output_pitch : sequence of float
+        ``(dy, dx)`` of the model's input and output grids, metres.
+    where : str
+        What the pitches belong to, for messages.
+
+    Raises
+    ------
+    InputError
+        Naming both pitches, when the ratio is not one allowed integer.
+    """
+    ratios = [a / b for a, b in zip(input_pitch, output_pitch)]
+    r = round(ratios[0])
+    if any(abs(q - r) > 1e-6 * r for q in ratios) or r not in UPSAMPLE_RATIOS:
+        raise InputError(f"{where}: input pitch {list(input_pitch)} m / output pitch {list(output_pitch)} m "
+                         f"= {[f'{q:.4g}' for q in ratios]} is not one integer ratio in {UPSAMPLE_RATIOS} on "
+                         f"both axes; rebuild the dataset with output pitch = input pitch / r")
+    return r
 
 
 def upsample_nearest(x: torch.Tensor, factor: int) -> torch.Tensor:

@@ -65,6 +65,16 @@ class PatchDepths:
         return MEDIAN_EFFICIENCY * self.sigma / np.sqrt(self.count)
 
     @property
+    def measured(self) -> np.ndarray:
+        """Whether each patch has a depth (finite): patches with no valid pixel have none."""
+        return np.isfinite(self.depth)
+
+    @property
+    def n_measured(self) -> int:
+        """Number of patches with a depth."""
+        return int(self.measured.sum())
+
+    @property
     def reference_standard_error(self) -> float:
         """Standard error of the reference median, metres: that of the measured gray-0 point."""
         return MEDIAN_EFFICIENCY * self.reference_sigma / math.sqrt(self.reference_count)
@@ -95,6 +105,16 @@ def isotonic_blocks(y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarra
 def _median_mad(values: np.ndarray) -> tuple[float, float]:
     median = float(np.median(values))
     return median, robust_sigma(values, median)
+
+
+def depth_map(height: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """Written depth from a resist master's height scan: ``−height`` where ``valid``, NaN elsewhere.
+
+    The master shows written pits as lower heights; :func:`measure_patches` subtracts the unexposed
+    reference, so the sign is all that is needed here. ``valid`` defaults to the finite pixels.
+    """
+    z = np.asarray(height, np.float64)
+    return np.where(np.isfinite(z) if valid is None else np.asarray(valid, bool), -z, np.nan)
 
 
 def measure_patches(depth_map: np.ndarray, wedge: StepWedge, erode: int | None = None) -> PatchDepths:
@@ -330,6 +350,16 @@ class ContrastCurve:
     def residuals(self) -> np.ndarray:
         """Measured minus fitted depth at each point, metres."""
         return self.depth - self.forward(self.gray)
+
+    @property
+    def rms_residual(self) -> float:
+        """Root mean square of :attr:`residuals`, metres."""
+        return float(np.sqrt(np.mean(self.residuals**2)))
+
+    @property
+    def max_abs_residual(self) -> float:
+        """Largest absolute residual, metres."""
+        return float(np.abs(self.residuals).max())
 
     @cached_property
     def invertible_levels(self) -> np.ndarray:

@@ -20,6 +20,7 @@ citable source was found says so, starting with ``UNVERIFIED``.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import warnings
 from dataclasses import dataclass
@@ -208,6 +209,38 @@ def register_material(material: Material) -> None:
     if existing is not None and existing != material:
         raise ValueError(f"material {material.name!r} is already registered as {existing!r}")
     _REGISTRY[material.name] = material
+
+
+def material_to_dict(material: Material) -> dict:
+    """JSON-ready fields of a Cauchy or Sellmeier model (``model`` names which), for a record.
+
+    Tuples become lists; a field holding a non-finite float (a ``valid_range`` open at infinity) is
+    left out, so :func:`material_from_dict` gives back the field's default there.
+    """
+    model = {Cauchy: "cauchy", Sellmeier: "sellmeier"}[type(material)]
+    out: dict = {"model": model}
+    for f in dataclasses.fields(material):
+        value = getattr(material, f.name)
+        numbers = value if isinstance(value, tuple) else (value,)
+        if all(np.isfinite(v) for v in numbers if isinstance(v, float)):
+            out[f.name] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+def material_from_dict(data: dict) -> Material:
+    """The model written by :func:`material_to_dict` (keys of other fields are ignored).
+
+    Raises
+    ------
+    InputError
+        For a ``model`` other than ``cauchy`` or ``sellmeier``.
+    """
+    classes = {"cauchy": Cauchy, "sellmeier": Sellmeier}
+    if data.get("model") not in classes:
+        raise InputError(f"dispersion model {data.get('model')!r} is not one of {', '.join(classes)}")
+    cls = classes[data["model"]]
+    names = {f.name for f in dataclasses.fields(cls)}
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k in names})
 
 
 def _check_range(material: Material, wavelength: ArrayLike) -> None:

@@ -140,6 +140,14 @@ def height_from_phase(
     return phase.to(torch.float64) * float(wavelength) / (TWO_PI * contrast)
 
 
+def wave_height(wavelength: float, material: Material, n_ambient: float = 1.0) -> float:
+    """Relief height whose phase delay is one wave (2π) at ``wavelength``: ``λ / (n(λ) − n_ambient)``, metres.
+
+    The full height range of a wrapped (kinoform) DOE designed for that wavelength.
+    """
+    return float(height_from_phase(torch.tensor(TWO_PI), wavelength, material, n_ambient))
+
+
 def wrap_phase(phase: torch.Tensor) -> torch.Tensor:
     """Phase wrapped into ``[0, 2 pi)`` radians (differentiable almost everywhere)."""
     return torch.remainder(phase, TWO_PI)

@@ -33,7 +33,7 @@ def run(ctx: RunContext, p: Params) -> None:
     """Register the scan to the layout (coarse NCC search, then ECC) and store it on the layout grid."""
     import numpy as np
 
-    from labflow.afm.register import overlay, refined, register, warp_to_layout
+    from labflow.afm.register import overlay, register, sample_on_layout
 
     scan = ctx.input(p.scan, "afm_scan")
     layout = ctx.input(p.layout, "layout")
@@ -48,24 +48,19 @@ def run(ctx: RunContext, p: Params) -> None:
                       min_ncc=p.min_ncc)
     if not result:
         raise InputError(f"registering {scan.ref} to {layout.ref} failed: {result.message}")
-    k = p.upsample
-    warped, valid = warp_to_layout(z, refined(result, k), (gray.shape[0] * k, gray.shape[1] * k))
-    ctx.progress("registered", 1.0)
     info = layout.arrays["gray"]
-    pitch = (info.pitch[0] / k, info.pitch[1] / k)
-    origin = None if info.origin is None else (info.origin[0] - (k - 1) / 2 * pitch[0],
-                                               info.origin[1] - (k - 1) / 2 * pitch[1])
-    on_layout = warped.reshape(gray.shape[0], k, gray.shape[1], k).mean(axis=(1, 3))  # for the overlay
+    on = sample_on_layout(z, result, gray.shape, info.pitch, info.origin, p.upsample)
+    ctx.progress("registered", 1.0)
     registration = {
         "layout": layout.id, "matrix_scan_px_to_layout_px": np.asarray(result.matrix).tolist(),
         "convention": "x = column, y = row, pixel centres at integers",
         "ncc": float(result.ncc), "residual": float(result.residual), "overlap": float(result.overlap),
         "method": result.method, "k90": int(result.k90), "mirror": bool(result.mirror),
         "polarity": int(result.polarity), "scale": float(result.scale),
-        "coarse_ncc": float(result.coarse_ncc), "message": result.message, "upsample": k}
+        "coarse_ncc": float(result.coarse_ncc), "message": result.message, "upsample": p.upsample}
     ctx.put("afm_scan", f"{scan.name}-on-{layout.name}"[:128], {
-        **scan.metadata, "pitch_m": list(pitch), "registration": registration},
-        {"height": Array(np.where(valid, warped, 0.0), "m", pitch=pitch, origin=origin),
-         "valid": Array(valid, "1", pitch=pitch, origin=origin),
-         "overlay": Array(overlay(gray, on_layout, result.polarity), "1")},
+        **scan.metadata, "pitch_m": list(on.pitch), "registration": registration},
+        {"height": Array(on.height, "m", pitch=on.pitch, origin=on.origin),
+         "valid": Array(on.valid, "1", pitch=on.pitch, origin=on.origin),
+         "overlay": Array(overlay(gray, on.coarse, result.polarity), "1")},
         parents=[scan.id, layout.id])

@@ -45,9 +45,7 @@ def frame_from_record(rec: Record):
 
 def run(ctx: RunContext, p: Params) -> None:
     """Read RAW files (repeated frames averaged) into a psf_capture or a dark/white calibration record."""
-    import numpy as np
-
-    from labflow.capture.linear import find_hot_pixels, shading_mask
+    from labflow.capture.linear import dark_reference, white_reference
     from labflow.capture.raw import average_frames, clipped_count, frame_metadata, read_raw
 
     if not p.files:
@@ -73,25 +71,20 @@ def run(ctx: RunContext, p: Params) -> None:
                                           if "exposure_s" in exposure else {})},
             {"image": Array(frame.mosaic, "DN", pitch=(p.pitch_m, p.pitch_m))})
     elif p.role == "dark":
-        hot = find_hot_pixels(frame.mosaic)
+        hot, quality = dark_reference(frame)
         ctx.put("calibration", name, {
             "calibration_type": "dark_reference",
             "description": f"dark frame, mean of {frame.frames} RAW frame(s)",
-            "params": meta, "quality": {"hot_pixels": int(hot.sum()), "clipped_pixels": clipped,
-                                        "mean_dn": float(np.mean(frame.mosaic))},
+            "params": meta, "quality": {**quality, "clipped_pixels": clipped},
             "extra": {"sources": sources}},
             {"image": image, "hot_pixels": Array(hot, "1")})
     else:
-        if clipped > 1e-3 * frame.mosaic.size:
-            raise InputError(f"white reference {frame.source_name} is clipped in {clipped} pixels; "
-                             f"expose it below saturation so its shading mask is true")
-        mask = shading_mask(frame)
+        mask, quality = white_reference(frame, clipped)
         ctx.put("calibration", name, {
             "calibration_type": "white_reference",
             "description": f"white (flat-field) reference, mean of {frame.frames} RAW frame(s); "
                            f"shading_mask is the B.4 vignetting mask over its mean",
-            "params": meta, "quality": {"clipped_pixels": clipped, "mask_min": float(mask.min()),
-                                        "mask_max": float(mask.max())},
+            "params": meta, "quality": {"clipped_pixels": clipped, **quality},
             "extra": {"sources": sources}},
             {"image": image, "shading_mask": Array(mask, "1")})
     ctx.progress("stored", 1.0)

@@ -7,15 +7,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 from labflow.errors import InputError, NotFoundError
-from labflow.recipes.material_calibration import resolve_material
+from labflow.recipes.inputs import litho_stage, resolve_material
 from labflow.recipes.runner import RunContext
 from labflow.store import Array, Record
 
 if TYPE_CHECKING:
     import numpy as np
     import torch
-
-    from labflow.design.forward import LithoStage
 
 RESUME_FREE = ("steps", "resume", "checkpoint_every", "name", "device")
 """Parameters a resumed design may change; every other one must match its checkpoint's."""
@@ -67,24 +65,6 @@ class Params:
     device: Literal["auto", "cpu", "cuda"] = "auto"
 
 
-def read_target_file(path: Path):
-    """A target intensity (float64, relative) from a gray image or a ``.npy`` array."""
-    import numpy as np
-
-    from labflow.recipes.layout_import import read_gray_image
-
-    if path.suffix.lower() == ".npy":
-        try:
-            image = np.load(path, allow_pickle=False)
-        except ValueError as e:
-            raise InputError(f"{path} is not a plain numeric .npy array: {e}") from e
-        if image.dtype.kind not in "uif":
-            raise InputError(f"{path} holds {image.dtype} values; a target needs numbers")
-    else:
-        image = read_gray_image(path)
-    return np.asarray(image, np.float64)
-
-
 @dataclass(frozen=True)
 class Target:
     """A target image, from a record or read from a file and not stored yet."""
@@ -113,9 +93,9 @@ def read_target(ctx: RunContext, target: str) -> Target:
     import hashlib
 
     import numpy as np
-    import torch
 
-    from labflow.design.hologram import check_target
+    from labflow.design.hologram import normalised_target
+    from labflow.io.bitmap import read_image_array
 
     path = Path(target)
     if not path.is_file():
@@ -128,52 +108,21 @@ def read_target(ctx: RunContext, target: str) -> Target:
         if image.ndim != 2:
             raise InputError(f"{rec.ref} has {image.ndim} axes; a hologram target is one 2-D image")
         return Target(image.astype(np.float32), rec.name, record=rec)
-    image = read_target_file(path)
-    check_target(torch.as_tensor(image), f"target {path}")
+    image = normalised_target(read_image_array(path), f"target {path}")
     source = {"filename": path.name, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
               "format": path.suffix.lstrip(".").lower()}
-    return Target((image / image.max()).astype(np.float32), path.name.split(".")[0][:100], source=source)
-
-
-def litho_stage(ctx: RunContext, ref: str, design_pitch: float) -> LithoStage:
-    """The litho model of a ``litho_model`` record and its pitches; none: conventional at the design pitch."""
-    from labflow.design.forward import LithoStage
-    from labflow.litho.neural import Conventional
-    from labflow.recipes.litho_train import load_litho_model
-
-    if not ref:
-        return LithoStage(Conventional(), design_pitch, design_pitch, "conventional")
-    rec = ctx.input(ref, "litho_model")
-    pin, pout = rec.metadata["input_pitch_m"], rec.metadata["output_pitch_m"]
-    if pin[0] != pin[1] or pout[0] != pout[1]:
-        raise InputError(f"{rec.ref} has non-square pitches {pin} → {pout} m; design.hologram needs "
-                         f"square ones")
-    return LithoStage(load_litho_model(rec), pin[0], pout[0], rec.ref)
+    return Target(image, path.name.split(".")[0][:100], source=source)
 
 
 def level_table(ctx: RunContext, p: Params, max_height: float) -> torch.Tensor:
     """Depths (m) the writer can write up to ``max_height``: from the contrast curve, else linear."""
-    import torch
-
-    from labflow.design.forward import curve_levels, linear_levels
+    from labflow.design.forward import writable_levels
+    from labflow.recipes.inputs import contrast_curve
 
     if p.calibration:
-        from labflow.litho.contrast_curve import ContrastCurve
-
-        cal = ctx.input(p.calibration, "calibration")
-        if cal.metadata["calibration_type"] != "contrast_curve":
-            raise InputError(f"{cal.ref} is a {cal.metadata['calibration_type']} calibration, not a "
-                             f"contrast curve")
-        table = curve_levels(ContrastCurve.from_dict(cal.metadata["params"]))
-        where = cal.ref
-    else:
-        step = p.level_height_m or max_height / (p.levels - 1 if p.levels > 1 else 1)
-        table, where = linear_levels(p.levels, step), f"{p.levels} levels of {step:.4g} m"
-    table = table[table <= max_height * (1 + 1e-9)]
-    if len(table) < 2:
-        raise InputError(f"{where} gives fewer than 2 levels up to the {max_height:.4g} m height range; "
-                         f"raise max_height_m or use finer levels")
-    return table.to(torch.float64)
+        curve, cal = contrast_curve(ctx, p.calibration)
+        return writable_levels(max_height, curve, curve_name=cal.ref)
+    return writable_levels(max_height, n_levels=p.levels, level_height=p.level_height_m)
 
 
 def _checkpoint_record(ctx: RunContext, p: Params, base: str, meta: dict[str, Any], config: dict[str, Any],
@@ -225,8 +174,8 @@ def run(ctx: RunContext, p: Params) -> None:
     import torch
 
     from labflow.design.forward import DesignForward, quantise
-    from labflow.design.hologram import LossNotFinite, design_hologram, gerchberg_saxton, random_heights
-    from labflow.optics.thin_element import height_from_phase
+    from labflow.design.hologram import LossNotFinite, design_hologram, gs_heights, random_heights, score
+    from labflow.optics.thin_element import wave_height
     from labflow.recipes.params import as_config
 
     if p.steps < 0 or p.checkpoint_every < 0 or p.design_px < 0 or p.gs_iterations < 1:
@@ -246,7 +195,7 @@ def run(ctx: RunContext, p: Params) -> None:
     base = (p.name or f"hologram-{tgt.name}")[:128]
     stage = litho_stage(ctx, p.litho, p.design_pitch_m)
     material = resolve_material(ctx, p.material)
-    max_height = p.max_height_m or p.wavelength_m / (float(material.n(p.wavelength_m)) - 1)
+    max_height = p.max_height_m or wave_height(p.wavelength_m, material)
     levels = level_table(ctx, p, max_height)
     forward = DesignForward(stage, p.design_pitch_m, material, p.wavelength_m, p.distance_m, levels=levels,
                             simulation_pitch=p.simulation_pitch_m or None, polarity=p.optic,
@@ -268,28 +217,21 @@ def run(ctx: RunContext, p: Params) -> None:
                   "max_height_m": max_height, "simulation_pitch_m": forward.simulation_pitch,
                   "distance_m": p.distance_m, "propagation": p.propagation}}
 
-    def gs_heights() -> torch.Tensor:
-        h, w = min(shape[0], target.shape[0]), min(shape[1], target.shape[1])
-        y0, x0 = target.shape[0] // 2 - h // 2, target.shape[1] // 2 - w // 2
-        phase, _ = gerchberg_saxton(target[y0:y0 + h, x0:x0 + w].cpu(), shape, p.gs_iterations, p.seed)
-        return height_from_phase(phase, p.wavelength_m, material).float().clamp(0, max_height).to(device)
+    def gs_start() -> torch.Tensor:
+        heights = gs_heights(target, shape, p.wavelength_m, material, max_height, p.gs_iterations, p.seed)
+        return heights.to(device)
 
     losses: list[float] = []
     psnrs: list[float] = []
     if p.method == "gs":
         tgt.store(ctx)
-        heights = quantise(gs_heights(), levels.float())
-        with torch.no_grad():
-            from labflow.design.losses import hologram_loss, psnr
-
-            intensity = forward.intensity(heights, tuple(target.shape))
-            final_loss = hologram_loss(intensity, target.expand_as(intensity), p.beta, p.eps).mean().item()
-            final_psnr = psnr(intensity, target.expand_as(intensity)).mean().item()
+        heights = quantise(gs_start(), levels.float())
+        intensity, final_loss, final_psnr = score(forward, heights, target, p.beta, p.eps)
     else:
         config = {k: v for k, v in as_config(p).items() if k not in RESUME_FREE} | {
             "target_sha256": digest, "litho": ctx.store.resolve(p.litho) if p.litho else "conventional"}
         start = _resume(ctx, p, base, config) if p.resume else (
-            gs_heights() if p.init == "gs" else random_heights(shape, max_height, p.seed).to(device))
+            gs_start() if p.init == "gs" else random_heights(shape, max_height, p.seed).to(device))
         tgt.store(ctx)
 
         def progress(step: int, loss: float, quality: float) -> None:
@@ -310,8 +252,7 @@ def run(ctx: RunContext, p: Params) -> None:
                              f"resume with --set resume=latest and a smaller lr") from None
         heights, losses, psnrs = result.heights, result.losses, result.psnr_db
         final_loss, final_psnr = result.final_loss, result.final_psnr_db
-        with torch.no_grad():
-            intensity = forward.intensity(heights, tuple(target.shape))
+        intensity = score(forward, heights, target, p.beta, p.eps)[0]
     if not math.isfinite(final_psnr):
         raise InputError(f"design.hologram: the final design has PSNR {final_psnr}; it is not stored")
     meta["metrics"] = {"psnr_db": final_psnr, "loss": final_loss, "steps": len(losses)}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from labflow.recipes.material_calibration import resolve_material
+from labflow.recipes.inputs import resolve_material
 from labflow.recipes.runner import RunContext
 from labflow.store import Array
 
@@ -30,33 +30,18 @@ class Params:
 
 def run(ctx: RunContext, p: Params) -> None:
     """Design a Fresnel lens: wrapped paraxial lens phase turned into a relief height (2 pi deep)."""
-    import numpy as np
-    import torch
-
-    from labflow.optics import (
-        Grid,
-        check_phase_gradient,
-        height_from_phase,
-        lens_phase,
-        wrap_phase,
-    )
+    from labflow.design.lens import fresnel_lens
 
     material = resolve_material(ctx, p.material)
-    n = int(np.ceil(max(p.window_m, p.diameter_m) / p.pitch_m))
-    grid = Grid((n, n), (p.pitch_m, p.pitch_m), origin=(-n * p.pitch_m / 2, -n * p.pitch_m / 2))
-    phase = lens_phase(grid, p.design_wavelength_m, p.focal_length_m)
-    check_phase_gradient(phase, grid)
-    r2 = torch.as_tensor(grid.y[:, None] ** 2 + grid.x[None, :] ** 2)
-    inside = r2 <= (p.diameter_m / 2) ** 2
-    wrapped = torch.where(inside, wrap_phase(phase), torch.zeros_like(phase))
-    height = height_from_phase(wrapped, p.design_wavelength_m, material)
+    lens = fresnel_lens(p.pitch_m, p.diameter_m, p.design_wavelength_m, p.focal_length_m, material,
+                        window=p.window_m)
     ctx.progress("designed", 1.0)
-    origin = (float(grid.y[0]), float(grid.x[0]))
+    pitch, origin = lens.grid.pitch, lens.first_centre
     ctx.put("design", p.name, {
         "description": f"Fresnel lens f = {p.focal_length_m * 1e3:g} mm, D = {p.diameter_m * 1e3:g} mm",
         "method": "design.fresnel-lens", "material": material.name,
         "wavelengths_m": [p.design_wavelength_m], "pitch_m": [p.pitch_m, p.pitch_m],
         "polarity": "height",
         "extra": {"focal_length_m": p.focal_length_m, "diameter_m": p.diameter_m}},
-        {"height": Array(height.numpy(), "m", pitch=grid.pitch, origin=origin),
-         "phase": Array(wrapped.numpy(), "rad", pitch=grid.pitch, origin=origin)})
+        {"height": Array(lens.height.numpy(), "m", pitch=pitch, origin=origin),
+         "phase": Array(lens.phase.numpy(), "rad", pitch=pitch, origin=origin)})

@@ -47,23 +47,21 @@ def _depth_columns(store: Store, rec: Record, ancestors: list[Record]) -> dict[s
     depth a contrast curve in the lineage predicts."""
     import numpy as np
 
+    from labflow.litho.levels import mean_per_level, written_depth
+
     cols: dict[str, Any] = {}
     meta = rec.metadata
     if meta.get("level_height_m"):
-        cols["target_depth_m"] = lambda g: np.asarray(g) * meta["level_height_m"]
+        cols["target_depth_m"] = lambda g: written_depth(g, level_height=meta["level_height_m"])
     designs = [a for a in ancestors if a.kind == "design" and a.id in rec.parents
                and a.arrays.get("height") and a.arrays["height"].shape == rec.arrays["gray"].shape]
     if designs and "target_depth_m" not in cols:
         design = designs[0]
 
         def mean_design_depth(g):
-            sums, counts = np.zeros(meta["levels"]), np.zeros(meta["levels"])
-            for (_, gray), (_, height) in zip(rec.tiles("gray", (1024, 1024)),
-                                                  design.tiles("height", (1024, 1024))):
-                sums += np.bincount(gray.ravel(), height.ravel(), meta["levels"])
-                counts += np.bincount(gray.ravel(), minlength=meta["levels"])
-            with np.errstate(invalid="ignore", divide="ignore"):
-                return (sums / counts)[np.asarray(g)]
+            tiles = zip(rec.tiles("gray", (1024, 1024)), design.tiles("height", (1024, 1024)))
+            return mean_per_level(((gray, height) for (_, gray), (_, height) in tiles), meta["levels"])[
+                np.asarray(g)]
 
         cols["target_depth_m"] = mean_design_depth
     curves = [a for a in ancestors if a.kind == "calibration"

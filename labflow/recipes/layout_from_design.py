@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
 from labflow.store import Array
 
@@ -31,43 +30,21 @@ def run(ctx: RunContext, p: Params) -> None:
     The NIL replica's height ``h`` is moulded from the master's written depth ``d = h`` (see
     :class:`labflow.optics.Polarity`), so the layout holds the levels that write depth ``h``.
     """
-    import numpy as np
+    from labflow.litho.levels import quantise_linear, quantise_through
+    from labflow.recipes.inputs import contrast_curve
 
     design = ctx.input(p.design, "design")
     height = design.read("height")
     meta = {"description": f"depth levels of {design.ref}", "pitch_m": design.metadata["pitch_m"],
             "polarity": "depth"}
     if p.calibration:
-        from labflow.litho.contrast_curve import ContrastCurve
-
-        cal = ctx.input(p.calibration, "calibration")
-        if cal.metadata["calibration_type"] != "contrast_curve":
-            raise InputError(f"{cal.ref} is a {cal.metadata['calibration_type']} calibration, not a "
-                             f"contrast curve")
-        curve = ContrastCurve.from_dict(cal.metadata["params"])
-        deepest = float(curve.forward(curve.invertible_levels[-1]))
-        if height.max() > deepest * (1 + 1e-6):
-            raise InputError(f"{design.ref} needs {height.max() * 1e6:.4f} µm of depth but {cal.ref} "
-                             f"reaches {deepest * 1e6:.4f} µm; scale the design or calibrate deeper")
-        gray, error = curve.inverse(height)
-        levels = curve.n_levels
+        curve, cal = contrast_curve(ctx, p.calibration)
+        q = quantise_through(height, curve, design.ref, cal.ref)
         meta["description"] += f" through {cal.ref}"
     else:
-        levels = p.levels
-        if levels < 2:
-            raise InputError(f"layout.from-design: levels = {levels}; a writer needs at least 2")
-        top = float(height.max())
-        step = p.level_height_m or top / (levels - 1)
-        if step <= 0:
-            raise InputError(f"{design.ref} is flat (max height {top} m); nothing to write")
-        gray = np.rint(height / step)
-        if gray.max() > levels - 1:
-            raise InputError(f"{design.ref} needs {int(gray.max()) + 1} levels of {step:.4g} m; the "
-                             f"writer has {levels}: raise level_height_m or levels")
-        error = gray * step - height
-        meta["level_height_m"] = step
+        q = quantise_linear(height, p.levels, p.level_height_m, design.ref)
+        meta["level_height_m"] = q.level_height
     info = design.arrays["height"]
-    meta.update(levels=levels, extra={"quantisation_rms_m": float(np.sqrt(np.mean(error**2))),
-                                      "quantisation_max_m": float(np.abs(error).max())})
+    meta.update(levels=q.levels, extra={"quantisation_rms_m": q.rms_error, "quantisation_max_m": q.max_error})
     ctx.put("layout", p.name or design.name, meta,
-            {"gray": Array(gray.astype(np.uint16), "1", pitch=info.pitch, origin=info.origin)})
+            {"gray": Array(q.gray, "1", pitch=info.pitch, origin=info.origin)})

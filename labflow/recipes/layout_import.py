@@ -35,29 +35,11 @@ class Params:
 VECTOR_SUFFIXES = (".gds", ".gds2", ".gdsii", ".oas", ".oasis")
 
 
-def read_gray_image(path: Path):
-    """The gray levels of a bitmap/TIFF as a 2-D integer array; colour images must be gray."""
-    import cv2
-    import numpy as np
-
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise InputError(f"{path} is not an image OpenCV can read (PNG, BMP or TIFF of gray levels)")
-    if image.ndim == 3:
-        if not all(np.array_equal(image[..., 0], image[..., c]) for c in range(1, image.shape[2])):
-            raise InputError(f"{path} is a colour image whose channels differ; a layout needs one "
-                             f"gray level per pixel")
-        image = image[..., 0]
-    if image.dtype.kind not in "ui":
-        if not np.array_equal(image, np.rint(image)) or image.min() < 0:
-            raise InputError(f"{path} holds non-integer or negative values; gray levels are integers")
-        image = image.astype(np.uint32)
-    return image
-
-
 def run(ctx: RunContext, p: Params) -> None:
     """Import a bitmap of gray levels as a layout on the given writer pitch."""
     import numpy as np
+
+    from labflow.io.bitmap import read_gray_image
 
     path = Path(p.file)
     if not path.is_file():

@@ -6,13 +6,12 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import TYPE_CHECKING, Any, Literal
 
-from labflow.errors import InputError, article
+from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
-from labflow.store import Array, Record
+from labflow.store import Array
 
 if TYPE_CHECKING:
     import numpy as np
-    import torch
 
 FIXED = ("nearest", "conventional")
 """Models without weights: evaluated on the same held-out scans, not trained."""
@@ -53,51 +52,6 @@ class Params:
     test_fraction: float = 0.2
 
 
-def upsample_ratio(input_pitch: list[float], output_pitch: list[float], where: str) -> int:
-    """The integer r = input pitch / output pitch, the same on both axes.
-
-    Raises
-    ------
-    InputError
-        Naming both pitches, when the ratio is not one allowed integer.
-    """
-    from labflow.litho.base import UPSAMPLE_RATIOS
-
-    ratios = [a / b for a, b in zip(input_pitch, output_pitch)]
-    r = round(ratios[0])
-    if any(abs(q - r) > 1e-6 * r for q in ratios) or r not in UPSAMPLE_RATIOS:
-        raise InputError(f"{where}: input pitch {input_pitch} m / output pitch {output_pitch} m = "
-                         f"{[f'{q:.4g}' for q in ratios]} is not one integer ratio in {UPSAMPLE_RATIOS} on "
-                         f"both axes; rebuild the dataset with output pitch = input pitch / r")
-    return r
-
-
-def load_litho_model(record: Record) -> torch.nn.Module:
-    """Rebuild the trained model of a ``litho_model`` record, weights loaded, in eval mode.
-
-    Parameters
-    ----------
-    record : Record
-        Written by ``litho.train``: ``config.model`` rebuilds the architecture, arrays ``w.<name>``
-        hold the state-dict tensors.
-
-    Returns
-    -------
-    LithoModel
-        Layout heights (B, 1, H, W) in metres → heights (B, 1, rH, rW) in metres.
-    """
-    import torch
-
-    from labflow.litho.registry import build_model
-
-    if record.kind != "litho_model":
-        raise InputError(f"{record.ref} is {article(record.kind)} {record.kind}, but this needs a litho_model record")
-    model = build_model(**record.metadata["config"]["model"])
-    weights = {k[2:]: torch.from_numpy(record.read(k)) for k in record.arrays if k.startswith("w.")}
-    model.load_state_dict(weights)
-    return model.eval()
-
-
 def _model_config(p: Params, r: int, pitch: list[float], inputs: np.ndarray,
                   targets: np.ndarray) -> dict[str, Any]:
     """The registry config of the model to train (inputs, targets: layout and AFM heights, m)."""
@@ -123,6 +77,7 @@ def run(ctx: RunContext, p: Params) -> None:
     """
     import numpy as np
 
+    from labflow.litho.base import upsample_ratio
     from labflow.litho.registry import build_model
     from labflow.litho.train import TrainConfig, TrainResult, evaluate, piston_free_rmse, split_by_scan, train
 

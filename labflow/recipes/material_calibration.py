@@ -1,19 +1,19 @@
 """Recipe ``calibrate.material``: a measured n(λ) CSV fitted to Cauchy or Sellmeier, as a calibration.
 
 Recipes that take a ``material`` accept a preset name (``OrmoComp``, ``fused silica``, …) or a
-reference to such a record (``calibration:my-resist``), resolved by :func:`resolve_material`.
+reference to such a record (``calibration:my-resist``), resolved by
+:func:`labflow.recipes.inputs.resolve_material`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
 from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
-from labflow.store import Array, Record
+from labflow.store import Array
 
 
 @dataclass(frozen=True)
@@ -26,33 +26,12 @@ class Params:
     terms: int = 3
 
 
-def material_from_record(rec: Record):
-    """The Cauchy or Sellmeier model stored in a ``dispersion`` calibration record."""
-    from labflow.optics.materials import Cauchy, Sellmeier
-
-    if rec.metadata.get("calibration_type") != "dispersion":
-        raise InputError(f"{rec.ref} is a {rec.metadata.get('calibration_type')} calibration, "
-                         f"not a material dispersion")
-    p = dict(rec.metadata["params"])
-    cls = {"cauchy": Cauchy, "sellmeier": Sellmeier}[p.pop("model")]
-    fields = {f.name for f in dataclasses.fields(cls)}
-    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in p.items() if k in fields})
-
-
-def resolve_material(ctx: RunContext, name: str):
-    """A preset material by name, or the model of a ``calibration`` record (noted as a run input)."""
-    from labflow.optics import get_material
-
-    if ":" in name or "@" in name:
-        return material_from_record(ctx.input(name, "calibration"))
-    return get_material(name)
-
-
 def run(ctx: RunContext, p: Params) -> None:
     """Fit a measured refractive-index table and store the material as a calibration record."""
     import numpy as np
 
     from labflow.optics import fit_cauchy, fit_sellmeier, parse_index_csv
+    from labflow.optics.materials import material_to_dict
 
     path = Path(p.file)
     if not path.is_file():
@@ -62,10 +41,7 @@ def run(ctx: RunContext, p: Params) -> None:
     if not fit:
         raise InputError(f"{p.model} fit of {path.name} failed: {fit.message}")
     model = fit.model
-    params = {"model": p.model, **{k: list(v) if isinstance(v, tuple) else v
-                                   for k, v in dataclasses.asdict(model).items()
-                                   if not (isinstance(v, float) and not np.isfinite(v))}}
-    params["valid_range"] = [float(wavelength.min()), float(wavelength.max())]
+    params = material_to_dict(model) | {"valid_range": [float(wavelength.min()), float(wavelength.max())]}
     ctx.put("calibration", p.name, {
         "calibration_type": "dispersion", "description": f"{fit.method} of {path.name}",
         "params": params,

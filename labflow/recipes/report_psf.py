@@ -75,7 +75,7 @@ def _restore(scene: Record, refs: dict, p: Params, cmp, warnings: list[str]):
     """The scene inverse-filtered with both PSF sets, or ``None`` (with a warning) where it cannot be."""
     import numpy as np
 
-    from labflow.capture.deconvolve import psnr, wiener_rgb
+    from labflow.capture.deconvolve import restore_both
     from labflow.capture.isp import colour_matrix, to_8bit, to_srgb
     from labflow.report.psf_report import Restorations
 
@@ -86,12 +86,10 @@ def _restore(scene: Record, refs: dict, p: Params, cmp, warnings: list[str]):
         return None
     measured = np.stack([c.measured for c in cmp.channels])
     simulated = np.stack([c.simulated for c in cmp.channels])
-    with_measured = np.clip(wiener_rgb(rgb, measured, p.wiener_nsr), 0, 1)
-    with_simulated = np.clip(wiener_rgb(rgb, simulated, p.wiener_nsr), 0, 1)
+    with_measured, with_simulated, agreement = restore_both(rgb, measured, simulated, p.wiener_nsr)
     ccm = colour_matrix(frame)
     shown = [to_8bit(to_srgb(x, ccm)) for x in (rgb, with_measured, with_simulated)]
-    return Restorations(shown[0], shown[1], shown[2], psnr(with_measured, with_simulated), p.wiener_nsr,
-                        (pitch, pitch))
+    return Restorations(shown[0], shown[1], shown[2], agreement, p.wiener_nsr, (pitch, pitch))
 
 
 def run(ctx: RunContext, p: Params) -> None:

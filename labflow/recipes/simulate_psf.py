@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from labflow.errors import InputError
-from labflow.recipes.material_calibration import resolve_material
+from labflow.recipes.inputs import resolve_material
 from labflow.recipes.runner import RunContext
 from labflow.store import Array, Record
 

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from labflow.capture.compare import Comparison
+from labflow.report.figures import pyplot as _pyplot
 from labflow.report.html import Report
 
 COLOURS = {"R": "tab:red", "G": "tab:green", "B": "tab:blue"}
@@ -35,15 +36,6 @@ class Restorations:
     psnr_db: float
     nsr: float
     pitch_m: tuple[float, float]
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _fmt(value: float, scale: float = 1.0, digits: int = 4) -> str:

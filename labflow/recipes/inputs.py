@@ -1,0 +1,117 @@
+"""Library objects from stored input records, shared by the recipes (which import no other recipe).
+
+Each function checks that a record is what the recipe needs (kind, calibration type), turns its
+metadata and arrays into the library object, and notes every record it reads as an input of the
+run (:meth:`RunContext.input`). The maths stays in the library modules they call.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from labflow.errors import InputError, article
+from labflow.recipes.runner import RunContext
+from labflow.store import Record
+
+if TYPE_CHECKING:
+    import numpy as np
+    import torch
+
+    from labflow.design.forward import LithoStage
+    from labflow.litho.contrast_curve import ContrastCurve
+    from labflow.optics.materials import Material
+
+
+def material_from_record(rec: Record) -> Material:
+    """The Cauchy or Sellmeier model stored in a ``dispersion`` calibration record."""
+    from labflow.optics.materials import material_from_dict
+
+    if rec.metadata.get("calibration_type") != "dispersion":
+        raise InputError(f"{rec.ref} is a {rec.metadata.get('calibration_type')} calibration, "
+                         f"not a material dispersion")
+    return material_from_dict(rec.metadata["params"])
+
+
+def resolve_material(ctx: RunContext, name: str) -> Material:
+    """A preset material by name, or the model of a ``calibration`` record (noted as a run input)."""
+    from labflow.optics import get_material
+
+    if ":" in name or "@" in name:
+        return material_from_record(ctx.input(name, "calibration"))
+    return get_material(name)
+
+
+def contrast_curve(ctx: RunContext, ref: str) -> tuple[ContrastCurve, Record]:
+    """The contrast curve of a ``calibration`` record, and the record; refuses other calibrations."""
+    from labflow.litho.contrast_curve import ContrastCurve
+
+    cal = ctx.input(ref, "calibration")
+    if cal.metadata["calibration_type"] != "contrast_curve":
+        raise InputError(f"{cal.ref} is a {cal.metadata['calibration_type']} calibration, not a "
+                         f"contrast curve")
+    return ContrastCurve.from_dict(cal.metadata["params"]), cal
+
+
+def written_depth(ctx: RunContext, layout: Record) -> np.ndarray:
+    """Depth (m) the layout writes: its linear levels, or its contrast-curve parent's forward curve.
+
+    A curve parent is noted as an input of the run. See :func:`labflow.litho.levels.written_depth`.
+
+    Raises
+    ------
+    InputError
+        If the layout says neither, or has gray levels outside the curve's calibrated range.
+    """
+    from labflow.litho.levels import written_depth as depth_of
+
+    gray = layout.read("gray")
+    step = layout.metadata.get("level_height_m")
+    if step:
+        return depth_of(gray, level_height=step)
+    for parent in layout.parents:
+        rec = ctx.store.get(parent)
+        if rec.kind == "calibration" and rec.metadata["calibration_type"] == "contrast_curve":
+            curve, cal = contrast_curve(ctx, rec.id)
+            return depth_of(gray, curve=curve, where=f"{layout.ref} through {cal.ref}")
+    return depth_of(gray, where=layout.ref)
+
+
+def load_litho_model(record: Record) -> torch.nn.Module:
+    """Rebuild the trained model of a ``litho_model`` record, weights loaded, in eval mode.
+
+    Parameters
+    ----------
+    record : Record
+        Written by ``litho.train``: ``config.model`` rebuilds the architecture, arrays ``w.<name>``
+        hold the state-dict tensors.
+
+    Returns
+    -------
+    LithoModel
+        Layout heights (B, 1, H, W) in metres → heights (B, 1, rH, rW) in metres.
+    """
+    import torch
+
+    from labflow.litho.registry import build_model
+
+    if record.kind != "litho_model":
+        raise InputError(f"{record.ref} is {article(record.kind)} {record.kind}, but this needs a "
+                         f"litho_model record")
+    model = build_model(**record.metadata["config"]["model"])
+    weights = {k[2:]: torch.from_numpy(record.read(k)) for k in record.arrays if k.startswith("w.")}
+    model.load_state_dict(weights)
+    return model.eval()
+
+
+def litho_stage(ctx: RunContext, ref: str, design_pitch: float) -> LithoStage:
+    """The litho model of a ``litho_model`` record and its pitches; none: conventional at the design pitch."""
+    from labflow.design.forward import LithoStage
+    from labflow.litho.neural import Conventional
+
+    if not ref:
+        return LithoStage(Conventional(), design_pitch, design_pitch, "conventional")
+    rec = ctx.input(ref, "litho_model")
+    pin, pout = rec.metadata["input_pitch_m"], rec.metadata["output_pitch_m"]
+    if pin[0] != pin[1] or pout[0] != pout[1]:
+        raise InputError(f"{rec.ref} has non-square pitches {pin} → {pout} m; a design needs square ones")
+    return LithoStage(load_litho_model(rec), pin[0], pout[0], rec.ref)
