@@ -52,7 +52,7 @@ def fresnel_lens(pitch: float, diameter: float, wavelength: float, focal_length:
     SamplingError
         If the outer zones are narrower than the pitch can sample (``check_phase_gradient``).
     """
-    n = math.ceil(max(window, diameter) / pitch)
+    n = math.ceil(max(window, diameter) / pitch * (1 - 1e-9))  # 200 µm / 1 µm is 200.00000000000003
     grid = Grid((n, n), (pitch, pitch), origin=(-n * pitch / 2, -n * pitch / 2))
     phase = lens_phase(grid, wavelength, focal_length)
     check_phase_gradient(phase, grid)

@@ -13,19 +13,11 @@ from pathlib import Path
 import numpy as np
 
 from labflow.errors import InputError
+from labflow.io.bitmap import read_gray_image
 
 LEVEL_HEIGHT_M = 1e-7
 PITCH_M = 1e-7
 FOV42_MIN_M = 2.1e-8  # the FOV42 tiles were min-max normalised; the raw scan's minimum (data README)
-
-
-def _read_gray(path: Path) -> np.ndarray:
-    import cv2
-
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise InputError(f"{path} is not a readable image")
-    return (image[..., 0] if image.ndim == 3 else image).astype(np.float64)
 
 
 def load_litho_pairs(folder: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
@@ -43,8 +35,9 @@ def load_litho_pairs(folder: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
     for mask in sorted((folder / "mask").glob("FOV*.tif")):
         scan, top = mask.stem[:-1], src_max[mask.name]
         low = FOV42_MIN_M if scan == "FOV42" else 0.0
-        afm = low + _read_gray(folder / "afm" / mask.name) / 255.0 * (top - low)
-        pairs.append((scan, (_read_gray(mask) * LEVEL_HEIGHT_M).astype(np.float32), afm.astype(np.float32)))
+        afm = low + read_gray_image(folder / "afm" / mask.name).astype(np.float64) / 255.0 * (top - low)
+        layout = (read_gray_image(mask) * LEVEL_HEIGHT_M).astype(np.float32)
+        pairs.append((scan, layout, afm.astype(np.float32)))
     if not pairs:
         raise InputError(f"{folder} holds no mask/FOV*.tif tiles")
     return pairs

@@ -145,7 +145,8 @@ def wave_height(wavelength: float, material: Material, n_ambient: float = 1.0) -
 
     The full height range of a wrapped (kinoform) DOE designed for that wavelength.
     """
-    return float(height_from_phase(torch.tensor(TWO_PI), wavelength, material, n_ambient))
+    one_wave = torch.tensor(TWO_PI, dtype=torch.float64)
+    return float(height_from_phase(one_wave, wavelength, material, n_ambient))
 
 
 def wrap_phase(phase: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,122 @@
+"""Gray level <-> written depth (labflow.litho.levels), against analytic curves and quantisation theory."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from labflow.errors import InputError
+from labflow.litho.contrast_curve import ContrastCurve
+from labflow.litho.levels import (
+    level_table,
+    mean_per_level,
+    quantise_linear,
+    quantise_through,
+    written_depth,
+)
+
+L = 1024
+FULL = 1e-6  # metres written by the top level of the linear curve
+
+
+def linear_curve(lo: int = 0, full: float = FULL) -> ContrastCurve:
+    """A measured curve that is exactly depth = full · g / (L − 1), measured over gray lo..L−1.
+
+    Two knots: the monotone PCHIP through them is the straight line, so forward() is known exactly.
+    """
+    gray = np.array([lo, (lo + L - 1) / 2, L - 1], float)
+    return ContrastCurve(
+        gray=gray,
+        depth=full * gray / (L - 1),
+        sigma=None,
+        noise=1e-9,
+        knots_gray=np.array([0.0, L - 1]),
+        knots_depth=np.array([0.0, full]),
+        dead_zone=None,
+        saturation=None,
+        n_levels=L,
+        ok=True,
+        message="linear",
+    )
+
+
+def test_linear_levels_write_level_times_height():
+    gray = np.array([[0, 1], [511, 1023]], np.uint16)
+    depth = written_depth(gray, level_height=2.5e-9)
+    assert depth.dtype == np.float64
+    np.testing.assert_array_equal(depth, gray.astype(float) * 2.5e-9)
+
+
+def test_a_curve_writes_its_forward_depth_and_refuses_levels_outside_its_range():
+    curve = linear_curve(lo=100)
+    gray = np.arange(100, L).reshape(-1, 1)
+    np.testing.assert_allclose(written_depth(gray, curve=curve), FULL * gray / (L - 1), rtol=1e-12)
+    with pytest.raises(InputError, match=r"layout:x through cal:y: 1 of 2 pixels .* outside the calibrated"):
+        written_depth(np.array([99, 500]), curve=curve, where="layout:x through cal:y")
+
+
+def test_levels_with_neither_a_height_nor_a_curve_are_refused():
+    with pytest.raises(
+        InputError, match=r"layout:lens has neither level_height_m nor a contrast-curve parent"
+    ):
+        written_depth(np.zeros((2, 2), np.uint16), where="layout:lens")
+
+
+def test_linear_quantisation_error_is_uniform_over_half_a_step():
+    """Rounding a smooth spread of depths to steps q leaves errors uniform on ±q/2: RMS q/√12."""
+    depth = np.random.default_rng(1).uniform(0, 3e-6, 200_000)
+    q = quantise_linear(depth, L)
+    step = depth.max() / (L - 1)
+    assert q.level_height == pytest.approx(step, rel=1e-15) and q.levels == L
+    assert q.gray.dtype == np.uint16 and q.gray.max() == L - 1  # the deepest pixel gets the top level
+    error = q.gray * step - depth
+    assert np.abs(error).max() <= step / 2 * (1 + 1e-9)
+    assert q.max_error == pytest.approx(np.abs(error).max(), rel=1e-12)
+    # 2e5 samples: the RMS estimate of a uniform error is good to ~0.2 %; 1 % is a safe bound
+    assert q.rms_error == pytest.approx(step / np.sqrt(12), rel=0.01)
+
+
+def test_linear_quantisation_refuses_what_the_writer_cannot_write():
+    with pytest.raises(InputError, match="a writer needs at least 2"):
+        quantise_linear(np.ones(4), 1)
+    with pytest.raises(InputError, match=r"design:flat is flat \(max height 0.0 m\); nothing to write"):
+        quantise_linear(np.zeros(4), L, where="design:flat")
+    with pytest.raises(InputError, match=r"needs 11 levels of 1e-07 m; the writer has 8"):
+        quantise_linear(np.array([0.0, 1e-6]), 8, level_height=1e-7)
+
+
+def test_quantisation_through_a_curve_leaves_at_most_half_a_level():
+    curve = linear_curve()
+    depth = np.random.default_rng(2).uniform(0, FULL, (50, 40))
+    q = quantise_through(depth, curve)
+    assert q.levels == L and q.level_height is None and q.gray.shape == depth.shape
+    error = curve.forward(q.gray) - depth
+    assert np.abs(error).max() <= FULL / (L - 1) / 2 * (1 + 1e-9)
+    assert q.rms_error == pytest.approx(np.sqrt(np.mean(error**2)), rel=1e-9)
+    with pytest.raises(InputError, match=r"design:deep needs 1.2000 µm of depth but cal:c reaches 1.0000 µm"):
+        quantise_through(np.array([0.0, 1.2e-6]), curve, "design:deep", "cal:c")
+
+
+def test_level_table_has_half_steps_and_marks_the_calibrated_range():
+    table = level_table(linear_curve(lo=100))
+    step = FULL / (L - 1)
+    np.testing.assert_allclose(table.depth, step * np.arange(L), rtol=1e-12, atol=1e-21)
+    np.testing.assert_allclose(table.quantisation_error[:-1], step / 2, rtol=1e-9)
+    assert table.quantisation_error[-1] == 0
+    assert not table.calibrated[:100].any() and table.calibrated[100:].all()
+
+
+def test_mean_per_level_tile_by_tile_equals_the_whole_map():
+    rng = np.random.default_rng(3)
+    gray = rng.integers(0, 6, (40, 30))
+    gray[gray == 4] = 5  # level 4 unused
+    value = rng.normal(size=gray.shape)
+    tiles = [
+        (gray[r : r + 16, c : c + 16], value[r : r + 16, c : c + 16]) for r in (0, 16, 32) for c in (0, 16)
+    ]
+    means = mean_per_level(tiles, 8)
+    for g in (0, 1, 2, 3, 5):
+        assert means[g] == pytest.approx(value[gray == g].mean(), rel=1e-12)
+    assert np.isnan(means[[4, 6, 7]]).all()
+    with pytest.raises(InputError, match="differ in shape"):
+        mean_per_level([(gray, value[:5])], 8)
