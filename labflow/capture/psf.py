@@ -107,6 +107,12 @@ class MeasuredPsf:
         """The normalised PSF of one channel (size, size)."""
         return self.image[self.channels.index(name)]
 
+    @property
+    def centroids_in_crop(self) -> dict[str, tuple[float, float]]:
+        """Each channel's centroid ``(y, x)`` in the crop's pixel coordinates (crop pixel (0, 0) at 0)."""
+        y0, x0 = self.origin_px
+        return {c: (y - y0, x - x0) for c, (y, x) in zip(self.channels, self.centroid_px)}
+
 
 def _annulus(shape: tuple[int, int], inner: float) -> np.ndarray:
     """Pixels whose normalised distance from the centre exceeds ``inner`` (of the half size)."""

@@ -13,7 +13,7 @@ from typing import Literal
 
 from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
-from labflow.store import Array, Record
+from labflow.store import Array
 
 
 @dataclass(frozen=True)
@@ -29,18 +29,6 @@ class Params:
 def record_name(path: Path) -> str:
     """A record name from a file stem (characters a name allows)."""
     return re.sub(r"[^A-Za-z0-9._+-]+", "-", path.name.split(".")[0]).strip("-.")[:128] or "capture"
-
-
-def frame_from_record(rec: Record):
-    """The :class:`~labflow.capture.raw.RawFrame` of a ``psf_capture`` or dark/white ``calibration``."""
-    from labflow.capture.raw import frame_from_metadata
-
-    if rec.kind == "psf_capture":
-        return frame_from_metadata(rec.metadata, rec.read("image"))
-    if rec.kind == "calibration" and rec.metadata.get("calibration_type") in ("dark_reference",
-                                                                            "white_reference"):
-        return frame_from_metadata(rec.metadata["params"], rec.read("image"))
-    raise InputError(f"{rec.ref} is not a RAW capture or a dark/white reference")
 
 
 def run(ctx: RunContext, p: Params) -> None:

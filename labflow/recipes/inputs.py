@@ -17,6 +17,7 @@ if TYPE_CHECKING:
     import numpy as np
     import torch
 
+    from labflow.capture.raw import RawFrame
     from labflow.design.forward import LithoStage
     from labflow.litho.contrast_curve import ContrastCurve
     from labflow.optics.materials import Material
@@ -74,6 +75,18 @@ def written_depth(ctx: RunContext, layout: Record) -> np.ndarray:
             curve, cal = contrast_curve(ctx, rec.id)
             return depth_of(gray, curve=curve, where=f"{layout.ref} through {cal.ref}")
     return depth_of(gray, where=layout.ref)
+
+
+def frame_from_record(rec: Record) -> RawFrame:
+    """The :class:`~labflow.capture.raw.RawFrame` of a ``psf_capture`` or dark/white ``calibration``."""
+    from labflow.capture.raw import frame_from_metadata
+
+    if rec.kind == "psf_capture":
+        return frame_from_metadata(rec.metadata, rec.read("image"))
+    if rec.kind == "calibration" and rec.metadata.get("calibration_type") in ("dark_reference",
+                                                                            "white_reference"):
+        return frame_from_metadata(rec.metadata["params"], rec.read("image"))
+    raise InputError(f"{rec.ref} is not a RAW capture or a dark/white reference")
 
 
 def load_litho_model(record: Record) -> torch.nn.Module:

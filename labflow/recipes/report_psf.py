@@ -117,10 +117,8 @@ def run(ctx: RunContext, p: Params) -> None:
     ctx.progress("PSF extracted", 0.3)
     sim_pitch = sim.arrays["intensity"].pitch or tuple(sim.metadata["pitch_m"])
     channels = channel_psfs(sim.read("intensity"), sim.metadata["wavelengths_m"])
-    centres = {c: (y - psf.origin_px[0], x - psf.origin_px[1])
-               for c, (y, x) in zip(psf.channels, psf.centroid_px)}
-    cmp = compare({c: psf.channel(c) for c in psf.channels}, pitch, channels, sim_pitch, centres,
-                  bayer=(frame.pattern, psf.origin_px))
+    cmp = compare({c: psf.channel(c) for c in psf.channels}, pitch, channels, sim_pitch,
+                  psf.centroids_in_crop, bayer=(frame.pattern, psf.origin_px))
     ctx.progress("compared", 0.6)
     rest = _restore(scene, refs, p, cmp, warnings) if scene else None
     roles: dict[str, Record] = {"measured": measured, "simulated": sim, **({"scene": scene} if scene else {})}

@@ -65,3 +65,17 @@ def test_a_delta_psf_restores_the_image_scaled_by_the_wiener_gain():
     assert with_blur.min() >= 0 and with_blur.max() <= 1  # clipped to the display range
     assert np.isfinite(agreement) and agreement < 40
     assert restore_both(image, delta, delta, nsr)[2] == float("inf")
+
+
+def test_psf_centroids_in_crop_coordinates_are_where_the_crop_has_its_spot():
+    """A noise-free Gaussian spot at a known sub-pixel position: its centroid in crop pixels is the
+    position minus the crop's origin, and the crop's own centroid agrees."""
+    from labflow.capture.psf import centroid, extract_psf
+
+    truth = (61.3, 70.8)
+    y, x = np.indices((128, 140))
+    image = np.exp(-((y - truth[0]) ** 2 + (x - truth[1]) ** 2) / (2 * 1.7**2)) + 0.05
+    psf = extract_psf(image[None], 3.45e-6, size=32, channels=("G",))
+    (cy, cx) = psf.centroids_in_crop["G"]
+    assert (cy + psf.origin_px[0], cx + psf.origin_px[1]) == pytest.approx(truth, abs=1e-3)
+    assert centroid(psf.channel("G")) == pytest.approx((cy, cx), abs=1e-2)
