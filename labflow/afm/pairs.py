@@ -92,10 +92,10 @@ def cut_pairs(written: np.ndarray, layout_pitch: tuple[float, float], height: np
             f"nm would repeat its pixels, not measure finer detail. Use an output pitch of at least "
             f"{coarse:g} nm, or register the raw scan finer (labflow afm register --upsample N) if it was "
             f"sampled finer than the layout")
-    lay_grid = Grid(written.shape, tuple(layout_pitch))
+    lay_grid = Grid(written.shape, (layout_pitch[0], layout_pitch[1]))
     x = resample(np.asarray(written, np.float64), lay_grid, lay_grid.resampled(cropping.input_pitch),
                  mode="nearest")
-    scan_grid = Grid(height.shape, tuple(scan_pitch))
+    scan_grid = Grid(height.shape, (scan_pitch[0], scan_pitch[1]))
     out_grid = scan_grid.resampled(cropping.output_pitch)
     y = resample(np.asarray(height, np.float64), scan_grid, out_grid, mode="area")
     ok = resample(np.asarray(valid, np.float64), scan_grid, out_grid, mode="area") > FULL_COVER

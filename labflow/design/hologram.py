@@ -111,7 +111,7 @@ def score(forward: DesignForward, heights: torch.Tensor, target: torch.Tensor, b
     another way (:func:`gs_heights`).
     """
     with torch.no_grad():
-        intensity = forward.intensity(heights, tuple(target.shape))
+        intensity = forward.intensity(heights, (target.shape[-2], target.shape[-1]))
         loss, quality = _objective(intensity, check_target(target), beta, eps)
     return intensity, loss.item(), quality.item()
 

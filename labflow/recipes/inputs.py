@@ -15,10 +15,10 @@ from labflow.store import Record
 
 if TYPE_CHECKING:
     import numpy as np
-    import torch
 
     from labflow.capture.raw import RawFrame
     from labflow.design.forward import LithoStage
+    from labflow.litho.base import LithoModel
     from labflow.litho.contrast_curve import ContrastCurve
     from labflow.optics.materials import Material
 
@@ -89,7 +89,7 @@ def frame_from_record(rec: Record) -> RawFrame:
     raise InputError(f"{rec.ref} is not a RAW capture or a dark/white reference")
 
 
-def load_litho_model(record: Record) -> torch.nn.Module:
+def load_litho_model(record: Record) -> LithoModel:
     """Rebuild the trained model of a ``litho_model`` record, weights loaded, in eval mode.
 
     Parameters
