@@ -8,6 +8,7 @@ dict literal: tile file name -> AFM height in metres of value 255).
 from __future__ import annotations
 
 import ast
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -41,3 +42,15 @@ def load_litho_pairs(folder: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
     if not pairs:
         raise InputError(f"{folder} holds no mask/FOV*.tif tiles")
     return pairs
+
+
+def folder_sha256(folder: Path) -> str:
+    """SHA-256 over every file below ``folder``, in sorted path order, each as its name then its bytes.
+
+    Names one version of an imported folder: any changed byte, renamed or added file changes it.
+    """
+    digest = hashlib.sha256()
+    for path in sorted(Path(folder).rglob("*")):
+        if path.is_file():
+            digest.update(path.name.encode() + path.read_bytes())
+    return digest.hexdigest()

@@ -25,11 +25,10 @@ class Params:
 def run(ctx: RunContext, p: Params) -> None:
     """Import registered tile pairs into a ``dataset`` record; each tile keeps the scan it came from."""
     import fnmatch
-    import hashlib
 
     import numpy as np
 
-    from labflow.io.litho_pairs import PITCH_M, load_litho_pairs
+    from labflow.io.litho_pairs import PITCH_M, folder_sha256, load_litho_pairs
 
     folder = Path(p.folder)
     if not (folder / "mask").is_dir():
@@ -39,14 +38,10 @@ def run(ctx: RunContext, p: Params) -> None:
     if not pairs:
         known = sorted({scan for scan, _, _ in every})
         raise InputError(f"no scan in {folder} matches scans={p.scans!r}; its scans are {', '.join(known)}")
-    digest = hashlib.sha256()
-    for path in sorted(folder.rglob("*")):
-        if path.is_file():
-            digest.update(path.name.encode() + path.read_bytes())
     ctx.put("dataset", p.name, {
         "input_pitch_m": [PITCH_M] * 2, "output_pitch_m": [PITCH_M] * 2,
         "pairs": [{"scan": scan, "layout": f"{scan}-tile-{i}"} for i, (scan, _, _) in enumerate(pairs)],
-        "extra": {"upsample_ratio": 1, "source_folder": str(folder), "source_sha256": digest.hexdigest(),
+        "extra": {"upsample_ratio": 1, "source_folder": str(folder), "source_sha256": folder_sha256(folder),
                   "scans": p.scans,
                   "heights": "layout = level x 0.1 um; AFM = value/255 x src_max (FOV42: min-max)"}},
         {"inputs": Array(np.stack([x for _, x, _ in pairs]), "m", pitch=(PITCH_M, PITCH_M)),
