@@ -16,7 +16,15 @@ order that alternates between repeats so that slow drifts of a shared machine ca
 
 ``--interleaved-reads N`` reruns only the read rows of the default codec: the files are written
 once and read once untimed (so all three are in the page cache alike), then read N times each in
-rotating order; the ratios of each round go into the same JSON under ``interleaved_reads``.
+rotating order; the ratios of each round go into the same JSON under ``interleaved_reads``. With
+``--cold`` every file's pages are dropped from the page cache before each timed read (``fsync`` and
+``posix_fadvise(DONTNEED)``, no root needed), so the reads come from the disk, as a record written
+yesterday is read today; those rounds go under ``interleaved_reads_cold``.
+
+``--breakdown`` times, in CPU seconds of one process (robust on a shared machine), where a read's
+time goes: the same array read back uncompressed, uncompressed + fletcher32, Blosc2 without and
+with fletcher32, each with one Blosc2 thread (HDF5 runs a dataset's filter pipeline chunk by chunk
+in one thread); the result goes under ``read_breakdown``.
 
 Targets (issue 15): default write >= 0.5x raw, default read >= 0.5x uncompressed h5py read,
 default compression ratio >= lzf's, and store over plain h5py >= 0.85x for the same filters.
@@ -71,8 +79,18 @@ def _fsync(path: Path) -> None:
         os.close(fd)
 
 
-def case(name: str, folder: Path, gib: float) -> dict:
-    """Run one case; returns its timing and sizes."""
+def _evict(path: Path) -> None:
+    """Drop a file's clean pages from the page cache, so that its next read comes from the disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+        os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+    finally:
+        os.close(fd)
+
+
+def case(name: str, folder: Path, gib: float, cold: bool = False) -> dict:
+    """Run one case; returns its timing and sizes (``cold``: a read from the disk, not the cache)."""
     import h5py
 
     from labflow.store import Array, Store
@@ -83,6 +101,9 @@ def case(name: str, folder: Path, gib: float) -> dict:
     base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     path = folder / f"{who}-{codec}.h5"
     plain_filters = {"none": {}, "lzf": {"compression": "lzf", "shuffle": True, "fletcher32": True}}
+    if cold and op == "read":
+        _evict(Store.open(folder / f"store-{codec}").get("design:bench@latest").path if who == "store"
+               else path)
     t0 = time.perf_counter()
     if name == "write:raw":
         path = folder / "raw.bin"
@@ -165,9 +186,9 @@ def ratios(got: dict[str, dict]) -> dict[str, float]:
     return out
 
 
-def _run_case(name: str, folder: Path, gib: float) -> dict:
+def _run_case(name: str, folder: Path, gib: float, cold: bool = False) -> dict:
     out = subprocess.run([sys.executable, __file__, "--case", name, "--folder", str(folder),
-                          "--gib", str(gib)], capture_output=True, text=True, check=True)
+                          "--gib", str(gib)] + ["--cold"] * cold, capture_output=True, text=True, check=True)
     return json.loads(out.stdout)
 
 
@@ -186,23 +207,59 @@ def interleaved_reads(args: argparse.Namespace) -> None:
             _run_case(name, folder, args.gib)
         for r in range(args.interleaved_reads):
             k = r % len(names)
-            t = {n: _run_case(n, folder, args.gib)["seconds"] for n in names[k:] + names[:k]}
+            t = {n: _run_case(n, folder, args.gib, args.cold)["seconds"] for n in names[k:] + names[:k]}
             rounds.append({"seconds": t,
                            "default_read_over_uncompressed_h5py": t[names[0]] / t[names[2]],
                            "store_over_h5py_read_blosc2-lz4": t[names[1]] / t[names[2]]})
             print(json.dumps(rounds[-1]), flush=True)
         load.append(os.getloadavg()[0])
     summary = json.loads(OUT.read_text())
-    summary["interleaved_reads"] = {
+    summary["interleaved_reads_cold" if args.cold else "interleaved_reads"] = {
         "command": "python benchmarks/bench_store.py " + " ".join(sys.argv[1:]),
         "what": "files written once, read once untimed, then each read once per round in rotating "
-                "order (warm page cache for all three)",
+                + ("order, each file dropped from the page cache before its read (from the disk)"
+                   if args.cold else "order (warm page cache for all three)"),
         "load_average_1min_before_after": load, "note": args.note,
         "median": {k: statistics.median(r[k] for r in rounds) for k in
                    ("default_read_over_uncompressed_h5py", "store_over_h5py_read_blosc2-lz4")},
         "rounds": rounds}
     OUT.write_text(json.dumps(summary, indent=2) + "\n")
-    print(json.dumps(summary["interleaved_reads"]["median"], indent=2))
+    print(json.dumps(summary["interleaved_reads_cold" if args.cold else "interleaved_reads"]["median"],
+                     indent=2))
+
+
+def read_breakdown(args: argparse.Namespace) -> None:
+    """CPU seconds of whole-array reads through each stage of the default codec's filter pipeline."""
+    import h5py
+    import hdf5plugin
+
+    from labflow.store.h5layout import default_chunks
+
+    data = make_array(args.gib)
+    blosc = hdf5plugin.Blosc2("lz4", 5, hdf5plugin.Blosc2.SHUFFLE)
+    pipelines = {"none": {}, "fletcher32": {"fletcher32": True}, "blosc2-lz4": dict(blosc),
+                 "blosc2-lz4+fletcher32": {**blosc, "fletcher32": True}}
+    cpu: dict[str, list[float]] = {k: [] for k in pipelines}
+    out = np.empty_like(data)
+    with tempfile.TemporaryDirectory(dir=Path(__file__).parent) as tmp:
+        for k, kw in pipelines.items():
+            with h5py.File(Path(tmp) / f"{k}.h5", "w") as f:
+                f.create_dataset("data", data=data, chunks=default_chunks(data.shape, 4), **kw)
+        for r in range(args.repeats):
+            for k in list(pipelines)[:: 1 if r % 2 == 0 else -1]:
+                t0 = time.process_time()
+                with h5py.File(Path(tmp) / f"{k}.h5", "r") as f:
+                    f["data"].read_direct(out)
+                cpu[k].append(time.process_time() - t0)
+    best = {k: min(v) for k, v in cpu.items()}
+    summary = json.loads(OUT.read_text())
+    summary["read_breakdown"] = {
+        "command": "BLOSC_NTHREADS=1 python benchmarks/bench_store.py " + " ".join(sys.argv[1:]),
+        "what": "CPU seconds (best of the repeats) of reading the whole array from the page cache",
+        "array_bytes": data.nbytes, "cpu_seconds_best": best, "cpu_seconds_all": cpu,
+        "speed_over_uncompressed": {k: best["none"] / v for k, v in best.items()}}
+    OUT.write_text(json.dumps(summary, indent=2) + "\n")
+    print(json.dumps(summary["read_breakdown"]["speed_over_uncompressed"], indent=2))
 
 
 def main() -> None:
@@ -213,12 +270,17 @@ def main() -> None:
     parser.add_argument("--folder")
     parser.add_argument("--note", default="", help="What else ran on the machine meanwhile.")
     parser.add_argument("--interleaved-reads", type=int, default=0, metavar="N")
+    parser.add_argument("--cold", action="store_true", help="read from the disk, not the page cache")
+    parser.add_argument("--breakdown", action="store_true", help="CPU time of each read pipeline stage")
     args = parser.parse_args()
     if args.case:
-        print(json.dumps(case(args.case, Path(args.folder), args.gib)))
+        print(json.dumps(case(args.case, Path(args.folder), args.gib, args.cold)))
         return
     if args.interleaved_reads:
         interleaved_reads(args)
+        return
+    if args.breakdown:
+        read_breakdown(args)
         return
     rows: dict[str, list[dict]] = {}
     per_repeat = []
