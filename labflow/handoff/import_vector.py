@@ -6,13 +6,58 @@ collapses to no area writes nothing.
 
 from __future__ import annotations
 
+import json
+import signal
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
 from labflow.errors import InputError
 
+READER = [sys.executable, "-m", "labflow.handoff.vector_reader"]
+
+
+def read_timeout_s(size_bytes: int) -> float:
+    """How long the child may read and rasterise a layout: two minutes plus a second per 2 MB."""
+    return 120.0 + size_bytes / 2e6
+
 
 def rasterise_vector_file(path: Path, pitch_m: float, levels: int, layer_map: tuple[str, ...],
                           snap: bool):
+    """:func:`rasterise_here`, run in a child process (:mod:`labflow.handoff.vector_reader`).
+
+    gdstk aborts its process on some damaged files and could loop on others: here that ends only
+    the child, and the file is reported as damaged. Same arguments and result as
+    :func:`rasterise_here`.
+    """
+    import numpy as np
+
+    path = Path(path)
+    with tempfile.TemporaryDirectory(prefix="labflow-layout-") as tmp:
+        out = Path(tmp) / "gray.npy"
+        request = json.dumps({"path": str(path.resolve()), "pitch_m": pitch_m, "levels": levels,
+                              "layer_map": list(layer_map), "snap": snap, "out": str(out)})
+        timeout = read_timeout_s(path.stat().st_size)
+        try:
+            done = subprocess.run(READER, input=request, capture_output=True, text=True,
+                                  errors="replace", check=False, timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise InputError(f"reading layout {path} did not finish in {timeout:.0f} s; the file is "
+                             f"damaged or not a layout") from None
+        try:
+            reply = json.loads(done.stdout)
+        except ValueError:
+            code = done.returncode
+            how = f"signal {signal.Signals(-code).name}" if code < 0 else f"exit code {code}"
+            raise InputError(f"reading layout {path} crashed gdstk ({how}); the file is damaged, "
+                             f"export it again") from None
+        if reply["status"] != "ok":
+            raise InputError(reply["message"])
+        return np.load(out, allow_pickle=False), reply["levels"], reply["extra"]
+
+
+def rasterise_here(path: Path, pitch_m: float, levels: int, layer_map: tuple[str, ...], snap: bool):
     """Gray levels (row 0 = top = largest y) and metadata notes of a GDS/OASIS layout.
 
     The layout spans the bounding box of all polygons. Every vertex must sit on the pitch grid

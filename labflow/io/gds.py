@@ -275,7 +275,11 @@ def read_vector(path: Path | str, fmt: str | None = None) -> VectorFile:
     """Read a GDSII (``.gds``) or OASIS (``.oas``) file with gdstk; coordinates come out in nm.
 
     A GDS is read cell by cell (memory: one cell with its references); an OASIS file is read whole
-    by gdstk (about 150 bytes per polygon).
+    by gdstk (about 150 bytes per polygon). An OASIS file's validation signature (CRC32 or
+    checksum32), when it has one, is checked first. GDSII declares record lengths (gdstk checks them)
+    but no checksum, so a damaged coordinate reads as another valid layout: the layout record keeps
+    the file's sha256. gdstk can abort the process on some damaged files; untrusted files are read
+    in a child process (:func:`labflow.handoff.import_vector.rasterise_vector_file`).
 
     Raises
     ------
@@ -289,8 +293,14 @@ def read_vector(path: Path | str, fmt: str | None = None) -> VectorFile:
     try:
         if fmt == "gds":
             return _read_gds_cells(path)
+        valid, _ = gdstk.oas_validate(str(path))
+        if valid is False:
+            raise InputError(f"{path}: its OASIS validation signature (CRC32 or checksum) does not match "
+                             f"its bytes; the file is damaged, export it again")
         precision = gdstk.oas_precision(str(path))
         lib = gdstk.read_oas(str(path), unit=1e-9)
+    except InputError:
+        raise
     except Exception as e:  # noqa: BLE001  (gdstk raises plain errors for damaged files)
         raise InputError(f"{path}: gdstk cannot read it as {fmt.upper()} ({e})") from e
     tops = [c for c in lib.top_level() if isinstance(c, gdstk.Cell)]
