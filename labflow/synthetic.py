@@ -101,8 +101,11 @@ def true_litho(r: int = 4, pitch_m: float = 1e-6, max_depth_m: float = 1.2e-6):
     ``d = depth / max_depth`` is blurred by a 0.5 µm Gaussian and sharpened by development loading
     (plus the difference from a 0.8 µm blur: a negative proximity ring), a smoothstep contrast curve
     with a dead zone (0.08) and saturation (0.92) turns it into depth, and steep dose gradients erode
-    an extra 15 % of ``max_depth`` (``0.15 tanh(|∇a| / 0.02)`` per fine pixel). A single Gaussian
+    an extra 15 % of ``max_depth`` (``0.15 tanh(|∇a| / (0.02 per 250 nm))``). A single Gaussian
     and a monotone curve (:class:`~labflow.litho.physical.PhysicalLitho`) fit it only roughly.
+
+    Every length of the process is in metres (blur widths, the gradient per metre), so models of
+    different ``r`` sample one continuous process, each on its own grid (Table S3).
     """
     import torch
 
@@ -125,7 +128,7 @@ def true_litho(r: int = 4, pitch_m: float = 1e-6, max_depth_m: float = 1.2e-6):
                 t = ((a - 0.08) / 0.84).clamp(0, 1)
                 gy = torch.nn.functional.pad(a.diff(dim=-2), (0, 0, 0, 1), mode="replicate")
                 gx = torch.nn.functional.pad(a.diff(dim=-1), (0, 1, 0, 0), mode="replicate")
-                erosion = 0.15 * torch.tanh((gy**2 + gx**2).sqrt() / 0.02)
+                erosion = 0.15 * torch.tanh((gy**2 + gx**2).sqrt() / (0.02 * pitch_m / r / 250e-9))
                 return max_depth_m * (t * t * (3 - 2 * t) - erosion)
 
         @property

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from pathlib import Path
+from typing import Annotated, Optional
 
 import typer
 
@@ -55,3 +56,55 @@ def design_hologram(
         return
     typer.echo(f"{design.ref}  {design.short_id}  PSNR {design.metadata['metrics']['psnr_db']:.2f} dB  "
                f"loss {design.metadata['metrics']['loss']:.4g}  ({result.run.metadata['wall_time_s']:.1f} s)")
+
+
+def _cross_table(recipe_file: Path, recipe: str, key: str, set_: list[str] | None, store: Path,
+                 output: Path | None, as_json: bool) -> None:
+    """Run a cross-evaluation recipe file; print its table (``{key: {...}}`` with --json)."""
+    from labflow.errors import InputError
+    from labflow.recipes.params import parse_overrides
+    from labflow.recipes.runner import load_recipe_file, run_recipe
+
+    name, params = load_recipe_file(recipe_file)
+    if name != recipe:
+        raise InputError(f"{recipe_file} is a '{name}' recipe; `labflow design {recipe.split('.')[1]}` runs "
+                         f"'{recipe}' files (recipes/hologram_{key}*.toml); run others with `labflow run`")
+    with progress_bar(recipe) as progress:
+        result = run_recipe(open_store(store), recipe, params, parse_overrides(set_ or []), progress=progress)
+    rec = result.outputs[-1]
+    if output is not None:
+        output.write_bytes(rec.read("html").tobytes())
+    rows, columns, psnr = rec.metadata["rows"], rec.metadata["columns"], rec.metadata["psnr_db"]
+    if as_json:
+        print_json({key: {"rows": rows, "columns": columns, "psnr_db": psnr}})
+        return
+    typer.echo(f"{rec.ref}  {rec.short_id}  PSNR (dB), rows = evaluation, columns = design"
+               f"  ({result.run.metadata['wall_time_s']:.1f} s)")
+    width = max(len(r) for r in rows) + 2
+    typer.echo(" " * width + "".join(f"{c:>14}" for c in columns))
+    for row, values in zip(rows, psnr):
+        typer.echo(f"{row:<{width}}" + "".join(f"{v:14.1f}" for v in values))
+
+
+RecipeArg = Annotated[Path, typer.Argument(help="Recipe TOML file.")]
+HtmlOpt = Annotated[Optional[Path], typer.Option("-o", "--output", help="Also write the report page (HTML).")]
+
+
+@design_app.command("table-s2")
+def design_table_s2(recipe_file: RecipeArg, output: HtmlOpt = None, set_: SetOpt = None,
+                    store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    """Supplement Table S2: designs through four litho models, each evaluated under each and the truth.
+
+    Example: labflow design table-s2 recipes/hologram_table_s2.toml -o table_s2.html --json
+    """
+    _cross_table(recipe_file, "design.table-s2", "table_s2", set_, store, output, as_json)
+
+
+@design_app.command("table-s3")
+def design_table_s3(recipe_file: RecipeArg, output: HtmlOpt = None, set_: SetOpt = None,
+                    store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    """Supplement Table S3: neural models at r = 2, 4, 8, 10; designs evaluated at their own r and at 10×.
+
+    Example: labflow design table-s3 recipes/hologram_table_s3.toml --json
+    """
+    _cross_table(recipe_file, "design.table-s3", "table_s3", set_, store, output, as_json)

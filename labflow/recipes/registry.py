@@ -26,6 +26,8 @@ RECIPES: dict[str, str] = {
     "layout.import": "labflow.recipes.layout_import",
     "design.fresnel-lens": "labflow.recipes.design_lens",
     "design.hologram": "labflow.recipes.design_hologram",
+    "design.table-s2": "labflow.recipes.design_table_s2",
+    "design.table-s3": "labflow.recipes.design_table_s3",
     "layout.from-design": "labflow.recipes.layout_from_design",
     "simulate.psf": "labflow.recipes.simulate_psf",
     "report.psf": "labflow.recipes.report_psf",

@@ -1,0 +1,184 @@
+"""Recipe ``design.table-s2``: supplement Table S2 on a synthetic true process, as a record and a report."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from labflow.errors import InputError
+from labflow.recipes.runner import RunContext
+from labflow.store import Array
+
+if TYPE_CHECKING:
+    from labflow.design.tables import Setup, TableResult, Trained
+
+
+@dataclass(frozen=True)
+class Params:
+    """Parameters (SI units, as the field names say).
+
+    ``target``: a ``target`` record, or "" for the built-in frame of ``target_px`` pixels.
+    Grids: ``design_pitch_m`` (writer), ``simulation_pitch_m`` and ``r``; the litho models take
+    the layout at ``r · simulation_pitch_m``, which must divide the design pitch. ``design_px``:
+    design side, 0 for the target's size. ``levels`` linear writer levels over ``max_height_m``
+    (0: one 2π height). Training: ``train_layouts`` random design-like layouts of ``layout_px``
+    design pixels through the true process; the neural model of Table S1 (``f0``, ``fi``,
+    ``n_blocks``; ``crop``, ``batch``, ``steps_per_epoch``, ``max_epochs``, ``patience``,
+    ``train_lr``, ``val_fraction`` of labflow's litho training); the physical model fitted from
+    ``sigma_m`` to ``physical_layouts`` layouts by ``physical_steps`` Adam steps of
+    ``physical_lr``. ``neural_model`` / ``physical_model``: ``litho_model`` records to use instead
+    of training (they must be for these pitches and r). Designs: ``steps`` Adam steps of ``lr``
+    (in height ranges), B.2's ``beta``, one random start from ``seed``.
+    """
+
+    target: str = ""
+    target_px: int = 16
+    name: str = "table-s2"
+    design_pitch_m: float = 2e-6
+    simulation_pitch_m: float = 250e-9
+    r: int = 8
+    design_px: int = 0
+    wavelength_m: float = 633e-9
+    distance_m: float = 0.1
+    material: str = "OrmoComp"
+    levels: int = 16
+    max_height_m: float = 0.0
+    tile_px: int = 256
+    train_layouts: int = 8
+    layout_px: int = 24
+    f0: int = 16
+    fi: int = 16
+    n_blocks: int = 2
+    crop: int = 16
+    batch: int = 8
+    steps_per_epoch: int = 20
+    max_epochs: int = 30
+    patience: int = 10
+    train_lr: float = 1e-2
+    val_fraction: float = 0.25
+    sigma_m: float = 0.8e-6
+    physical_layouts: int = 3
+    physical_steps: int = 60
+    physical_lr: float = 0.05
+    neural_model: str = ""
+    physical_model: str = ""
+    steps: int = 80
+    lr: float = 0.03
+    beta: float = 0.1
+    seed: int = 0
+
+
+def trained_model(ctx: RunContext, ref: str, setup: Setup, r: int, kind: str) -> Trained:
+    """A ``litho_model`` record's model, refused unless it maps this set-up's input pitch at ratio ``r``."""
+    import math
+
+    import torch
+
+    from labflow.design.tables import Trained
+    from labflow.litho.registry import build_model
+
+    rec = ctx.input(ref, "litho_model")
+    pin, pout = rec.metadata["input_pitch_m"], rec.metadata["output_pitch_m"]
+    want = (setup.input_pitch, setup.input_pitch / r)
+    same = [math.isclose(a, b, rel_tol=1e-9) for a, b in zip((*pin, *pout), (want[0],) * 2 + (want[1],) * 2)]
+    if rec.metadata["model"] != kind or not all(same):
+        raise InputError(f"{rec.ref} is a {rec.metadata['model']} model for {pin[0]:.4g} m → {pout[0]:.4g} m "
+                         f"(r = {rec.metadata['upsample_ratio']}); this table needs a {kind} model for "
+                         f"{want[0]:.4g} m → {want[1]:.4g} m (r = {r}): train one for these pitches or leave "
+                         f"{kind}_model empty")
+    model = build_model(**rec.metadata["config"]["model"])
+    model.load_state_dict({k[2:]: torch.from_numpy(rec.read(k)) for k in rec.arrays if k.startswith("w.")})
+    return Trained(model.eval().requires_grad_(False), pin[0], pout[0], rec.metadata.get("metrics", {}),
+                   {"record": rec.id})
+
+
+def put_model(ctx: RunContext, name: str, kind: str, m: Trained, truth: dict[str, Any]) -> str:
+    """A new ``litho_model`` record of a model trained here (weights ``w.<name>``); its id."""
+    import numpy as np
+
+    if "record" in m.training:
+        return m.training["record"]
+    arrays = {f"w.{k}": Array(v.detach().cpu().numpy().astype(np.float32), "1")
+              for k, v in m.model.state_dict().items()}
+    return ctx.put("litho_model", name[:128], {
+        "model": kind, "config": {"model": m.model.config, "training": m.training},
+        "input_pitch_m": [m.input_pitch] * 2, "output_pitch_m": [m.output_pitch] * 2,
+        "upsample_ratio": m.model.scale, "metrics": m.metrics,
+        "extra": {"trained_on": "synthetic true process", "truth": truth}}, arrays, parents=[])
+
+
+def target_of(ctx: RunContext, ref: str, n: int) -> tuple[Any, str]:
+    """The target intensity and its record id: the ``target`` record ``ref``, or a new built-in frame."""
+    import numpy as np
+
+    from labflow.design.tables import frame_target
+
+    if ref:
+        rec = ctx.input(ref, "target")
+        image = rec.read("intensity")
+        if image.ndim != 2:
+            raise InputError(f"{rec.ref} has {image.ndim} axes; a hologram target is one 2-D image")
+        return image.astype(np.float32), rec.id
+    image = frame_target(n).numpy()
+    return image, ctx.put("target", f"frame-{n}", {"description": f"built-in frame target, {n}×{n} px"},
+                          {"intensity": Array(image, "1")}, parents=[])
+
+
+def put_table(ctx: RunContext, name: str, table: str, result: TableResult, setup: Setup, target: Any,
+              parents: list[str], models: dict[str, str], truth: dict[str, Any], settings: dict[str, Any],
+              notes: list[str]) -> None:
+    """The ``cross_evaluation`` record: matrix, designs, reconstructions under the truth, HTML page."""
+    import numpy as np
+
+    from labflow.report.cross_table import cross_table_page
+
+    t = result.table
+    designs = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in result.designs.items()}
+    seen = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in result.intensities.items()}
+    title = f"Table {table[-2:].upper()}: PSNR (dB) of each design (column) under each model (row)"
+    page = cross_table_page(title, t.rows, t.columns, t.psnr_db, notes, designs, seen)
+    pitch = (setup.design_pitch, setup.design_pitch)
+    ctx.put("cross_evaluation", name[:128], {
+        "description": title, "table": table, "rows": t.rows, "columns": t.columns, "psnr_db": t.psnr_db,
+        "pitch_m": list(pitch), "simulation_pitch_m": setup.simulation_pitch,
+        "wavelengths_m": [setup.wavelength], "material": setup.material.name, "models": models,
+        "truth": truth, "settings": settings}, {
+        "psnr_db": Array(np.asarray(t.psnr_db, np.float64), "dB"),
+        "height": Array(np.stack([designs[c] for c in t.columns]), "m", pitch=pitch),
+        "intensity_true": Array(np.stack([seen[c] for c in t.columns]), "1"),
+        "target": Array(np.asarray(target, np.float32), "1"),
+        "html": Array(np.frombuffer(page.encode("utf-8"), np.uint8), "1")}, parents=parents)
+
+
+def run(ctx: RunContext, p: Params) -> None:
+    """Table S2: a hologram designed through each of four litho models, scored under each and the truth."""
+    import torch
+
+    from labflow.design.tables import Designing, Setup, Training, table_s2
+    from labflow.litho.train import TrainConfig
+    from labflow.optics import get_material
+    from labflow.recipes.params import as_config
+    from labflow.synthetic import true_litho
+
+    setup = Setup(p.design_pitch_m, p.simulation_pitch_m, p.r, get_material(p.material), p.wavelength_m,
+                  p.distance_m, p.levels, p.max_height_m, p.tile_px)
+    training = Training(p.train_layouts, p.layout_px, {"f0": p.f0, "fi": p.fi, "n_blocks": p.n_blocks},
+                        TrainConfig(crop=p.crop, batch=p.batch, steps_per_epoch=p.steps_per_epoch,
+                                    max_epochs=p.max_epochs, patience=p.patience, lr=p.train_lr,
+                                    val_fraction=p.val_fraction, seed=p.seed),
+                        p.sigma_m, p.physical_layouts, p.physical_steps, p.physical_lr, p.seed)
+    neural = trained_model(ctx, p.neural_model, setup, p.r, "neural") if p.neural_model else None
+    physical = trained_model(ctx, p.physical_model, setup, p.r, "physical") if p.physical_model else None
+    target, target_id = target_of(ctx, p.target, p.target_px)
+    designing = Designing(p.design_px or target.shape[0], p.steps, p.lr, p.beta, p.seed)
+    truth_model = true_litho(r=p.r, pitch_m=setup.input_pitch, max_depth_m=setup.height_range)
+    result = table_s2(setup, truth_model, torch.as_tensor(target), training, designing, neural=neural,
+                      physical=physical, progress=ctx.progress)
+    truth = {"process": "labflow.synthetic.true_litho", **truth_model.config}
+    models = {k: put_model(ctx, f"{p.name}-{k}", k, m, truth) for k, m in result.models.items()}
+    notes = [f"Rows: the model each design is evaluated under ('true': the synthetic true process); columns: "
+             f"the model it was designed through. Design pitch {p.design_pitch_m:.3g} m, simulation pitch "
+             f"{p.simulation_pitch_m:.3g} m, r = {p.r}, {p.levels} levels, {p.material} at "
+             f"{p.wavelength_m:.4g} m, {designing.design_px} px designs, {p.steps} Adam steps."]
+    put_table(ctx, p.name, "table_s2", result, setup, target, [target_id, *models.values()], models, truth,
+              as_config(p), notes)
