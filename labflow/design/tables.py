@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -44,6 +44,7 @@ TRUE = "true"
 """Row name of the evaluation under the true fabrication process."""
 
 Progress = Callable[[str, float], None]
+M = TypeVar("M", bound=LithoModel)
 
 
 @dataclass(frozen=True)
@@ -268,7 +269,7 @@ def true_pairs(truth: LithoModel, layouts: Sequence[np.ndarray]) -> list[Pair]:
                 for i, x in enumerate(layouts)]
 
 
-def _frozen(model: LithoModel) -> LithoModel:
+def _frozen(model: M) -> M:
     for p in model.parameters():
         p.requires_grad_(False)
     return model.eval()
@@ -330,7 +331,7 @@ def _check(target: torch.Tensor, forward: DesignForward, design_px: int) -> torc
 def _intensities(designs: dict[str, torch.Tensor], forward: DesignForward,
                  target: torch.Tensor) -> dict[str, torch.Tensor]:
     with torch.no_grad():
-        return {k: forward.intensity(h, tuple(target.shape))[0] for k, h in designs.items()}
+        return {k: forward.intensity(h, (target.shape[0], target.shape[1]))[0] for k, h in designs.items()}
 
 
 def table_s2(setup: Setup, truth: LithoModel, target: torch.Tensor, training: Training, designing: Designing,
