@@ -42,6 +42,11 @@ S2_COLUMNS = ("conventional", "nearest", "physical", "neural")
 """Table S2's design models, in the paper's order (Conventional, Nearest Upsample, Xu et al., ours)."""
 TRUE = "true"
 """Row name of the evaluation under the true fabrication process."""
+PAPER_S2 = ((34.9, 14.9, 16.0, 12.0), (16.8, 39.2, 20.7, 14.1), (13.5, 15.0, 31.2, 17.9),
+            (12.4, 12.9, 19.6, 21.9))
+"""The supplement's Table S2, dB: rows and columns :data:`S2_COLUMNS` (measured, no true row)."""
+PAPER_S3 = ((21.8, 21.8, 21.9, 20.9), (17.4, 20.1, 20.8, 20.9))
+"""The supplement's Table S3, dB: rows same / 10×, columns r = 2, 4, 8, 10."""
 
 Progress = Callable[[str, float], None]
 M = TypeVar("M", bound=LithoModel)

@@ -154,7 +154,7 @@ def run(ctx: RunContext, p: Params) -> None:
     """Table S2: a hologram designed through each of four litho models, scored under each and the truth."""
     import torch
 
-    from labflow.design.tables import Designing, Setup, Training, table_s2
+    from labflow.design.tables import PAPER_S2, Designing, Setup, Training, table_s2
     from labflow.litho.train import TrainConfig
     from labflow.optics import get_material
     from labflow.recipes.params import as_config
@@ -179,6 +179,8 @@ def run(ctx: RunContext, p: Params) -> None:
     notes = [f"Rows: the model each design is evaluated under ('true': the synthetic true process); columns: "
              f"the model it was designed through. Design pitch {p.design_pitch_m:.3g} m, simulation pitch "
              f"{p.simulation_pitch_m:.3g} m, r = {p.r}, {p.levels} levels, {p.material} at "
-             f"{p.wavelength_m:.4g} m, {designing.design_px} px designs, {p.steps} Adam steps."]
+             f"{p.wavelength_m:.4g} m, {designing.design_px} px designs, {p.steps} Adam steps.",
+             f"The supplement's Table S2 (real fabrication, no true row), dB, rows in this order: "
+             f"{'; '.join(map(str, PAPER_S2))}."]
     put_table(ctx, p.name, "table_s2", result, setup, target, [target_id, *models.values()], models, truth,
               as_config(p), notes)

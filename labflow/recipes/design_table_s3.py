@@ -75,7 +75,7 @@ def run(ctx: RunContext, p: Params) -> None:
     import numpy as np
     import torch
 
-    from labflow.design.tables import Designing, Setup, Training, table_s3
+    from labflow.design.tables import PAPER_S3, Designing, Setup, Training, table_s3
     from labflow.litho.train import TrainConfig
     from labflow.optics import get_material
     from labflow.recipes.params import as_config
@@ -115,7 +115,8 @@ def run(ctx: RunContext, p: Params) -> None:
              f"and "
              f"by the synthetic true process at r = {p.standard_r} ('true'). Litho input pitch "
              f"{setup.input_pitch:.3g} m, design pitch {p.design_pitch_m:.3g} m, {designing.design_px} px "
-             f"designs, {p.steps} Adam steps."]
+             f"designs, {p.steps} Adam steps.",
+             f"The supplement's Table S3 (r = 2, 4, 8, 10), dB: same {PAPER_S3[0]}, 10× {PAPER_S3[1]}."]
     page = cross_table_page(title, t.rows, t.columns, t.psnr_db, notes, designs, seen)
     pitch = (setup.design_pitch, setup.design_pitch)
     ctx.put("cross_evaluation", p.name[:128], {

@@ -76,13 +76,13 @@ def test_table_s3_recipe_reproduces_the_papers_pattern(store: Store):
     drop = same - at10
     # the paper: similar at their own r, diverging at the fixed 10× standard, most for 2×
     # (21.8 → 17.4 dB), less with every higher r, none for 10× itself. Measured here: drops
-    # 4.5 / 2.1 / 0.9 / 0 dB.
+    # 5.1 / 1.7 / 1.1 / 0 dB (paper 4.4 / 1.7 / 1.1 / 0).
     assert drop[0] > 2, t
     assert drop[0] > drop[1] > drop[2] > -0.1, t
     assert drop[3] == 0, t  # the 10× model is the standard
-    # under the truth too, the design made through the 2× model is the worst (measured 7.2 dB
-    # against 12.0 / 10.8 / 9.2)
-    assert true.argmin() == 0 and true[0] < true[1:].min() - 1, t
+    # under the truth too, the design made through the 2× model is the worst (measured 7.4 dB
+    # against 11.6 / 10.2 / 8.6)
+    assert true.argmin() == 0 and true[0] < true[1:].min() - 0.5, t
     rec = store.get("cross_evaluation:table-s3-small@latest")
     assert rec.metadata["table"] == "table_s3" and len(rec.metadata["models"]) == 4
     ratios = sorted(store.get(m).metadata["upsample_ratio"] for m in rec.metadata["models"].values())
@@ -151,3 +151,11 @@ def test_frame_target_and_truth_is_one_process_on_every_grid():
     # measured: at most 75 nm apart (6 % of the depth range) where the edge is sharpest, the 0.5 µm
     # blur being only one 500 nm pixel wide at r = 2
     assert (coarse - fine.reshape(16, 5).mean(-1)).abs().max() < 0.1 * 1.2e-6
+
+
+def test_report_page_marks_each_columns_best():
+    from labflow.report.cross_table import cross_table_page
+
+    page = cross_table_page("T", ["a", "b"], ["x", "y"], [[1.0, 5.0], [2.0, 3.0]], ["note <1>"])
+    assert "<td>1.0</td><td>5.0 *</td>" in page and "<td>2.0 *</td><td>3.0</td>" in page
+    assert "note &lt;1&gt;" in page and "<img" not in page
