@@ -124,7 +124,7 @@ def _calibration(demo: _Demo) -> dict[str, Any]:
                     centre_px=(gray.shape[1] / 2 + 3.3, gray.shape[0] / 2 - 2.1), angle_deg=1.2,
                     tilt=(2e-10, -1e-10), line_offset_m=1e-9, noise_m=3e-9, seed=1)
     path = demo.wrote(write_gsf(demo.root / "step-wedge-scan.gsf", scan, WRITER_PITCH_M))  # heights in m
-    (raw,) = demo.run("afm.ingest", {"files": [str(path)]})
+    _source, raw = demo.run("afm.ingest", {"files": [str(path)]})
     (level,) = demo.run("afm.level", {"scan": raw.id, "steps": ["masked_polynomial:order=1"]})
     (registered,) = demo.run("afm.register", {"scan": level.id, "layout": wedge.id,
                                                "motion": "affine"})
@@ -162,7 +162,7 @@ def _litho(demo: _Demo) -> dict[str, Any]:
         scan = afm_scan(replica, fine, (180, 180), fine, centre_px=(96 + i, 95 - i), angle_deg=0.5 * i,
                         noise_m=2e-9, seed=10 + i)
         path = demo.wrote(write_gsf(demo.root / f"replica-scan-{i}.gsf", scan, fine))
-        (raw,) = demo.run("afm.ingest", {"files": [str(path)]})
+        _source, raw = demo.run("afm.ingest", {"files": [str(path)]})
         (reg,) = demo.run("afm.register", {"scan": raw.id, "layout": layout.id, "upsample": 2,
                                            "motion": "affine"})
         registered.append(reg.id)

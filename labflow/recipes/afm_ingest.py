@@ -1,6 +1,9 @@
 """Recipe ``afm.ingest``: AFM files of any supported vendor into ``afm_scan`` records.
 
-Every file is read and checked before anything is stored, so one bad file stores nothing.
+Every file is read (once) and checked before anything is stored, so one bad file stores nothing.
+Each file's bytes are stored once, in an ``afm_source`` record; the ``afm_scan`` record of each
+channel names it as parent and repeats its sha256. Values are float32 unless the file's precision
+needs float64 (:mod:`labflow.afm.precision`).
 """
 
 from __future__ import annotations
@@ -41,6 +44,11 @@ def record_name(path: Path, channel: str, direction: str) -> str:
     return re.sub(r"[^A-Za-z0-9._+]+", "-", "-".join(p for p in parts if p)).strip("-.")[:128]
 
 
+def source_name(path: Path) -> str:
+    """The ``afm_source`` record name: the file's name in the characters a name allows."""
+    return re.sub(r"[^A-Za-z0-9._+]+", "-", path.name).strip("-.")[:128] or "afm-file"
+
+
 def _chosen(afm, path: Path, channel: str) -> list:
     """The channels to store: heights by default, all, or the one named (already selected)."""
     if channel:
@@ -60,7 +68,8 @@ def run(ctx: RunContext, p: Params) -> None:
     """Read each file, keep the chosen channels, and store one record per channel."""
     import numpy as np
 
-    from labflow.io.afm import read_afm
+    from labflow.afm.precision import storage_precision
+    from labflow.io.afm import file_bytes, read_afm_bytes
 
     if len(p.pitch_m) not in (0, 2):
         raise InputError(f"afm.ingest: pitch_m = {list(p.pitch_m)} must be empty or [dy, dx] in metres")
@@ -71,11 +80,18 @@ def run(ctx: RunContext, p: Params) -> None:
         path = Path(name)
         if not path.is_file():
             raise InputError(f"AFM file {path} does not exist")
-        afm = read_afm(path, channel=wanted, pitch=pitch, z_unit=p.z_unit or None)
-        read.append((path, afm, _chosen(afm, path, p.channel)))
+        raw = file_bytes(path)
+        afm = read_afm_bytes(raw, path.name, channel=wanted, pitch=pitch, z_unit=p.z_unit or None)
+        read.append((path, raw, afm, _chosen(afm, path, p.channel)))
         ctx.progress(f"read {path.name}", (i + 1) / (2 * len(p.files)))
-    for i, (path, afm, channels) in enumerate(read):
-        raw = np.frombuffer(path.read_bytes(), dtype=np.uint8)
+    sources: dict[tuple[str, str], str] = {}
+    for i, (path, raw, afm, channels) in enumerate(read):
+        key = (path.name, afm.source_sha256)
+        if key not in sources:
+            sources[key] = ctx.put("afm_source", source_name(path), {
+                "filename": path.name, "sha256": afm.source_sha256, "size_bytes": len(raw),
+                "format": afm.format}, {"file": Array(np.frombuffer(raw, dtype=np.uint8), "1")},
+                parents=[])
         for c in channels:
             ctx.put("afm_scan", record_name(path, c.name, c.direction), {
                 "pitch_m": list(c.pitch), "pitch_convention": c.pitch_convention,
@@ -84,6 +100,6 @@ def run(ctx: RunContext, p: Params) -> None:
                 "source": {"filename": path.name, "sha256": afm.source_sha256, "format": afm.format},
                 "instrument": afm.instrument_metadata, "levelling": [],
                 "extra": {"pitch_source": c.pitch_source}},
-                {c.quantity: Array(c.data, c.z_unit or "1", pitch=c.pitch, origin=c.origin),
-                 "source_file": Array(raw, "1")})
+                {c.quantity: Array(storage_precision(c.data), c.z_unit or "1", pitch=c.pitch,
+                                   origin=c.origin)}, parents=[sources[key]])
         ctx.progress(f"stored {path.name}", 0.5 + (i + 1) / (2 * len(read)))

@@ -42,11 +42,13 @@ def run(ctx: RunContext, p: Params) -> None:
                          f"({scan.metadata.get('quantity', 'height')}) in {scan.metadata['z_unit']}; "
                          f"only height channels (m) are levelled")
     steps = [Step.from_dict(parse_step(s)) for s in p.steps]
-    z, provenance = level(scan.read("height"), steps)
+    heights = scan.read("height")
+    z, provenance = level(heights, steps)
     info = scan.arrays["height"]
-    arrays = {"height": Array(z, "m", pitch=info.pitch, origin=info.origin)}
-    if "source_file" in scan.arrays:
-        arrays["source_file"] = Array(scan.read("source_file"), "1")
+    # stored at the precision of the scan levelled (float32 stays float32); the vendor file stays
+    # in the scan's afm_source ancestor, never copied
+    arrays = {"height": Array(z.astype(heights.dtype, copy=False), "m", pitch=info.pitch,
+                              origin=info.origin)}
     ctx.put("afm_scan", scan.name, {**scan.metadata,
                                     "levelling": scan.metadata.get("levelling", []) + provenance},
             arrays, parents=[scan.id])

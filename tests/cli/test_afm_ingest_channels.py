@@ -19,7 +19,8 @@ from labflow.store.schema import SchemaRegistry
 def ingest(store, *args):
     out = CliRunner().invoke(app, ["afm", "ingest", *map(str, args), "--store", str(store.root),
                                    "--json"])
-    return out, [store.get(o["id"]) for o in json.loads(out.stdout)["outputs"]] if out.exit_code == 0 else []
+    outputs = [store.get(o["id"]) for o in json.loads(out.stdout)["outputs"]] if out.exit_code == 0 else []
+    return out, [r for r in outputs if r.kind == "afm_scan"]
 
 
 def test_default_stores_topography_only(store, shared_data):
@@ -27,7 +28,7 @@ def test_default_stores_topography_only(store, shared_data):
     out, recs = ingest(store, shared_data / "afm" / "PTO_110_Virgin0001.gwy")
     assert out.exit_code == 0, out.output
     assert [(r.metadata["channel"], r.metadata["quantity"], sorted(r.arrays)) for r in recs] == [
-        ("HeightRetrace", "height", ["height", "source_file"])]
+        ("HeightRetrace", "height", ["height"])]
     out, recs = ingest(store, shared_data / "afm" / "nid-1.nid")
     assert [r.metadata["channel"] for r in recs] == [
         "Forward Z-Axis", "Forward Z-AxisSensor", "Backward Z-Axis", "Backward Z-AxisSensor"]
@@ -40,7 +41,7 @@ def test_channel_all_names_each_array_for_its_quantity(store, shared_data):
     quantities = ["height", "amplitude", "deflection", "phase"]
     assert [r.metadata["quantity"] for r in recs] == quantities
     for rec, quantity in zip(recs, quantities):
-        assert set(rec.arrays) == {quantity, "source_file"}
+        assert set(rec.arrays) == {quantity}
     assert recs[3].arrays["phase"].units == "deg"
     assert recs[1].arrays["amplitude"].units == "m" and np.ptp(recs[1].read("amplitude")) > 0
 
@@ -74,7 +75,9 @@ def test_several_files_are_stored_all_or_none(store, shared_data):
     assert store.log() == []
     out, recs = ingest(store, good, shared_data / "afm" / "example_ps.tiff")
     (run,) = store.log(kind="run")
-    assert run.metadata["outputs"] == [r.id for r in recs] and len(recs) == 2
+    sources = store.log(kind="afm_source")
+    assert len(recs) == 2 and len(sources) == 2 and set(run.metadata["outputs"]) == {
+        r.id for r in recs + sources}
 
 
 def test_v1_records_migrate_with_the_quantity_their_channel_name_gives(tmp_path):

@@ -27,14 +27,17 @@ def test_ingest_keeps_metres_pitch_and_the_original_file(store, shared_data):
     out = invoke("afm", "ingest", src, "--store", store.root, "--json")
     assert out.exit_code == 0, out.output
     refs = [o["ref"] for o in json.loads(out.stdout)["outputs"]]
-    assert refs == ["afm_scan:di-3-ZSensor-trace@1", "afm_scan:di-3-Height-retrace@1"]
-    rec = store.get(refs[1])
+    assert refs == ["afm_source:di-3.di@1", "afm_scan:di-3-ZSensor-trace@1",
+                    "afm_scan:di-3-Height-retrace@1"]
+    source, rec = store.get(refs[0]), store.get(refs[2])
     # README of the data: 256 x 256, 10 um square; heights scaled to metres (hundreds of nm, tilted)
     assert rec.read("height").shape == (256, 256)
     assert rec.metadata["pitch_m"] == pytest.approx([10e-6 / 256] * 2)
     assert rec.arrays["height"].units == "m" and 1e-8 < np.ptp(rec.read("height")) < 5e-6
-    assert rec.read("source_file").tobytes() == src.read_bytes()
+    # the file is stored once, in the scans' parent, and each scan repeats its sha256
+    assert source.read("file").tobytes() == src.read_bytes() and rec.parents == (source.id,)
     assert rec.metadata["source"]["sha256"] == hashlib.sha256(src.read_bytes()).hexdigest()
+    assert source.metadata["sha256"] == source.arrays["file"].sha256 == rec.metadata["source"]["sha256"]
     (run,) = store.produced_by(rec.id)
     assert run.metadata["config"]["files"] == [str(src)]
 
@@ -53,7 +56,7 @@ def test_text_scan_needs_a_pitch_with_a_unit(store, shared_data):
     assert bare.exit_code == 2 and "needs a number with a unit" in bare.stderr
     ok = invoke("afm", "ingest", scan, "--pitch", "100nm", "--z-unit", "m", "--store", store.root,
                 "--json")
-    rec = store.get(json.loads(ok.stdout)["outputs"][0]["id"])
+    rec = store.get(json.loads(ok.stdout)["outputs"][-1]["id"])
     assert rec.read("height").shape == (540, 540)
     assert rec.metadata["pitch_m"] == [1e-7, 1e-7]
 

@@ -253,11 +253,15 @@ def read_afm(path: str | Path, channel: str | int | None = None,
         and the field.
     """
     path = Path(path)
+    return read_afm_bytes(file_bytes(path), path.name, channel, pitch, z_unit)
+
+
+def file_bytes(path: Path) -> bytes:
+    """The bytes of the file at ``path``, read in one call; :class:`InputError` if unreadable."""
     try:
-        raw = path.read_bytes()
+        return Path(path).read_bytes()
     except OSError as error:
         raise InputError(f"{path}: cannot be read ({error.strerror}); check the path") from None
-    return read_afm_bytes(raw, path.name, channel, pitch, z_unit)
 
 
 def read_afm_bytes(raw: bytes, name: str, channel: str | int | None = None,
