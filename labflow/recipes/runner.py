@@ -8,7 +8,6 @@ process killed mid-commit, stores nothing (:meth:`labflow.store.Store.commit_all
 from __future__ import annotations
 
 import os
-import resource
 import socket
 import subprocess
 import time
@@ -20,6 +19,7 @@ from typing import Any
 from labflow import __version__
 from labflow.compat import tomllib
 from labflow.errors import InputError, reason
+from labflow.memory import PeakMemory
 from labflow.recipes.params import as_config, build_params
 from labflow.recipes.registry import load_recipe
 from labflow.store import Array, Record, Store
@@ -93,7 +93,10 @@ def run_recipe(store: Store, name: str, *layers: Mapping[str, Any],
                progress: Callable[[str, float], None] | None = None) -> RunResult:
     """Run recipe ``name`` with parameters from ``layers`` (later ones win) and record the run.
 
-    The parameters are checked in full before any work starts.
+    The parameters are checked in full before any work starts. The run record's
+    ``peak_memory_bytes`` is the peak resident size during this run alone where the platform
+    allows (``extra.peak_memory_scope`` = ``"run"``; see :mod:`labflow.memory` for how and its
+    limits), with ``extra.memory_at_start_bytes`` the resident size when it began.
     """
     module = load_recipe(name)
     params = build_params(name, module.Params, *layers)
@@ -101,14 +104,15 @@ def run_recipe(store: Store, name: str, *layers: Mapping[str, Any],
     ctx = RunContext(store, progress or (lambda message, fraction: None), staged=[])
     started, t0 = now_utc(), time.perf_counter()
     try:
-        module.run(ctx, params)
+        with PeakMemory() as memory:
+            module.run(ctx, params)
         wall = time.perf_counter() - t0
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
         meta = {"recipe": name, "config": as_config(params), "inputs": ctx.inputs,
                 "outputs": ctx.outputs, "labflow_version": __version__, "git_commit": git_commit(),
                 "host": socket.gethostname(), "started": started, "ended": now_utc(),
-                "wall_time_s": wall, "peak_memory_bytes": int(peak),
-                "extra": {"pid": os.getpid()}}
+                "wall_time_s": wall, "peak_memory_bytes": memory.peak_bytes,
+                "extra": {"pid": os.getpid(), "peak_memory_scope": memory.scope,
+                          "memory_at_start_bytes": memory.start_bytes}}
         ctx.staged.append(store.writer("run", name, meta, parents=ctx.inputs))
     except BaseException:
         for writer in ctx.staged:
