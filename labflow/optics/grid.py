@@ -1,11 +1,19 @@
 """Sampling grids in metres and resampling between grids whose pitches have an integer ratio.
 
 A :class:`Grid` is the geometry of a 2-D sampled quantity (a height map, a field, a sensor): its shape
-``(ny, nx)``, its pitch ``(dy, dx)`` and the position of its outer corner. Pixel ``(i, j)`` covers
-``[origin_y + i*dy, origin_y + (i+1)*dy) x [origin_x + j*dx, origin_x + (j+1)*dx)``, and its sample
-sits at the pixel centre. Keeping the *corner* fixed means that resampling by an integer ratio keeps
-the physical footprint of every pixel, which is what the writer, the litho model and the simulation
-grids of the lab share (design 1-2 um, litho input 1 um, simulation input / r).
+``(ny, nx)``, its pitch ``(dy, dx)`` and its ``origin``.
+
+**Origin convention (the one labflow uses everywhere):** ``origin`` is the position ``(y, x)`` of
+sample ``(0, 0)``, the *centre* of pixel ``(0, 0)``. Sample ``(i, j)`` sits at
+``(origin_y + i*dy, origin_x + j*dx)`` and its pixel covers half a pitch on each side. The store's
+``origin`` of an array means exactly this, and its HDF5 axis coordinates ``y``/``x`` are these
+sample positions, so ``Grid(shape, info.pitch, info.origin)`` of a stored array and
+``Array(..., pitch=grid.pitch, origin=grid.origin)`` of a grid need no conversion either way.
+
+Resampling by an integer ratio keeps the grid's footprint (its outer edges, :attr:`Grid.corner`)
+fixed, which is what the writer, the litho model and the simulation grids of the lab share
+(design 1-2 um, litho input 1 um, simulation input / r); the first sample of the finer grid
+moves inwards by half the difference of the pitches.
 """
 
 from __future__ import annotations
@@ -35,7 +43,8 @@ class Grid:
     pitch : tuple of float
         Sample spacing ``(dy, dx)``, metres.
     origin : tuple of float
-        Position ``(y, x)`` of the outer corner of pixel ``(0, 0)``, metres. Default ``(0, 0)``.
+        Position ``(y, x)`` of sample ``(0, 0)``, the centre of pixel ``(0, 0)``, metres (the
+        store's ``origin``; see the module). Default ``(0, 0)``.
     """
 
     shape: tuple[int, int]
@@ -70,7 +79,7 @@ class Grid:
             Sample spacing ``(dy, dx)`` or one spacing for both axes, metres.
         """
         pitch = (pitch, pitch) if np.isscalar(pitch) else tuple(pitch)
-        origin = tuple(-(n // 2 + 0.5) * d for n, d in zip(shape, pitch))
+        origin = tuple(-(n // 2) * d for n, d in zip(shape, pitch))
         return cls(tuple(shape), pitch, origin)
 
     @property
@@ -79,18 +88,27 @@ class Grid:
         return (self.shape[0] * self.pitch[0], self.shape[1] * self.pitch[1])
 
     @property
+    def corner(self) -> tuple[float, float]:
+        """Position ``(y, x)`` of the outer corner of pixel ``(0, 0)`` (half a pitch before
+        sample ``(0, 0)``), metres: where the grid's footprint begins."""
+        return (self.origin[0] - self.pitch[0] / 2, self.origin[1] - self.pitch[1] / 2)
+
+    @property
     def y(self) -> np.ndarray:
-        """Pixel-centre coordinates along y, shape ``(ny,)``, metres (float64)."""
-        return self.origin[0] + (np.arange(self.shape[0]) + 0.5) * self.pitch[0]
+        """Sample (pixel-centre) coordinates along y, shape ``(ny,)``, metres (float64); the same
+        numbers as a stored array's HDF5 ``y`` axis."""
+        return self.origin[0] + self.pitch[0] * np.arange(self.shape[0])
 
     @property
     def x(self) -> np.ndarray:
-        """Pixel-centre coordinates along x, shape ``(nx,)``, metres (float64)."""
-        return self.origin[1] + (np.arange(self.shape[1]) + 0.5) * self.pitch[1]
+        """Sample (pixel-centre) coordinates along x, shape ``(nx,)``, metres (float64); the same
+        numbers as a stored array's HDF5 ``x`` axis."""
+        return self.origin[1] + self.pitch[1] * np.arange(self.shape[1])
 
     def center(self) -> tuple[float, float]:
         """Position ``(y, x)`` of the middle of the grid's footprint, metres."""
-        return (self.origin[0] + self.extent[0] / 2, self.origin[1] + self.extent[1] / 2)
+        (y0, x0), (ny, nx), (dy, dx) = self.origin, self.shape, self.pitch
+        return (y0 + (ny - 1) * dy / 2, x0 + (nx - 1) * dx / 2)
 
     def frequencies(self, padded_shape: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Spatial frequencies ``(fy, fx)`` of an FFT over the grid (unshifted order), cycles/metre.
@@ -127,7 +145,7 @@ class Grid:
                     f"{new:.6g} m pixels ({n * old / new:.6g}); crop it to a multiple of {down} px first"
                 )
             shape.append(n * up // down)
-        return Grid(tuple(shape), pitch, self.origin)
+        return Grid(tuple(shape), pitch, tuple(c + d / 2 for c, d in zip(self.corner, pitch)))
 
     def require_shape(self, array_shape: tuple[int, ...], name: str = "array") -> None:
         """Raise :class:`InputError` unless the last two dimensions of ``array_shape`` equal the grid shape."""
@@ -183,7 +201,7 @@ def resample(
     values : numpy.ndarray or torch.Tensor
         Array of shape ``(..., ny, nx)`` sampled on ``source``; any unit (kept).
     source, target : Grid
-        Grids of ``values`` and of the result; they must share origin and footprint.
+        Grids of ``values`` and of the result; they must share their footprint (corner and extent).
     mode : {"area", "nearest"}
         Downsampling rule; see above.
 
@@ -197,18 +215,18 @@ def resample(
     SamplingError
         If a pitch ratio is not an integer.
     InputError
-        If the grids do not share origin and footprint, or ``values`` does not match ``source``.
+        If the grids do not share their footprint, or ``values`` does not match ``source``.
     """
     if mode not in ("nearest", "area"):
         raise InputError(f"resample mode must be 'nearest' or 'area', got {mode!r}")
     source.require_shape(values.shape, "values")
     expected = source.resampled(target.pitch)
     if expected.shape != target.shape or not np.allclose(
-        source.origin, target.origin, rtol=0, atol=1e-6 * min(target.pitch)
+        expected.origin, target.origin, rtol=0, atol=1e-6 * min(target.pitch)
     ):
         raise InputError(
             f"target grid {target.shape} px at {target.pitch} m, origin {target.origin} m does not "
-            f"cover the source footprint (expected {expected.shape} px, origin {source.origin} m); "
+            f"cover the source footprint (expected {expected.shape} px, origin {expected.origin} m); "
             "use source.resampled(pitch)"
         )
     out = values

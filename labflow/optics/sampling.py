@@ -287,7 +287,7 @@ def check_output_window(
     on_violation : {"raise", "warn", "ignore"}
         Reaction to a violation.
     """
-    lo = output_grid.origin
+    lo = output_grid.corner
     hi = tuple(o + e for o, e in zip(lo, output_grid.extent))
     for axis in range(2):
         t_lo = target_center[axis] - target_size[axis] / 2
@@ -349,7 +349,7 @@ def check_single_fft_sampling(
     size = tuple(b - a for a, b in zip(first, last))
     for lam_i, z_i in sorted({(float(a), abs(float(b))) for a, b in zip(lam.ravel(), z.ravel())}):
         period = single_fft_window(grid, lam_i, z_i)
-        window = Grid((1, 1), period, (-period[0] / 2, -period[1] / 2))
+        window = Grid((1, 1), period)  # one pixel of the alias period, centred on the axis
         try:
             check_output_window(window, centre, size)
             inside = True

@@ -43,7 +43,7 @@ def run(ctx: RunContext, p: Params) -> None:
 
     material = resolve_material(ctx, p.material)
     n = int(np.ceil(max(p.window_m, p.diameter_m) / p.pitch_m))
-    grid = Grid((n, n), (p.pitch_m, p.pitch_m), origin=(-n * p.pitch_m / 2, -n * p.pitch_m / 2))
+    grid = Grid((n, n), (p.pitch_m, p.pitch_m), origin=((1 - n) * p.pitch_m / 2,) * 2)  # centred footprint
     phase = lens_phase(grid, p.design_wavelength_m, p.focal_length_m)
     check_phase_gradient(phase, grid)
     r2 = torch.as_tensor(grid.y[:, None] ** 2 + grid.x[None, :] ** 2)
@@ -51,12 +51,11 @@ def run(ctx: RunContext, p: Params) -> None:
     wrapped = torch.where(inside, wrap_phase(phase), torch.zeros_like(phase))
     height = height_from_phase(wrapped, p.design_wavelength_m, material)
     ctx.progress("designed", 1.0)
-    origin = (float(grid.y[0]), float(grid.x[0]))
     ctx.put("design", p.name, {
         "description": f"Fresnel lens f = {p.focal_length_m * 1e3:g} mm, D = {p.diameter_m * 1e3:g} mm",
         "method": "design.fresnel-lens", "material": material.name,
         "wavelengths_m": [p.design_wavelength_m], "pitch_m": [p.pitch_m, p.pitch_m],
         "polarity": "height",
         "extra": {"focal_length_m": p.focal_length_m, "diameter_m": p.diameter_m}},
-        {"height": Array(height.numpy(), "m", pitch=grid.pitch, origin=origin),
-         "phase": Array(wrapped.numpy(), "rad", pitch=grid.pitch, origin=origin)})
+        {"height": Array(height.numpy(), "m", pitch=grid.pitch, origin=grid.origin),
+         "phase": Array(wrapped.numpy(), "rad", pitch=grid.pitch, origin=grid.origin)})

@@ -69,8 +69,7 @@ def run(ctx: RunContext, p: Params) -> None:
     height = torch.as_tensor(written_depth(ctx, layout))  # the replica's height is the master's depth
     ny, nx = height.shape
     pitch = info.pitch
-    origin = info.origin or (0.0, 0.0)
-    grid = Grid((ny, nx), pitch, origin=(origin[0] - pitch[0] / 2, origin[1] - pitch[1] / 2))
+    grid = Grid((ny, nx), pitch, origin=info.origin or (0.0, 0.0))
     lam = torch.tensor(p.wavelengths_m, dtype=torch.float64)
     phase = phase_from_height(height, lam, resolve_material(ctx, p.material))
     field_in = torch.polar(torch.ones_like(phase), phase)

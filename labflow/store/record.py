@@ -29,8 +29,9 @@ class ArrayInfo:
     sha256
         Digest of the array's bytes (C order, little-endian).
     pitch, origin
-        Sample spacing and position of the first sample of the last two axes, metres; ``None``
-        where the array is not an image on a grid.
+        Sample spacing and position of the first sample (the centre of pixel [0, 0], as
+        :attr:`labflow.optics.Grid.origin`) of the last two axes, metres; ``None`` where the array
+        is not an image on a grid.
     """
 
     dtype: str

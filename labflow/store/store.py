@@ -76,7 +76,8 @@ class Array:
     units
         SI unit string (``"m"``, ``"rad"``, ``"1"`` for counts and gray levels).
     pitch, origin
-        Sample spacing (dy, dx) and position of sample [0, 0] in metres, for images on a grid.
+        Sample spacing (dy, dx) and position of sample [0, 0] (the centre of pixel [0, 0], as
+        :attr:`labflow.optics.Grid.origin`) in metres, for images on a grid.
     """
 
     data: np.ndarray

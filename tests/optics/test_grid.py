@@ -27,7 +27,10 @@ def test_grid_is_frozen_and_validated() -> None:
 def test_resampled_grid_keeps_the_footprint() -> None:
     design = Grid((10, 6), (2e-6, 2e-6), origin=(-7e-6, 3e-6))
     sim = design.resampled(0.25e-6)
-    assert sim.shape == (80, 48) and sim.origin == design.origin and sim.extent == pytest.approx(design.extent)
+    assert sim.shape == (80, 48) and sim.extent == pytest.approx(design.extent)
+    assert sim.corner == pytest.approx(design.corner, rel=0, abs=1e-18)  # the same footprint
+    # origin is sample (0, 0): the fine grid's first sample is 3.5 fine pitches inside the coarse one's
+    assert sim.origin == pytest.approx((-7e-6 - 3.5 * 0.25e-6, 3e-6 - 3.5 * 0.25e-6), rel=0, abs=1e-18)
     # pixel centres of the fine grid average to the coarse centres
     assert np.allclose(sim.x.reshape(6, 8).mean(axis=1), design.x)
 

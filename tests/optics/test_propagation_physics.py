@@ -93,7 +93,7 @@ def test_focal_plane_first_airy_zero_within_one_percent() -> None:
     wavelength, focal, diameter = 0.55e-6, 5e-3, 0.4e-3
     grid = Grid.centered((512, 512), 1e-6)  # 400 px across the pupil: pixelation shifts the zero < 0.3 %
     zero = 1.22 * wavelength * focal / diameter
-    line = Grid((1, 2001), (1e-9, 2 * zero / 2000), (-0.5e-9, -zero / 2000))  # x from 0 to 2 zero
+    line = Grid((1, 2001), (1e-9, 2 * zero / 2000))  # x from 0 to 2 zero
     u = focal_plane(circular_aperture(grid, diameter), grid, wavelength, focal, output_grid=line)
     profile = (u.abs() ** 2)[0].numpy()
     first_min = int(np.argmax(np.diff(profile) > 0))  # first index where the profile rises again
@@ -121,7 +121,7 @@ def test_broadband_psf_on_one_sensor_pitch_scales_with_wavelength() -> None:
     wavelengths = torch.tensor([0.45e-6, 0.55e-6, 0.65e-6])
     focal, diameter = 5e-3, 0.4e-3
     grid = Grid.centered((512, 512), 1e-6)
-    sensor = Grid((1, 1501), (1e-9, 0.02e-6), (-0.5e-9, -0.01e-6))
+    sensor = Grid((1, 1501), (1e-9, 0.02e-6))  # x from 0 to 30 um
     u = focal_plane(circular_aperture(grid, diameter), grid, wavelengths, focal, output_grid=sensor)
     assert u.shape == (3, 1, 1501)
     for k, lam in enumerate(wavelengths.tolist()):

@@ -72,7 +72,7 @@ def test_output_grid_beyond_the_alias_period_shows_ghosts_and_is_refused() -> No
     field, edges = square_aperture()
     z = 2e-3
     period = LAMBDA * z / GRID.pitch[1]  # 1 mm: the discrete sum repeats every lambda z / dx
-    line = Grid((1, 5), (1e-9, period / 2), (-0.5e-9, -1.25 * period))  # x = -P, -P/2, 0, P/2, P
+    line = Grid((1, 5), (1e-9, period / 2), (0.0, -period))  # x = -P, -P/2, 0, P/2, P
     unchecked = fraunhofer(field, GRID, LAMBDA, z, output_grid=line, check=False).abs()[0].numpy()
     # Fraunhofer truth at u = P: 64 um sinc(64 um P / (lambda z)) = sinc(64) = 0; the sum gives the peak
     assert unchecked[4] / unchecked[2] > 0.98 and unchecked[0] / unchecked[2] > 0.98
@@ -86,10 +86,10 @@ def test_output_grid_inside_the_alias_window_passes_at_both_ends() -> None:
     field, _ = square_aperture()
     z = 2e-3
     period = LAMBDA * z / GRID.pitch[1]
-    edge = Grid((3, 3), (period / 2, period / 2), (-0.75 * period,) * 2)  # samples at -P/2, 0, +P/2
+    edge = Grid((3, 3), (period / 2, period / 2), (-0.5 * period,) * 2)  # samples at -P/2, 0, +P/2
     assert fraunhofer(field, GRID, LAMBDA, z, output_grid=edge).shape == (3, 3)
     # the sinc of the aperture along one axis: |U(u)| = dx dy / (lambda z) |sum_j exp(-2 pi i x_j u / (lambda z))|
-    axis = Grid((1, 9), (1e-9, 20e-6), (-0.5e-9, -90e-6))
+    axis = Grid((1, 9), (1e-9, 20e-6), (0.0, -80e-6))  # x = -80 um .. 80 um
     u = fraunhofer(field, GRID, LAMBDA, z, output_grid=axis).abs()[0].numpy()
     a = 64e-6
     expected = a * a / (LAMBDA * z) * np.abs(np.sinc(a * axis.x / (LAMBDA * z)))
