@@ -42,12 +42,12 @@ def _peak(store, megabytes: int) -> dict:
 def test_a_small_run_after_a_big_one_reports_the_small_peak(store, fake_recipe):
     if not Path("/proc/self/clear_refs").exists():
         pytest.skip("the kernel's peak-memory reset is Linux-only; elsewhere the scope is 'process'")
-    big, small = _peak(store, 400), _peak(store, 2)
+    big, small = _peak(store, 256), _peak(store, 2)
     assert big["peak_memory_scope"] == small["peak_memory_scope"] == "run"
-    # the big run held its 400 MB at its peak; the small one, after it was freed, did not
-    assert big["peak"] - big["memory_at_start_bytes"] >= 390 * MB
-    assert small["peak"] - small["memory_at_start_bytes"] < 100 * MB
-    assert small["peak"] < big["peak"] - 300 * MB
+    # the big run held its 256 MB at its peak; the small one, after it was freed, did not
+    assert big["peak"] - big["memory_at_start_bytes"] >= 250 * MB
+    assert small["peak"] - small["memory_at_start_bytes"] < 64 * MB
+    assert small["peak"] < big["peak"] - 180 * MB
 
 
 def test_without_the_reset_the_scope_says_process(store, fake_recipe, monkeypatch, tmp_path):
