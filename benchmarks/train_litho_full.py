@@ -37,6 +37,26 @@ def _spread(values: list[float]) -> dict[str, float]:
             "min": min(values), "max": max(values)}
 
 
+def _write(results: dict, out: Path) -> None:
+    """The summary over the seeds run so far, and the JSON (rewritten after every seed)."""
+    per_seed = results["seeds"].values()
+    results["summary"] = {
+        "neural_test_rmse_nm": _spread([e["neural"]["metrics"]["test_rmse_nm"] for e in per_seed]),
+        "neural_test_rmse_piston_free_nm":
+            _spread([e["neural"]["metrics"]["test_rmse_piston_free_nm"] for e in per_seed]),
+        "physical_test_rmse_nm": _spread([e["physical"]["metrics"]["test_rmse_nm"] for e in per_seed]),
+        "physical_test_rmse_piston_free_nm":
+            _spread([e["physical"]["metrics"]["test_rmse_piston_free_nm"] for e in per_seed]),
+        "nearest_test_rmse_nm": _spread([e["neural"]["metrics"]["nearest_test_rmse_nm"] for e in per_seed]),
+        "nearest_test_rmse_piston_free_nm":
+            _spread([e["neural"]["metrics"]["nearest_test_rmse_piston_free_nm"] for e in per_seed]),
+        "neural_beats_physical_on": [s for s, e in results["seeds"].items()
+                                     if e["neural"]["metrics"]["test_rmse_nm"]
+                                     < e["physical"]["metrics"]["test_rmse_nm"]],
+    }
+    out.write_text(json.dumps(results, indent=2) + "\n")
+
+
 def main() -> None:
     import torch
 
@@ -59,6 +79,8 @@ def main() -> None:
                        "max_epochs": args.epochs, "lr": 1e-3 if f >= 64 else 2e-3},
             "physical": {"model": "physical", "sigma_m": 0.2e-6, "batch": 16, "steps_per_epoch": 25,
                          "max_epochs": args.epochs, "lr": 0.03}}
+    name = "litho_full_training" if f == 100 else f"litho_f{f}_training"
+    out = RESULTS / f"{name}{'_raw' if args.raw else ''}.json"
     with tempfile.TemporaryDirectory() as tmp:
         store = Store.create(Path(tmp) / "labstore")
         (ds,) = run_recipe(store, "dataset.import-pairs", {"folder": str(PAIRS)}).outputs
@@ -76,24 +98,7 @@ def main() -> None:
                 print(seed, label, json.dumps({k: round(model.metadata["metrics"][k], 1) for k in REPORTED}),
                       flush=True)
             results["seeds"][str(seed)] = entry
-    per_seed = results["seeds"].values()
-    results["summary"] = {
-        "neural_test_rmse_nm": _spread([e["neural"]["metrics"]["test_rmse_nm"] for e in per_seed]),
-        "neural_test_rmse_piston_free_nm":
-            _spread([e["neural"]["metrics"]["test_rmse_piston_free_nm"] for e in per_seed]),
-        "physical_test_rmse_nm": _spread([e["physical"]["metrics"]["test_rmse_nm"] for e in per_seed]),
-        "physical_test_rmse_piston_free_nm":
-            _spread([e["physical"]["metrics"]["test_rmse_piston_free_nm"] for e in per_seed]),
-        "nearest_test_rmse_nm": _spread([e["neural"]["metrics"]["nearest_test_rmse_nm"] for e in per_seed]),
-        "nearest_test_rmse_piston_free_nm":
-            _spread([e["neural"]["metrics"]["nearest_test_rmse_piston_free_nm"] for e in per_seed]),
-        "neural_beats_physical_on": [s for s, e in results["seeds"].items()
-                                     if e["neural"]["metrics"]["test_rmse_nm"]
-                                     < e["physical"]["metrics"]["test_rmse_nm"]],
-    }
-    name = "litho_full_training" if f == 100 else f"litho_f{f}_training"
-    out = RESULTS / f"{name}{'_raw' if args.raw else ''}.json"
-    out.write_text(json.dumps(results, indent=2) + "\n")
+            _write(results, out)
     print(json.dumps(results["summary"], indent=1))
 
 
