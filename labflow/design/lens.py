@@ -15,17 +15,12 @@ from labflow.optics.thin_element import height_from_phase, lens_phase, wrap_phas
 
 @dataclass(frozen=True)
 class FresnelLens:
-    """A Fresnel lens design: its ``grid`` (centred on the axis), ``height`` (m, float64, 0 outside
-    the aperture) and wrapped ``phase`` (rad in ``[0, 2π)``, 0 outside) at the design wavelength."""
+    """A Fresnel lens design: its ``grid`` (footprint centred on the axis), ``height`` (m, float64, 0
+    outside the aperture) and wrapped ``phase`` (rad in ``[0, 2π)``, 0 outside) at the design wavelength."""
 
     grid: Grid
     height: torch.Tensor
     phase: torch.Tensor
-
-    @property
-    def first_centre(self) -> tuple[float, float]:
-        """Position ``(y, x)`` of the centre of pixel ``(0, 0)``, metres."""
-        return float(self.grid.y[0]), float(self.grid.x[0])
 
 
 def fresnel_lens(pitch: float, diameter: float, wavelength: float, focal_length: float, material: Material,
@@ -53,7 +48,7 @@ def fresnel_lens(pitch: float, diameter: float, wavelength: float, focal_length:
         If the outer zones are narrower than the pitch can sample (``check_phase_gradient``).
     """
     n = math.ceil(max(window, diameter) / pitch * (1 - 1e-9))  # 200 µm / 1 µm is 200.00000000000003
-    grid = Grid((n, n), (pitch, pitch), origin=(-n * pitch / 2, -n * pitch / 2))
+    grid = Grid((n, n), (pitch, pitch), origin=((1 - n) * pitch / 2,) * 2)  # centred footprint
     phase = lens_phase(grid, wavelength, focal_length)
     check_phase_gradient(phase, grid)
     r2 = torch.as_tensor(grid.y[:, None] ** 2 + grid.x[None, :] ** 2)

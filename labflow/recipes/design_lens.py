@@ -36,7 +36,7 @@ def run(ctx: RunContext, p: Params) -> None:
     lens = fresnel_lens(p.pitch_m, p.diameter_m, p.design_wavelength_m, p.focal_length_m, material,
                         window=p.window_m)
     ctx.progress("designed", 1.0)
-    pitch, origin = lens.grid.pitch, lens.first_centre
+    pitch, origin = lens.grid.pitch, lens.grid.origin
     ctx.put("design", p.name, {
         "description": f"Fresnel lens f = {p.focal_length_m * 1e3:g} mm, D = {p.diameter_m * 1e3:g} mm",
         "method": "design.fresnel-lens", "material": material.name,

@@ -23,7 +23,8 @@ def lens():
 def test_the_relief_is_at_most_one_wave_and_zero_outside_the_aperture(lens):
     n = 200
     assert lens.grid.shape == (n, n) and lens.grid.pitch == (PITCH, PITCH)
-    assert lens.first_centre == pytest.approx((-(n - 1) / 2 * PITCH,) * 2, rel=1e-12)
+    assert lens.grid.origin == pytest.approx((-(n - 1) / 2 * PITCH,) * 2, rel=1e-12)  # centre of pixel 0
+    assert lens.grid.x[-1] == pytest.approx(-lens.grid.x[0], rel=1e-12)  # footprint centred on the axis
     one_wave = LAM / (float(ORMOCOMP.n(LAM)) - 1)
     assert float(lens.height.min()) >= 0 and float(lens.height.max()) < one_wave
     r2 = lens.grid.y[:, None] ** 2 + lens.grid.x[None, :] ** 2
