@@ -53,28 +53,45 @@ def contrast_curve(ctx: RunContext, ref: str) -> tuple[ContrastCurve, Record]:
     return ContrastCurve.from_dict(cal.metadata["params"]), cal
 
 
-def written_depth(ctx: RunContext, layout: Record) -> np.ndarray:
-    """Depth (m) the layout writes: its linear levels, or its contrast-curve parent's forward curve.
+def depth_source(ctx: RunContext, layout: Record) -> tuple[float | None, ContrastCurve | None, str]:
+    """How a layout's levels become depth: its ``level_height_m``, or its contrast-curve parent.
 
-    A curve parent is noted as an input of the run. See :func:`labflow.litho.levels.written_depth`.
+    Returns ``(level_height, curve, what)``, one of the first two None, ``what`` naming the mapping
+    for messages; a curve's calibration record is noted as an input of the run. Hand them to
+    :func:`labflow.litho.levels.written_depth` for the whole layout or tile by tile.
 
     Raises
     ------
     InputError
-        If the layout says neither, or has gray levels outside the curve's calibrated range.
+        If the layout says neither.
     """
-    from labflow.litho.levels import written_depth as depth_of
-
-    gray = layout.read("gray")
     step = layout.metadata.get("level_height_m")
     if step:
-        return depth_of(gray, level_height=step)
+        return float(step), None, layout.ref
     for parent in layout.parents:
         rec = ctx.store.get(parent)
         if rec.kind == "calibration" and rec.metadata["calibration_type"] == "contrast_curve":
             curve, cal = contrast_curve(ctx, rec.id)
-            return depth_of(gray, curve=curve, where=f"{layout.ref} through {cal.ref}")
-    return depth_of(gray, where=layout.ref)
+            return None, curve, f"{layout.ref} through {cal.ref}"
+    raise InputError(f"{layout.ref} has neither level_height_m nor a contrast-curve parent, so the depth it "
+                     f"writes is unknown; import it with --level-height, or make it through a calibration "
+                     f"with layout.from-design")
+
+
+def written_depth(ctx: RunContext, layout: Record) -> np.ndarray:
+    """Depth (m) the whole layout writes, in memory (:func:`depth_source`, then
+    :func:`labflow.litho.levels.written_depth`).
+
+    Raises
+    ------
+    InputError
+        If the layout says neither a level height nor a curve, or has gray levels outside the
+        curve's calibrated range.
+    """
+    from labflow.litho.levels import written_depth as depth_of
+
+    step, curve, where = depth_source(ctx, layout)
+    return depth_of(layout.read("gray"), step, curve, where)
 
 
 def frame_from_record(rec: Record) -> RawFrame:
