@@ -40,7 +40,9 @@ PITCH, Z = 1e-6, 1e-3
 def wavelengths(count: int):
     import torch
 
-    return torch.linspace(450e-9, 650e-9, count, dtype=torch.float64) if count > 1 else torch.tensor([550e-9], dtype=torch.float64)
+    if count == 1:
+        return torch.tensor([550e-9], dtype=torch.float64)
+    return torch.linspace(450e-9, 650e-9, count, dtype=torch.float64)
 
 
 def timed(fn, repeats: int) -> float:
@@ -89,7 +91,8 @@ def run_case(kind: str, n: int, count: int, repeats: int, chunk: int) -> dict:
             import torchoptics
             from torchoptics import Field
 
-            torchoptics.set_default_dtype(torch.float32)  # its default is float64/complex128; compare complex64
+            # its default is float64/complex128; compare complex64
+            torchoptics.set_default_dtype(torch.float32)
             pad = None if kind == "torchoptics_default_pad" else (n // 2, n // 2)
             result["padded"] = 5 * n if pad is None else 2 * n
 
@@ -197,11 +200,12 @@ def interleaved(quick: bool, timeout: float) -> list[dict]:
                 continue
             chunk, rounds = (4, 2) if n == 4096 and count == 31 else (count, 9 if count == 1 else 3)
             for backward in (False, True):
-                command = [sys.executable, __file__, "--interleave", str(n), str(count), str(chunk), str(rounds),
-                           str(int(backward))]
+                command = [sys.executable, __file__, "--interleave", str(n), str(count), str(chunk),
+                           str(rounds), str(int(backward))]
                 done = subprocess.run(command, capture_output=True, text=True, timeout=timeout, check=False)
                 row = (json.loads(done.stdout.strip().splitlines()[-1]) if done.returncode == 0 else
-                       {"n": n, "wavelengths": count, "backward": backward, "skipped": done.stderr.strip()[-300:]})
+                       {"n": n, "wavelengths": count, "backward": backward,
+                        "skipped": done.stderr.strip()[-300:]})
                 rows.append(row)
                 print(json.dumps(row), flush=True)
     return rows
@@ -214,7 +218,8 @@ def spawn(kind: str, n: int, count: int, repeats: int, chunk: int, timeout: floa
     except subprocess.TimeoutExpired:
         return {"kind": kind, "n": n, "wavelengths": count, "skipped": f"exceeded {timeout:.0f} s"}
     if done.returncode != 0:
-        return {"kind": kind, "n": n, "wavelengths": count, "skipped": f"failed: {done.stderr.strip()[-300:]}"}
+        return {"kind": kind, "n": n, "wavelengths": count,
+                "skipped": f"failed: {done.stderr.strip()[-300:]}"}
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
@@ -295,8 +300,9 @@ def main() -> None:
     if args.interleaved_only:
         stored = json.loads(RESULTS.read_text())
         stored["interleaved"] = interleaved(args.quick, timeout=3600)
-        stored["interleaved_command"] = " ".join(["python", "benchmarks/bench_propagation.py", "--interleaved-only"]
-                                                 + (["--quick"] if args.quick else []))
+        stored["interleaved_command"] = " ".join(
+            ["python", "benchmarks/bench_propagation.py", "--interleaved-only"]
+            + (["--quick"] if args.quick else []))
         RESULTS.write_text(json.dumps(stored, indent=2))
         return
     results = []
@@ -311,7 +317,8 @@ def main() -> None:
     inter = interleaved(args.quick, timeout=3600)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps({
-        "command": " ".join(["python", "benchmarks/bench_propagation.py"] + (["--quick"] if args.quick else [])),
+        "command": " ".join(["python", "benchmarks/bench_propagation.py"]
+                            + (["--quick"] if args.quick else [])),
         "machine": machine(),
         "distance_m": Z,
         "pitch_m": PITCH,

@@ -60,7 +60,8 @@ def run_size(n: int, workers: int) -> dict:
                 from concurrent.futures import ThreadPoolExecutor
 
                 with ThreadPoolExecutor(workers) as pool:
-                    tile_map(per_tile, f["height"], out, tile=TILE, halo=HALO, executor=pool, max_in_flight=workers)
+                    tile_map(per_tile, f["height"], out, tile=TILE, halo=HALO, executor=pool,
+                             max_in_flight=workers)
             else:
                 tile_map(per_tile, f["height"], out, tile=TILE, halo=HALO)
             map_s = time.perf_counter() - start
@@ -97,10 +98,11 @@ def main() -> None:
     RESULTS.write_text(json.dumps({
         "command": " ".join(["python", "benchmarks/bench_tiling.py"] + (["--quick"] if args.quick else [])
                             + ([f"--workers {args.workers}"] if args.workers != 2 else [])),
-        "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count(), "python": platform.python_version(),
-                    "torch": torch.__version__},
+        "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count(),
+                    "python": platform.python_version(), "torch": torch.__version__},
         "per_tile_op": "OrmoComp transmission at 550 nm (float64 phase) -> 9x9 box blur of Re(t)",
-        "expected_peak_growth": f"flat: ~workers x (float32 block + complex64 and float64 temporaries) of {block} px",
+        "expected_peak_growth":
+            f"flat: ~workers x (float32 block + complex64 and float64 temporaries) of {block} px",
         "results": results,
     }, indent=2))
 

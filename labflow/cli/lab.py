@@ -55,8 +55,8 @@ def calibrate_contrast(scan: Annotated[str, typer.Option(help="Step-wedge scan r
     """
     from labflow.recipes.params import parse_overrides
 
-    run_and_print(store, "calibrate.contrast-curve", {"scan": scan, "wedge": wedge}, parse_overrides(set_ or []),
-         as_json=as_json)
+    run_and_print(store, "calibrate.contrast-curve", {"scan": scan, "wedge": wedge},
+                  parse_overrides(set_ or []), as_json=as_json)
 
 
 @calibrate_app.command("material")
@@ -69,8 +69,8 @@ def calibrate_material(csv: Annotated[Path, typer.Argument(help="CSV: wavelength
 
     Example: labflow calibrate material ormocomp-measured.csv --name ormocomp-lot7 --model sellmeier
     """
-    run_and_print(store, "calibrate.material", {"file": str(csv), "name": name, "model": model, "terms": terms},
-         as_json=as_json)
+    run_and_print(store, "calibrate.material",
+                  {"file": str(csv), "name": name, "model": model, "terms": terms}, as_json=as_json)
 
 
 @layout_app.command("step-wedge")
@@ -94,7 +94,8 @@ def dataset_build(scans: Annotated[list[str], typer.Argument(help="Registered af
                   input_pitch: Annotated[str, typer.Option(help="Litho model input pitch, e.g. 1um.")],
                   output_pitch: Annotated[str, typer.Option(help="Its output pitch, e.g. 250nm.")],
                   crop: Annotated[int, typer.Option(min=1, help="Crop side, input pixels.")] = 64,
-                  stride: Annotated[int, typer.Option(min=0, help="Crop spacing, input pixels; 0 = crop.")] = 0,
+                  stride: Annotated[int, typer.Option(
+                      min=0, help="Crop spacing, input pixels; 0 = crop.")] = 0,
                   name: Annotated[str, typer.Option(help="Record name.")] = "pairs",
                   store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
     """Cut aligned (layout, AFM) crops from registered scans into a dataset record.
@@ -171,7 +172,8 @@ def afm_register(scan: Annotated[str, typer.Argument(help="afm_scan record (heig
     def describe(rec) -> str:
         reg = rec.metadata["registration"]
         return (f"NCC {reg['ncc']:.4f}, residual {reg['residual']:.4f} (RMS of the robustly normalised "
-                f"difference, dimensionless), scale {reg['scale']:.4f} (true / nominal pitch), {reg['method']}")
+                f"difference, dimensionless), scale {reg['scale']:.4f} (true / nominal pitch), "
+                f"{reg['method']}")
 
     result = run_and_print(store, "afm.register", {"scan": scan, "layout": layout, "motion": motion,
                                                    "drift": drift, "upsample": upsample},
@@ -190,7 +192,8 @@ def layout_import(file: Annotated[Path, typer.Argument(help="Bitmap/TIFF of gray
                   pitch: Annotated[str, typer.Option(help="Writer pixel pitch, e.g. 1um.")],
                   level_height: Annotated[Optional[str], typer.Option(
                       help="Height (or depth) of one gray level, e.g. 100nm.")] = None,
-                  levels: Annotated[int, typer.Option(min=0, help="Gray levels; 0 = from the image type.")] = 0,
+                  levels: Annotated[int, typer.Option(
+                      min=0, help="Gray levels; 0 = from the image type.")] = 0,
                   polarity: Annotated[str, typer.Option(
                       help="depth (to write in the master) or height (of the part).")] = "depth",
                   name: Annotated[str, typer.Option(help="Record name; default the file stem.")] = "",

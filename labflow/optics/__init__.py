@@ -62,6 +62,6 @@ __all__ = [
     "fit_cauchy", "fit_sellmeier", "focal_plane", "fraunhofer", "fresnel_critical_distance",
     "fresnel_output_grid", "fresnel_single_fft", "fresnel_transfer", "get_material", "height_from_phase",
     "integer_ratio", "lens_phase", "master_depth", "material_names", "padded_shape", "parse_index_csv",
-    "phase_from_height", "register_material", "relief_height", "resample", "single_fft_window", "tile_map", "tiles",
-    "transmission", "unit_phasor", "wrap_phase",
+    "phase_from_height", "register_material", "relief_height", "resample", "single_fft_window", "tile_map",
+    "tiles", "transmission", "unit_phasor", "wrap_phase",
 ]

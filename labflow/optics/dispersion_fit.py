@@ -162,7 +162,8 @@ def parse_index_csv(text: str) -> tuple[np.ndarray, np.ndarray]:
         On a missing or unit-less wavelength column, a missing ``n`` column, or a value that is not a
         number (the message gives the line).
     """
-    lines = [(i, line) for i, line in enumerate(text.splitlines(), 1) if line.strip() and not line.lstrip().startswith("#")]
+    lines = [(i, line) for i, line in enumerate(text.splitlines(), 1)
+             if line.strip() and not line.lstrip().startswith("#")]
     if not lines:
         raise InputError("index CSV is empty; expected a header 'wavelength_nm,n' and rows")
     header_line, header = lines[0]
@@ -182,7 +183,8 @@ def parse_index_csv(text: str) -> tuple[np.ndarray, np.ndarray]:
             lam.append(float(row[lam_index]) * _WAVELENGTH_UNITS[unit])
             n.append(float(row[n_index]))
         except (ValueError, IndexError):
-            raise InputError(f"index CSV line {number}: {row} is not two numbers under {lam_column}, n") from None
+            raise InputError(
+                f"index CSV line {number}: {row} is not two numbers under {lam_column}, n") from None
     return _validated(np.array(lam), np.array(n))
 
 

@@ -130,7 +130,7 @@ class Grid:
         return Grid(tuple(shape), pitch, self.origin)
 
     def require_shape(self, array_shape: tuple[int, ...], name: str = "array") -> None:
-        """Raise :class:`InputError` unless the last two dimensions of ``array_shape`` equal the grid shape."""
+        """Raise :class:`InputError` unless the last two dimensions of ``array_shape`` equal its shape."""
         if tuple(array_shape[-2:]) != self.shape:
             raise InputError(
                 f"{name} has spatial shape {tuple(array_shape[-2:])} but its grid is {self.shape}; "

@@ -80,7 +80,8 @@ class Cauchy:
         """Refractive index (dimensionless) at vacuum ``wavelength`` (metres)."""
         _check_range(self, wavelength)
         lam_um = wavelength / MICROMETRE
-        return _require_real(self, wavelength, sum(c * lam_um**p for c, p in zip(self.coefficients, self.powers)))
+        n = sum(c * lam_um**p for c, p in zip(self.coefficients, self.powers))
+        return _require_real(self, wavelength, n)
 
 
 @dataclass(frozen=True)
@@ -192,7 +193,8 @@ def get_material(name: str) -> Material:
             return material
     close = difflib.get_close_matches(key, [_normalise(n) for n in _REGISTRY], n=3, cutoff=0.5)
     close = [n for n in _REGISTRY if _normalise(n) in close]
-    hint = f"did you mean {', '.join(repr(c) for c in close)}?" if close else f"known: {', '.join(material_names())}"
+    hint = (f"did you mean {', '.join(repr(c) for c in close)}?" if close
+            else f"known: {', '.join(material_names())}")
     raise NotFoundError(f"unknown material {name!r}; {hint}")
 
 
@@ -216,8 +218,8 @@ def _check_range(material: Material, wavelength: ArrayLike) -> None:
     lo, hi = material.valid_range
     if lam.size and (lam.min() < lo or lam.max() > hi):  # NaN fails both: _require_real refuses it
         warnings.warn(
-            f"{material.name}: n(lambda) evaluated at {lam.min() * 1e9:.4g}..{lam.max() * 1e9:.4g} nm, outside "
-            f"the {lo * 1e9:.4g}..{hi * 1e9:.4g} nm its coefficients hold for, so the index is an "
+            f"{material.name}: n(lambda) evaluated at {lam.min() * 1e9:.4g}..{lam.max() * 1e9:.4g} nm, "
+            f"outside the {lo * 1e9:.4g}..{hi * 1e9:.4g} nm its coefficients hold for, so the index is an "
             "extrapolation; use wavelengths inside that range or a material calibrated there "
             "(labflow calibrate material)", OutOfRangeWarning, stacklevel=3)
 

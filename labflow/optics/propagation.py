@@ -315,7 +315,8 @@ def _transfer_propagate(
         item = lead + tuple(i if b > 1 else slice(None) for i, b in zip(index, batch))
         if shared_field and shared is None:
             shared = torch.fft.fft2(source[item], s=shape)
-        if shared_field:  # the last item (the only one, at a single wavelength) may consume the shared spectrum
+        # the last item (the only one, at a single wavelength) may consume the shared spectrum
+        if shared_field:
             spectrum = shared if k == last else shared.clone()
         else:
             spectrum = torch.fft.fft2(source[item], s=shape)
@@ -347,13 +348,14 @@ def _quadrant(
     band_limit: bool,
     real: torch.dtype,
 ) -> torch.Tensor:
-    """Transfer function at frequencies ``|f| = k / (P d)``, ``k = 0..P//2``, per axis: shape ``(P0//2+1, P1//2+1)``.
+    """Transfer function at ``|f| = k / (P d)``, ``k = 0..P//2``, per axis: shape ``(P0//2+1, P1//2+1)``.
 
     Every transfer function here depends on ``fx^2`` and ``fy^2`` only, so this quarter of the
     spectrum determines the rest (:func:`_unfold`, :func:`_multiply_by_quadrant_`) at a quarter of
     the cost to build and to keep.
     """
-    fy, fx = (torch.arange(p // 2 + 1, dtype=torch.float64, device=lam.device) / (p * d) for p, d in zip(shape, grid.pitch))
+    fy, fx = (torch.arange(p // 2 + 1, dtype=torch.float64, device=lam.device) / (p * d)
+              for p, d in zip(shape, grid.pitch))
     if method == "fresnel":
         # separable chirp: exp(i k z) exp(-i pi lambda z fy^2) exp(-i pi lambda z fx^2)
         phase = (TWO_PI * z / lam - math.pi * lam * z * fy**2)[:, None] - (math.pi * lam * z * fx**2)[None, :]
@@ -420,7 +422,8 @@ def _scaled_transform(
     if bool((z <= 0).any()):
         raise InputError(f"single-FFT Fresnel/Fraunhofer needs distances > 0 m, got {z.min().item():.6g} m")
     if check:
-        grid_out = output_grid or fresnel_output_grid(grid, float(lam.reshape(-1)[0]), float(z.reshape(-1)[0]))
+        grid_out = output_grid or fresnel_output_grid(grid, float(lam.reshape(-1)[0]),
+                                                      float(z.reshape(-1)[0]))
         support = _support(field, grid) if input_chirp else None
         if support is not None or output_grid is not None:  # the default FFT grid is the alias window
             check_single_fft_sampling(grid, lam, z, grid_out, support)
@@ -435,8 +438,8 @@ def _scaled_transform(
     if output_grid is None:
         if lz.numel() and not torch.allclose(lz, lz.reshape(-1)[0], rtol=1e-12, atol=0):
             raise InputError(
-                f"lambda*z varies over the batch ({lz.min().item():.6g} to {lz.max().item():.6g} m^2), so the "
-                "FFT output pitch would too; pass output_grid to sample all on one pitch"
+                f"lambda*z varies over the batch ({lz.min().item():.6g} to {lz.max().item():.6g} m^2), "
+                "so the FFT output pitch would too; pass output_grid to sample all on one pitch"
             )
         output_grid = fresnel_output_grid(grid, float(lam_b.reshape(-1)[0]), float(z_b.reshape(-1)[0]))
         y_out = torch.as_tensor(output_grid.y, dtype=torch.float64, device=field.device)
@@ -481,15 +484,18 @@ def _complex_field(field: torch.Tensor, grid: Grid) -> torch.Tensor:
     return field
 
 
-def _batch(wavelength: torch.Tensor | float, distance: torch.Tensor | float, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+def _batch(wavelength: torch.Tensor | float, distance: torch.Tensor | float,
+           device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
     lam = torch.as_tensor(wavelength, dtype=torch.float64, device=device)
     z = torch.as_tensor(distance, dtype=torch.float64, device=device)
     if bool((lam <= 0).any()) or bool((lam > 1e-3).any()):
         raise InputError(
-            f"wavelengths must be in metres between 0 and 1 mm, got {lam.min().item():.6g} to {lam.max().item():.6g}"
+            "wavelengths must be in metres between 0 and 1 mm, "
+            f"got {lam.min().item():.6g} to {lam.max().item():.6g}"
         )
     try:
         torch.broadcast_shapes(lam.shape, z.shape)
     except RuntimeError:
-        raise InputError(f"wavelength shape {tuple(lam.shape)} and distance shape {tuple(z.shape)} do not broadcast") from None
+        raise InputError(f"wavelength shape {tuple(lam.shape)} and distance shape {tuple(z.shape)} "
+                         "do not broadcast") from None
     return lam, z

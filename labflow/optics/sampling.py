@@ -59,7 +59,8 @@ def fresnel_critical_distance(grid: Grid, wavelength: float, padding: float = 2.
     return min(p * d * d / wavelength for p, d in zip(shape, grid.pitch))
 
 
-def asm_band_limit(grid: Grid, wavelength: float, distance: float, padding: float = 2.0) -> tuple[float, float]:
+def asm_band_limit(grid: Grid, wavelength: float, distance: float,
+                   padding: float = 2.0) -> tuple[float, float]:
     """Band limit ``(fy, fx)`` of the band-limited angular spectrum (Matsushima & Shimobaba 2009), cycles/m.
 
     ``f_limit = 1 / (lambda sqrt((2 df z)^2 + 1))`` with ``df = 1 / (P d)`` the frequency step of the
@@ -77,7 +78,8 @@ def asm_band_limit(grid: Grid, wavelength: float, distance: float, padding: floa
         Zero-padding factor per axis.
     """
     shape = padded_shape(grid, padding)
-    return tuple(1 / (wavelength * math.sqrt((2 * abs(distance) / (p * d)) ** 2 + 1)) for p, d in zip(shape, grid.pitch))
+    return tuple(1 / (wavelength * math.sqrt((2 * abs(distance) / (p * d)) ** 2 + 1))
+                 for p, d in zip(shape, grid.pitch))
 
 
 def asm_critical_distance(grid: Grid, wavelength: float, padding: float = 2.0) -> float:
@@ -196,7 +198,8 @@ def check_band_limit_loss(
 
 
 def check_padding(
-    grid: Grid, wavelength: float, distance: float, padding: float = 2.0, *, on_violation: OnViolation = "warn"
+    grid: Grid, wavelength: float, distance: float, padding: float = 2.0, *,
+    on_violation: OnViolation = "warn",
 ) -> None:
     """Check that light at the grid's steepest angle stays inside the padded window.
 
@@ -358,22 +361,23 @@ def check_single_fft_sampling(
         if not inside:
             axis = max(range(2), key=lambda a: max(abs(first[a]), abs(last[a])) / period[a])
             _react(on_violation,
-                   f"single-FFT output aliases at lambda = {lam_i:.6g} m, z = {z_i:.6g} m: the input pitch "
-                   f"{grid.pitch[axis]:.6g} m repeats the field every lambda z / d = {period[axis]:.6g} m along "
-                   f"{'yx'[axis]}, but the output grid has samples from {first[axis]:.6g} to {last[axis]:.6g} m, "
-                   f"beyond +-{period[axis] / 2:.6g} m, where it shows ghosts; narrow the output grid or "
-                   f"sample the input finer")
+                   f"single-FFT output aliases at lambda = {lam_i:.6g} m, z = {z_i:.6g} m: the input "
+                   f"pitch {grid.pitch[axis]:.6g} m repeats the field every lambda z / d = "
+                   f"{period[axis]:.6g} m along {'yx'[axis]}, but the output grid has samples from "
+                   f"{first[axis]:.6g} to {last[axis]:.6g} m, beyond +-{period[axis] / 2:.6g} m, where it "
+                   f"shows ghosts; narrow the output grid or sample the input finer")
         if support is None:
             continue
         for axis in range(2):
             z_min = 2 * grid.pitch[axis] * support[axis] / lam_i
             if z_i < z_min * (1 - 1e-9):
                 _react(on_violation,
-                       f"single-FFT Fresnel input chirp aliases at z = {z_i:.6g} m, lambda = {lam_i:.6g} m: the "
-                       f"field reaches |{'yx'[axis]}| = {support[axis]:.6g} m, where exp(i pi x^2 / (lambda z)) "
-                       f"changes by more than pi per {grid.pitch[axis]:.6g} m pixel (allowed up to lambda z / "
-                       f"(2 d) = {lam_i * z_i / (2 * grid.pitch[axis]):.6g} m); use z >= {z_min:.6g} m, a finer "
-                       f"pitch, or the transfer-function Fresnel / angular spectrum at this distance")
+                       f"single-FFT Fresnel input chirp aliases at z = {z_i:.6g} m, lambda = {lam_i:.6g} m: "
+                       f"the field reaches |{'yx'[axis]}| = {support[axis]:.6g} m, where "
+                       f"exp(i pi x^2 / (lambda z)) changes by more than pi per {grid.pitch[axis]:.6g} m "
+                       f"pixel (allowed up to lambda z / (2 d) = {lam_i * z_i / (2 * grid.pitch[axis]):.6g} "
+                       f"m); use z >= {z_min:.6g} m, a finer pitch, or the transfer-function Fresnel / "
+                       f"angular spectrum at this distance")
                 break
 
 

@@ -39,7 +39,8 @@ class Polarity(str, Enum):
     REPLICA = "replica"
 
 
-def relief_height(depth: torch.Tensor, polarity: Polarity | str, max_depth: float | None = None) -> torch.Tensor:
+def relief_height(depth: torch.Tensor, polarity: Polarity | str,
+                  max_depth: float | None = None) -> torch.Tensor:
     """Relief height of the master or of its NIL replica from the master's written depth.
 
     Parameters
@@ -67,8 +68,11 @@ def relief_height(depth: torch.Tensor, polarity: Polarity | str, max_depth: floa
     return reference - depth
 
 
-def master_depth(height: torch.Tensor, polarity: Polarity | str, max_depth: float | None = None) -> torch.Tensor:
-    """Depth to write into the master so that the chosen surface has relief ``height`` (inverse of :func:`relief_height`).
+def master_depth(height: torch.Tensor, polarity: Polarity | str,
+                 max_depth: float | None = None) -> torch.Tensor:
+    """Depth to write into the master so that the chosen surface has relief ``height``.
+
+    The inverse of :func:`relief_height`.
 
     Parameters
     ----------
@@ -136,7 +140,8 @@ def height_from_phase(
     """
     contrast = float(material.n(float(wavelength))) - n_ambient
     if contrast == 0:
-        raise InputError(f"{material.name} has the ambient index {n_ambient} at {wavelength:.6g} m; no height gives a phase")
+        raise InputError(f"{material.name} has the ambient index {n_ambient} at {wavelength:.6g} m; "
+                         "no height gives a phase")
     return phase.to(torch.float64) * float(wavelength) / (TWO_PI * contrast)
 
 
@@ -202,7 +207,8 @@ def _wavelengths(wavelength: torch.Tensor | float, device: torch.device) -> torc
     lam = torch.as_tensor(wavelength, dtype=torch.float64, device=device)
     if lam.ndim > 1 or bool((lam <= 0).any()) or bool((lam > 1e-3).any()):
         raise InputError(
-            f"wavelength must be a scalar or 1-D, in metres between 0 and 1 mm; got shape {tuple(lam.shape)}, "
+            "wavelength must be a scalar or 1-D, in metres between 0 and 1 mm; "
+            f"got shape {tuple(lam.shape)}, "
             f"values {lam.min().item():.6g} to {lam.max().item():.6g}"
         )
     return lam

@@ -114,7 +114,8 @@ def test_record_names_say_the_direction_once_and_keep_the_whole_stem(tmp_path):
     """Vendor names that carry the direction ('Z (backward)') do not get it twice; dots in stems stay."""
     from labflow.recipes.afm_ingest import record_name
 
-    assert record_name(Path("A151216.123306-02602.sxm"), "Z (backward)", "retrace") == "A151216.123306-02602-Z-backward"
+    assert (record_name(Path("A151216.123306-02602.sxm"), "Z (backward)", "retrace")
+            == "A151216.123306-02602-Z-backward")
     assert record_name(Path("mi-1.mi"), "Topography (Trace)", "trace") == "mi-1-Topography-Trace"
     assert record_name(Path("di-3.di"), "ZSensor", "trace") == "di-3-ZSensor-trace"
     assert record_name(Path("scan.txt.gz"), "z", "unknown") == "scan-z"

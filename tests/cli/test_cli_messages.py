@@ -24,7 +24,8 @@ def one_line_error(result, code: int = 2) -> str:
 @pytest.fixture()
 def store(tmp_path):
     s = Store.create(tmp_path / "labstore")
-    s.put("layout", "wedge", {"pitch_m": [1e-6, 1e-6], "levels": 1024, "polarity": "depth", "level_height_m": 1e-9},
+    s.put("layout", "wedge",
+          {"pitch_m": [1e-6, 1e-6], "levels": 1024, "polarity": "depth", "level_height_m": 1e-9},
           {"gray": Array(np.full((8, 8), 100, np.uint16), "1", pitch=(1e-6, 1e-6))})
     return s
 
@@ -58,7 +59,8 @@ def test_messages_name_the_flag_typed(store, tmp_path):
     f = tmp_path / "scan.txt"
     f.write_text("1 2\n3 4\n")
     assert "--pitch '5'" in one_line_error(run("afm", "ingest", f, "--pitch", "5", "--store", store.root))
-    assert "--pitch '100'" in one_line_error(run("layout", "step-wedge", "--pitch", "100", "--store", store.root))
+    assert "--pitch '100'" in one_line_error(
+        run("layout", "step-wedge", "--pitch", "100", "--store", store.root))
 
 
 def test_kind_mismatch_reads_as_english(store):
@@ -83,7 +85,8 @@ def test_schema_patterns_are_said_in_words(store):
     meta = {"pitch_m": [1e-6, 1e-6], "levels": 1024, "polarity": "depth", "level_height_m": 1e-9,
             "source": {"filename": "x.png", "sha256": "abc"}}
     with pytest.raises(SchemaError) as caught:
-        store.put("layout", "w2", meta, {"gray": Array(np.full((8, 8), 1, np.uint16), "1", pitch=(1e-6, 1e-6))})
+        store.put("layout", "w2", meta,
+                  {"gray": Array(np.full((8, 8), 1, np.uint16), "1", pitch=(1e-6, 1e-6))})
     message = str(caught.value)
     assert "source.sha256" in message or "sha256" in message
     assert "'abc' must be 64 lower-case hex digits (a sha256)" in message and "^[" not in message

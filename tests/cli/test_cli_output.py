@@ -38,7 +38,8 @@ def test_afm_register_prints_the_json_every_recipe_command_prints(lab):
     for name, args in {
         "afm register": ["afm", "register", "afm_scan:wedge-scan-Height", "--layout", "layout:step-wedge",
                          "--motion", "affine"],
-        "layout step-wedge": ["layout", "step-wedge", "--name", "w2", "--set", "patch_px=16", "--set", "gap_px=8"],
+        "layout step-wedge": ["layout", "step-wedge", "--name", "w2",
+                              "--set", "patch_px=16", "--set", "gap_px=8"],
         "afm level": ["afm", "level", "afm_scan:wedge-scan-Height", "--step", "plane"],
     }.items():
         result = run(*args, "--store", lab, "--json")
@@ -54,7 +55,8 @@ def test_afm_register_text_numbers_have_units(lab):
                  "--motion", "affine", "--store", lab)
     assert result.exit_code == 0, result.output
     assert " s\n" in result.stdout  # the run's wall time
-    assert "residual" in result.stdout and "(RMS of the robustly normalised difference, dimensionless)" in result.stdout
+    assert "residual" in result.stdout
+    assert "(RMS of the robustly normalised difference, dimensionless)" in result.stdout
     assert "(true / nominal pitch)" in result.stdout
 
 

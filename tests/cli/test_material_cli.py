@@ -25,7 +25,8 @@ def test_measured_csv_becomes_a_material_recipes_can_use(tmp_path):
     csv.write_text("wavelength_nm,n\n" + "".join(f"{w:.1f},{malitson(w / 1e3):.6f}\n" for w in lam_nm))
     store = Store.create(tmp_path / "labstore")
     recipe = tmp_path / "m.toml"
-    recipe.write_text(f'recipe = "calibrate.material"\n[params]\nfile = "{csv}"\nname = "silica"\nmodel = "sellmeier"\n')
+    recipe.write_text(f'recipe = "calibrate.material"\n[params]\n'
+                      f'file = "{csv}"\nname = "silica"\nmodel = "sellmeier"\n')
     out = CliRunner().invoke(app, ["run", str(recipe), "--store", str(store.root), "--json"])
     assert out.exit_code == 0, out.output
     rec = store.get("calibration:silica")
@@ -36,8 +37,9 @@ def test_measured_csv_becomes_a_material_recipes_can_use(tmp_path):
     assert float(model.n(587.6e-9)) == pytest.approx(1.4585, abs=1e-4)  # Malitson's n_d
     np.testing.assert_allclose(rec.read("n_fitted"), rec.read("n_measured"), atol=5e-6)
     assert rec.arrays["wavelength_m"].units == "m"
-    lens = CliRunner().invoke(app, ["run", "recipes/fresnel_lens.toml", "--set", 'material="calibration:silica"',
-                                    "--set", "diameter_m=1e-4", "--store", str(store.root), "--json"])
+    lens = CliRunner().invoke(app, ["run", "recipes/fresnel_lens.toml",
+                                    "--set", 'material="calibration:silica"', "--set", "diameter_m=1e-4",
+                                    "--store", str(store.root), "--json"])
     assert lens.exit_code == 0, lens.output
     design = store.get(json.loads(lens.stdout)["outputs"][0]["id"])
     assert design.parents == (rec.id,)

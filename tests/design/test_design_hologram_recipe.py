@@ -46,7 +46,8 @@ def test_adam_design_record_lineage_and_checkpoints(store, target_png, litho):
     (design,) = result.outputs
     target = store.get("target:letter@latest")
     ckpt1, ckpt2 = (store.get(f"design:hologram-letter.checkpoint@{v}") for v in (1, 2))
-    assert target.id in result.run.metadata["inputs"] and ckpt1.parents == ckpt2.parents == (litho.id, target.id)
+    assert target.id in result.run.metadata["inputs"]
+    assert ckpt1.parents == ckpt2.parents == (litho.id, target.id)
     assert [ckpt1.metadata["checkpoint"]["step"], ckpt2.metadata["checkpoint"]["step"]] == [10, 20]
     assert design.kind == "design" and "checkpoint" not in design.metadata
     assert {litho.id, target.id} <= set(design.parents)

@@ -34,14 +34,16 @@ def random_field(shape: tuple[int, ...] = (8, 6)) -> torch.Tensor:
     "operator",
     [
         lambda u: angular_spectrum(u, GRID, LAMBDAS, 10e-6, cache=None),
-        lambda u: angular_spectrum(u, GRID, 0.5e-6, torch.tensor([-5e-6, 5e-6], dtype=torch.float64), padding=1),
+        lambda u: angular_spectrum(u, GRID, 0.5e-6, torch.tensor([-5e-6, 5e-6], dtype=torch.float64),
+                                   padding=1),
         lambda u: fresnel_transfer(u, GRID, LAMBDAS, 5e-6),
         lambda u: fresnel_single_fft(u, GRID, 0.5e-6, 1e-3),
         lambda u: fresnel_single_fft(u, GRID, LAMBDAS, 1e-3, output_grid=OUT),
         lambda u: fraunhofer(u, GRID, LAMBDAS, 1e-3, output_grid=OUT),
         lambda u: focal_plane(u, GRID, 0.5e-6, 1e-3),
     ],
-    ids=["asm", "asm-periodic-fwd-bwd", "fresnel-tf", "fresnel-fft", "fresnel-mdft", "fraunhofer-mdft", "focal-fft"],
+    ids=["asm", "asm-periodic-fwd-bwd", "fresnel-tf", "fresnel-fft", "fresnel-mdft", "fraunhofer-mdft",
+         "focal-fft"],
 )
 def test_propagators_gradcheck_on_field(operator) -> None:
     assert gradcheck(operator, (random_field(),), eps=1e-6, atol=1e-7)
@@ -51,14 +53,16 @@ def test_asm_gradcheck_on_distance() -> None:
     field = random_field().detach()
     z = torch.tensor(20e-6, dtype=torch.float64, requires_grad=True)
     # scale z to O(1) so the finite-difference step 1e-6 is relative
-    assert gradcheck(lambda s: angular_spectrum(field, GRID, 0.5e-6, s * 1e-5), (z / 1e-5,), eps=1e-6, atol=1e-6)
+    assert gradcheck(lambda s: angular_spectrum(field, GRID, 0.5e-6, s * 1e-5), (z / 1e-5,),
+                     eps=1e-6, atol=1e-6)
 
 
 def test_thin_element_gradcheck_on_height() -> None:
     generator = torch.Generator().manual_seed(5)
     height = (torch.rand(8, 6, dtype=torch.float64, generator=generator) * 1e-6).requires_grad_()
     assert gradcheck(lambda h: phase_from_height(h * 1e-6, ORMOCOMP_LAMBDAS, ORMOCOMP), (height / 1e-6,))
-    assert gradcheck(lambda h: transmission(h * 1e-6, ORMOCOMP_LAMBDAS, ORMOCOMP, dtype=torch.complex128), (height / 1e-6,))
+    assert gradcheck(lambda h: transmission(h * 1e-6, ORMOCOMP_LAMBDAS, ORMOCOMP, dtype=torch.complex128),
+                     (height / 1e-6,))
 
 
 @pytest.mark.parametrize("mode", ["area", "nearest"])

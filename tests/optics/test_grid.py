@@ -27,7 +27,8 @@ def test_grid_is_frozen_and_validated() -> None:
 def test_resampled_grid_keeps_the_footprint() -> None:
     design = Grid((10, 6), (2e-6, 2e-6), origin=(-7e-6, 3e-6))
     sim = design.resampled(0.25e-6)
-    assert sim.shape == (80, 48) and sim.origin == design.origin and sim.extent == pytest.approx(design.extent)
+    assert sim.shape == (80, 48) and sim.origin == design.origin
+    assert sim.extent == pytest.approx(design.extent)
     # pixel centres of the fine grid average to the coarse centres
     assert np.allclose(sim.x.reshape(6, 8).mean(axis=1), design.x)
 
@@ -49,7 +50,8 @@ def test_upsample_then_area_downsample_is_identity(as_tensor: bool) -> None:
     values = np.arange(12.0).reshape(3, 4)
     values = torch.tensor(values) if as_tensor else values
     up = resample(values, coarse, fine, "nearest")
-    assert up.shape == (12, 16) and float(up[5, 9]) == float(values[1, 2])  # fine px (5, 9) lies in coarse (1, 2)
+    assert up.shape == (12, 16)
+    assert float(up[5, 9]) == float(values[1, 2])  # fine px (5, 9) lies in coarse (1, 2)
     back = resample(up, fine, coarse, "area")
     assert np.array_equal(np.asarray(back), np.asarray(values))
 

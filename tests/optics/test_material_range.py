@@ -36,7 +36,8 @@ def test_out_of_range_is_a_labflow_warning_a_user_can_make_an_error() -> None:
 def test_fused_silica_next_to_its_9_9_um_resonance_raises_not_complex() -> None:
     # Malitson's third resonance is at 9.896161 um: at 9.85 um n^2 = 1 + ... < 0, so no real index;
     # today n comes back complex (float) or NaN (tensor), and the phase of a relief is NaN
-    with pytest.warns(OutOfRangeWarning), pytest.raises(InputError, match=r"no real refractive index at 9850 nm"):
+    with (pytest.warns(OutOfRangeWarning),
+          pytest.raises(InputError, match=r"no real refractive index at 9850 nm")):
         FUSED_SILICA.n(9.85e-6)
     with pytest.warns(OutOfRangeWarning), pytest.raises(InputError, match="fused_silica"):
         phase_from_height(torch.full((2, 2), 1e-6, dtype=torch.float64), 9.85e-6, FUSED_SILICA)

@@ -33,6 +33,7 @@ def test_no_optics_module_imports_the_store_cli_or_file_formats() -> None:
 
 @pytest.mark.slow  # a fresh interpreter importing torch: ~5 s on the 2-core machine
 def test_importing_optics_does_not_pull_scipy_or_h5py() -> None:
-    code = "import sys, labflow.optics; print(sorted(m for m in ('scipy', 'h5py', 'labflow.store') if m in sys.modules))"
+    code = ("import sys, labflow.optics; "
+            "print(sorted(m for m in ('scipy', 'h5py', 'labflow.store') if m in sys.modules))")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert result.stdout.strip() == "[]"

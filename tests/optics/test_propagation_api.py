@@ -16,14 +16,16 @@ from labflow.optics import (
 )
 
 GRID = Grid.centered((32, 32), 1e-6)
-LAMBDAS = torch.tensor([0.45e-6, 0.55e-6, 0.65e-6], dtype=torch.float64)  # float32 would shift k z by ~1e-5 rad
+# float64: float32 would shift k z by ~1e-5 rad
+LAMBDAS = torch.tensor([0.45e-6, 0.55e-6, 0.65e-6], dtype=torch.float64)
 
 
 def field(*batch: int) -> torch.Tensor:
     generator = torch.Generator().manual_seed(0)
     y, x = torch.tensor(GRID.y)[:, None], torch.tensor(GRID.x)[None, :]
     envelope = torch.exp(-(x**2 + y**2) / (6e-6) ** 2)
-    return (envelope * torch.randn(*batch, 32, 32, generator=generator, dtype=torch.float64)).to(torch.complex64)
+    noise = torch.randn(*batch, 32, 32, generator=generator, dtype=torch.float64)
+    return (envelope * noise).to(torch.complex64)
 
 
 def test_batch_over_wavelengths_equals_one_call_per_wavelength() -> None:

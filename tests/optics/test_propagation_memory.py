@@ -33,7 +33,8 @@ def test_the_in_place_quadrant_multiply_equals_the_unfolded_transfer_function() 
 
     generator = torch.Generator().manual_seed(1)
     for shape in ((8, 8), (9, 7), (10, 13)):
-        quadrant = torch.randn(shape[0] // 2 + 1, shape[1] // 2 + 1, dtype=torch.complex128, generator=generator)
+        quadrant = torch.randn(shape[0] // 2 + 1, shape[1] // 2 + 1, dtype=torch.complex128,
+                               generator=generator)
         for strip in (1, 2, None):  # strips of rows, or the default (one strip unless single-threaded)
             spectrum = torch.randn(*shape, dtype=torch.complex128, generator=generator)
             expected = spectrum * _unfold(quadrant, shape)

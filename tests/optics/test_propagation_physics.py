@@ -73,7 +73,8 @@ def test_fraunhofer_far_field_of_gaussian() -> None:
     u = fraunhofer(gaussian(GAUSS_GRID, WAIST), GAUSS_GRID, WAVELENGTH, z)
     out = Grid.centered(GAUSS_GRID.shape, WAVELENGTH * z / (256 * 2e-6))
     y, x = coords(out)
-    expected = math.pi * WAIST**2 / (WAVELENGTH * z) * torch.exp(-((math.pi * WAIST / (WAVELENGTH * z)) ** 2) * (x**2 + y**2))
+    scale = math.pi * WAIST / (WAVELENGTH * z)  # 1/m
+    expected = math.pi * WAIST**2 / (WAVELENGTH * z) * torch.exp(-(scale**2) * (x**2 + y**2))
     # the Gaussian is sampled at 10 px per waist, so the discrete sum equals the integral to ~1e-15
     assert float((u.abs() - expected).abs().max() / expected.max()) < 1e-9
 
@@ -103,8 +104,10 @@ def test_focal_plane_first_airy_zero_within_one_percent() -> None:
 def test_lens_focused_by_asm_matches_airy_pattern() -> None:
     wavelength, focal, diameter = 0.5e-6, 2e-3, 0.2e-3
     grid = Grid.centered((512, 512), 0.5e-6)
-    pupil = circular_aperture(grid, diameter) * unit_phasor(lens_phase(grid, wavelength, focal), torch.complex128)
-    u = angular_spectrum(pupil, grid, wavelength, focal, check=False)  # hard pupil edge: tails lost are < 1e-3
+    lens = unit_phasor(lens_phase(grid, wavelength, focal), torch.complex128)
+    pupil = circular_aperture(grid, diameter) * lens
+    # hard pupil edge: tails lost are < 1e-3
+    u = angular_spectrum(pupil, grid, wavelength, focal, check=False)
     profile = (u.abs() ** 2)[256, 256:].numpy()
     r = grid.x[256:]
     expected = airy_intensity(r, wavelength, focal, diameter)
@@ -134,7 +137,8 @@ def test_energy_is_conserved_within_the_band() -> None:
     grid = Grid.centered((128, 128), 1e-6)
     generator = torch.Generator().manual_seed(0)
     noise = torch.randn(128, 128, dtype=torch.complex128, generator=generator)
-    fy, fx = (torch.tensor(f)[:, None] if i == 0 else torch.tensor(f)[None, :] for i, f in enumerate(grid.frequencies()))
+    fy_1d, fx_1d = grid.frequencies()
+    fy, fx = torch.tensor(fy_1d)[:, None], torch.tensor(fx_1d)[None, :]
     band = (fy**2 + fx**2) < (0.15e6) ** 2  # |f| < 0.15 cycles/um: angles < 5 deg at 0.55 um
     field = torch.fft.ifft2(torch.fft.fft2(noise) * band) * gaussian(grid, 15e-6)
     u = angular_spectrum(field, grid, 0.55e-6, 100e-6)
@@ -176,7 +180,8 @@ def rayleigh_sommerfeld(source, pitch, points, wavelength, z):
     out = []
     for py, px in points:
         r = np.sqrt((py - ys) ** 2 + (px - xs) ** 2 + z**2)
-        out.append(np.sum(values * (z / r) * (1 / r - 1j * k) * np.exp(1j * k * r) / r) * pitch**2 / (2 * math.pi))
+        kernel = (z / r) * (1 / r - 1j * k) * np.exp(1j * k * r) / r
+        out.append(np.sum(values * kernel) * pitch**2 / (2 * math.pi))
     return np.array(out)
 
 

@@ -53,7 +53,8 @@ def test_asm_warns_only_when_the_band_limit_removes_field_energy() -> None:
 
 def test_phase_gradient_check_names_the_step_and_the_pitch_needed() -> None:
     wavelength, focal = 0.45e-6, 1e-3
-    # lens phase step at the edge: pi r dx / (lambda f) * 2 ~ 2 * pi * 64 um * 2 um / (0.45 um * 1 mm) ~ 1.8 rad
+    # lens phase step at the edge: pi r dx / (lambda f) * 2
+    #   ~ 2 * pi * 64 um * 2 um / (0.45 um * 1 mm) ~ 1.8 rad
     assert check_phase_gradient(lens_phase(GRID, wavelength, focal), GRID) < math.pi
     steep = lens_phase(GRID, wavelength, 0.2e-3)
     with pytest.raises(SamplingError, match=r"limit pi at pitch 2e-06 m\); sample at <= "):

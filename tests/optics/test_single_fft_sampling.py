@@ -60,7 +60,8 @@ def test_fresnel_input_chirp_below_nyquist_is_refused_with_numbers() -> None:
     grid_out = fresnel_output_grid(GRID, LAMBDA, z)
     expected = np.abs(fresnel_1d(grid_out.y, edges, z)[:, None] * fresnel_1d(grid_out.x, edges, z)[None, :])
     assert np.abs(unchecked.abs().numpy() - expected).max() / expected.max() > 0.5  # aliased: measured 5.2
-    with pytest.raises(SamplingError, match=r"input chirp aliases at z = 6e-05 m.*\|y\| = 3\.2e-05 m.*z >= 0\.000128 m"):
+    with pytest.raises(SamplingError,
+                       match=r"input chirp aliases at z = 6e-05 m.*\|y\| = 3\.2e-05 m.*z >= 0\.000128 m"):
         fresnel_single_fft(field, GRID, LAMBDA, z)
     # a batch refuses its worst member; a tensor distance is read the same
     with pytest.raises(SamplingError, match="input chirp"):
@@ -88,7 +89,8 @@ def test_output_grid_inside_the_alias_window_passes_at_both_ends() -> None:
     period = LAMBDA * z / GRID.pitch[1]
     edge = Grid((3, 3), (period / 2, period / 2), (-0.75 * period,) * 2)  # samples at -P/2, 0, +P/2
     assert fraunhofer(field, GRID, LAMBDA, z, output_grid=edge).shape == (3, 3)
-    # the sinc of the aperture along one axis: |U(u)| = dx dy / (lambda z) |sum_j exp(-2 pi i x_j u / (lambda z))|
+    # the sinc of the aperture along one axis:
+    #   |U(u)| = dx dy / (lambda z) |sum_j exp(-2 pi i x_j u / (lambda z))|
     axis = Grid((1, 9), (1e-9, 20e-6), (-0.5e-9, -90e-6))
     u = fraunhofer(field, GRID, LAMBDA, z, output_grid=axis).abs()[0].numpy()
     a = 64e-6

@@ -32,7 +32,8 @@ def test_tiles_cover_the_array_once() -> None:
 
 @pytest.mark.parametrize("boundary", ["constant", "edge", "symmetric", "reflect"])
 def test_tiled_equals_untiled_with_halo(boundary: str) -> None:
-    scipy_mode = {"constant": "constant", "edge": "nearest", "symmetric": "reflect", "reflect": "mirror"}[boundary]
+    scipy_mode = {"constant": "constant", "edge": "nearest", "symmetric": "reflect",
+                  "reflect": "mirror"}[boundary]
     expected = uniform_filter(IMAGE, size=7, mode=scipy_mode)
     blur = lambda block, tile: uniform_filter(block, size=7, mode="constant")  # noqa: E731 - halo supplies the edge
     result = tile_map(blur, IMAGE, tile=(50, 64), halo=3, boundary=boundary)
@@ -127,7 +128,8 @@ def test_errors_name_the_problem() -> None:
 
 
 def test_dask_local_cluster() -> None:
-    distributed = pytest.importorskip("dask.distributed", reason="dask.distributed is optional (extra 'distributed')")
+    distributed = pytest.importorskip("dask.distributed",
+                                      reason="dask.distributed is optional (extra 'distributed')")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, protocol="tcp",
                                   host="127.0.0.1", dashboard_address=None) as cluster:
         with distributed.Client(cluster) as client:

@@ -39,12 +39,14 @@ def test_neural_model_beats_physical_and_nearest_on_unseen_real_test_scans(tmp_p
                                                     "batch": 16, "steps_per_epoch": 25, "lr": 0.03}).outputs
     n, p = neural.metadata["metrics"], physical.metadata["metrics"]
     split = neural.metadata["training"]
-    assert split["test_scans"] == physical.metadata["training"]["test_scans"] and len(split["test_scans"]) == 5
+    assert split["test_scans"] == physical.metadata["training"]["test_scans"]
+    assert len(split["test_scans"]) == 5
     assert not set(split["test_scans"]) & set(split["train_scans"] + split["val_scans"])
     message = (f"test scans {split['test_scans']}: neural {n['test_rmse_nm']:.1f} nm, physical "
-               f"{p['test_rmse_nm']:.1f} nm, nearest {n['nearest_test_rmse_nm']:.1f} nm RMSE; each tile's mean "
-               f"residual removed: neural {n['test_rmse_piston_free_nm']:.1f} nm, physical "
-               f"{p['test_rmse_piston_free_nm']:.1f} nm, nearest {n['nearest_test_rmse_piston_free_nm']:.1f} nm")
+               f"{p['test_rmse_nm']:.1f} nm, nearest {n['nearest_test_rmse_nm']:.1f} nm RMSE; each "
+               f"tile's mean residual removed: neural {n['test_rmse_piston_free_nm']:.1f} nm, physical "
+               f"{p['test_rmse_piston_free_nm']:.1f} nm, "
+               f"nearest {n['nearest_test_rmse_piston_free_nm']:.1f} nm")
     print(message)
     assert n["test_rmse_nm"] < p["test_rmse_nm"] < n["nearest_test_rmse_nm"], message
     # In shape the two learned models tie on these scans (measured 28.4 against 28.1 nm): neither

@@ -383,7 +383,8 @@ def test_trained_model_beats_nearest_on_held_out_scans(trained):
         held = [i for i, m in enumerate(ds.metadata["pairs"]) if m["scan"] in split[part]]
         x, y = ds.read("inputs")[held], ds.read("targets")[held]
         residual = np.kron(x.astype(float), np.ones((1, R, R))) - y
-        assert metrics[f"nearest_{part}_rmse_nm"] == pytest.approx(np.sqrt(np.mean(residual**2)) * 1e9, rel=1e-6)
+        nearest_rmse_nm = np.sqrt(np.mean(residual**2)) * 1e9
+        assert metrics[f"nearest_{part}_rmse_nm"] == pytest.approx(nearest_rmse_nm, rel=1e-6)
         piston_free = np.sqrt(np.mean((residual - residual.mean(axis=(1, 2), keepdims=True)) ** 2)) * 1e9
         assert metrics[f"nearest_{part}_rmse_piston_free_nm"] == pytest.approx(piston_free, rel=1e-6)
         assert metrics[f"{part}_rmse_piston_free_nm"] <= metrics[f"{part}_rmse_nm"]  # a mean never adds
