@@ -69,9 +69,9 @@ class Grid:
         pitch : float or tuple of float
             Sample spacing ``(dy, dx)`` or one spacing for both axes, metres.
         """
-        pitch = (pitch, pitch) if np.isscalar(pitch) else tuple(pitch)
-        origin = tuple(-(n // 2 + 0.5) * d for n, d in zip(shape, pitch))
-        return cls(tuple(shape), pitch, origin)
+        pair = _pair(pitch)
+        origin = (-(shape[0] // 2 + 0.5) * pair[0], -(shape[1] // 2 + 0.5) * pair[1])
+        return cls(shape, pair, origin)
 
     @property
     def extent(self) -> tuple[float, float]:
@@ -117,9 +117,9 @@ class Grid:
             If a ratio is not an integer (in either direction) or the footprint is not a whole
             number of new pixels.
         """
-        pitch = (pitch, pitch) if np.isscalar(pitch) else tuple(float(p) for p in pitch)
+        pair = _pair(pitch)
         shape = []
-        for axis, (n, old, new) in enumerate(zip(self.shape, self.pitch, pitch)):
+        for axis, (n, old, new) in enumerate(zip(self.shape, self.pitch, pair)):
             up, down = integer_ratio(old, new, axis="yx"[axis])
             if n * up % down:
                 raise SamplingError(
@@ -127,7 +127,7 @@ class Grid:
                     f"{new:.6g} m pixels ({n * old / new:.6g}); crop it to a multiple of {down} px first"
                 )
             shape.append(n * up // down)
-        return Grid(tuple(shape), pitch, self.origin)
+        return Grid((shape[0], shape[1]), pair, self.origin)
 
     def require_shape(self, array_shape: tuple[int, ...], name: str = "array") -> None:
         """Raise :class:`InputError` unless the last two dimensions of ``array_shape`` equal its shape."""
@@ -136,6 +136,15 @@ class Grid:
                 f"{name} has spatial shape {tuple(array_shape[-2:])} but its grid is {self.shape}; "
                 "pass the grid the array was sampled on"
             )
+
+
+def _pair(pitch: tuple[float, float] | float) -> tuple[float, float]:
+    """``(dy, dx)`` from one spacing for both axes or from the pair itself, metres."""
+    if isinstance(pitch, (int, float, np.number)):
+        return (float(pitch), float(pitch))
+    if len(pitch) != 2:
+        raise InputError(f"grid pitch must be one length or two (dy, dx) in metres, got {pitch}")
+    return (float(pitch[0]), float(pitch[1]))
 
 
 def integer_ratio(pitch_from: float, pitch_to: float, axis: str = "") -> tuple[int, int]:

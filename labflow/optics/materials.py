@@ -80,7 +80,8 @@ class Cauchy:
         """Refractive index (dimensionless) at vacuum ``wavelength`` (metres)."""
         _check_range(self, wavelength)
         lam_um = wavelength / MICROMETRE
-        n = sum(c * lam_um**p for c, p in zip(self.coefficients, self.powers))
+        zero = 0 * lam_um  # of the wavelength's type (float, array or tensor), where the sum starts
+        n = sum((c * lam_um**p for c, p in zip(self.coefficients, self.powers)), zero)
         return _require_real(self, wavelength, n)
 
 
@@ -112,7 +113,9 @@ class Sellmeier:
         """Refractive index (dimensionless) at vacuum ``wavelength`` (metres)."""
         _check_range(self, wavelength)
         lam2 = (wavelength / MICROMETRE) ** 2
-        n2 = _require_real(self, wavelength, 1 + sum(b * lam2 / (lam2 - c) for b, c in zip(self.b, self.c)))
+        zero = 0 * lam2  # of the wavelength's type (float, array or tensor), where the sum starts
+        n2 = _require_real(self, wavelength, 1 + sum((b * lam2 / (lam2 - c) for b, c in zip(self.b, self.c)),
+                                                     zero))
         return n2**0.5
 
 

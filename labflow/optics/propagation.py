@@ -31,7 +31,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections import OrderedDict
-from typing import Callable
+from typing import Callable, Literal
 
 import torch
 
@@ -188,7 +188,8 @@ def fresnel_output_grid(grid: Grid, wavelength: float, distance: float) -> Grid:
         Propagation distance (or focal length), metres.
     """
     scale = abs(wavelength * distance)
-    return Grid.centered(grid.shape, tuple(scale / (n * d) for n, d in zip(grid.shape, grid.pitch)))
+    (ny, nx), (dy, dx) = grid.shape, grid.pitch
+    return Grid.centered(grid.shape, (scale / (ny * dy), scale / (nx * dx)))
 
 
 def fresnel_single_fft(
@@ -277,7 +278,7 @@ def focal_plane(
 
 
 def _transfer_propagate(
-    method: str,
+    method: Literal["asm", "fresnel"],
     field: torch.Tensor,
     grid: Grid,
     wavelength: torch.Tensor | float,
@@ -308,15 +309,15 @@ def _transfer_propagate(
     # one padded spectrum per batch item, so memory does not grow with the number of wavelengths;
     # a field shared by every item is transformed once
     shared_field = all(f == 1 for f, b in zip(reversed(field.shape[:-2]), reversed(batch)) if b > 1)
-    shared = None
+    shared: torch.Tensor | None = None
     last = lam_b.numel() - 1
     for k, (index, lam_i, z_i) in enumerate(zip(itertools.product(*map(range, batch)), lam_b.reshape(-1),
                                                  z_b.reshape(-1))):
         item = lead + tuple(i if b > 1 else slice(None) for i, b in zip(index, batch))
-        if shared_field and shared is None:
-            shared = torch.fft.fft2(source[item], s=shape)
-        # the last item (the only one, at a single wavelength) may consume the shared spectrum
         if shared_field:
+            if shared is None:
+                shared = torch.fft.fft2(source[item], s=shape)
+            # the last item (the only one, at a single wavelength) may consume the shared spectrum
             spectrum = shared if k == last else shared.clone()
         else:
             spectrum = torch.fft.fft2(source[item], s=shape)

@@ -37,7 +37,8 @@ def padded_shape(grid: Grid, padding: float) -> tuple[int, int]:
     """
     if not padding >= 1:
         raise SamplingError(f"padding factor {padding} is below 1; use 2 for a linear convolution")
-    return tuple(int(math.ceil(padding * n - 1e-9)) for n in grid.shape)
+    ny, nx = (int(math.ceil(padding * n - 1e-9)) for n in grid.shape)
+    return ny, nx
 
 
 def fresnel_critical_distance(grid: Grid, wavelength: float, padding: float = 2.0) -> float:
@@ -78,8 +79,9 @@ def asm_band_limit(grid: Grid, wavelength: float, distance: float,
         Zero-padding factor per axis.
     """
     shape = padded_shape(grid, padding)
-    return tuple(1 / (wavelength * math.sqrt((2 * abs(distance) / (p * d)) ** 2 + 1))
-                 for p, d in zip(shape, grid.pitch))
+    fy, fx = (1 / (wavelength * math.sqrt((2 * abs(distance) / (p * d)) ** 2 + 1))
+              for p, d in zip(shape, grid.pitch))
+    return fy, fx
 
 
 def asm_critical_distance(grid: Grid, wavelength: float, padding: float = 2.0) -> float:
@@ -177,8 +179,8 @@ def check_band_limit_loss(
     shape = padded_shape(grid, padding)
     lam, z = (np.asarray(torch.as_tensor(v).detach().cpu(), dtype=np.float64) for v in (wavelength, distance))
     lam, z = np.broadcast_arrays(lam, z)
-    pairs = {(float(a), abs(float(b))) for a, b in zip(lam.ravel(), z.ravel())}
-    pairs = [(a, b) for a, b in pairs if b > asm_critical_distance(grid, a, padding)]
+    distinct = {(float(a), abs(float(b))) for a, b in zip(lam.ravel(), z.ravel())}
+    pairs = [(a, b) for a, b in distinct if b > asm_critical_distance(grid, a, padding)]
     if not pairs:
         return
     power = power.detach().to(torch.float64)
@@ -307,7 +309,7 @@ def single_fft_window(grid: Grid, wavelength: float, distance: float) -> tuple[f
     The input is sampled at pitch ``d``, so its discrete Fourier sum repeats every ``lambda z / d`` in
     the output plane: only samples with ``|u| <= lambda z / (2 d)`` show the field, the rest its ghosts.
     """
-    return tuple(abs(wavelength * distance) / d for d in grid.pitch)
+    return abs(wavelength * distance) / grid.pitch[0], abs(wavelength * distance) / grid.pitch[1]
 
 
 def check_single_fft_sampling(
