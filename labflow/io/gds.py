@@ -235,7 +235,7 @@ def _read_gds_cells(path: Path) -> VectorFile:
         with tempfile.TemporaryDirectory() as tmp:
             lib.write_gds(str(Path(tmp) / "cell.gds"))
             cells = gdstk.read_gds(str(Path(tmp) / "cell.gds"), unit=1e-9).cells
-        return next(c for c in cells if c.name == name)
+        return next(c for c in cells if isinstance(c, gdstk.Cell) and c.name == name)
 
     shells = {n: read(n, True) for n in raw if deps[n]}  # cells with references: their placements
     n_refs = sum(len(c.references) for c in shells.values())
@@ -293,6 +293,7 @@ def read_vector(path: Path | str, fmt: str | None = None) -> VectorFile:
         lib = gdstk.read_oas(str(path), unit=1e-9)
     except Exception as e:  # noqa: BLE001  (gdstk raises plain errors for damaged files)
         raise InputError(f"{path}: gdstk cannot read it as {fmt.upper()} ({e})") from e
+    cells = [c for c in lib.cells if isinstance(c, gdstk.Cell)]  # a library read from a file has no RawCell
     tops = [c for c in lib.top_level() if isinstance(c, gdstk.Cell)]
 
     def groups() -> Iterator[list]:
@@ -301,8 +302,8 @@ def read_vector(path: Path | str, fmt: str | None = None) -> VectorFile:
             yield r.get_polygons()
 
     deps = {c.name: sorted({r.cell if isinstance(r.cell, str) else r.cell.name for r in c.references})
-            for c in lib.cells}
-    return VectorFile([c.name for c in tops], len(lib.cells), sum(len(c.references) for c in lib.cells),
+            for c in cells}
+    return VectorFile([c.name for c in tops], len(lib.cells), sum(len(c.references) for c in cells),
                       max((_depth(t.name, deps) for t in tops), default=0), 1e-6, float(precision),
-                      [r.cell for c in lib.cells for r in c.references if isinstance(r.cell, str)],
+                      [r.cell for c in cells for r in c.references if isinstance(r.cell, str)],
                       groups if len(tops) == 1 else None)

@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from labflow.errors import InputError
-from labflow.io.afm.model import AfmChannel, check_grid, si_unit
+from labflow.io.afm.model import AfmChannel, Direction, check_grid, si_unit
 from labflow.io.afm.quantity import quantity_of
 
 MAGIC = b"fileType      Image"
@@ -93,8 +93,9 @@ def read(raw: bytes, name: str) -> tuple[list[AfmChannel], dict]:
         counts = np.frombuffer(raw, dtype, nx * ny, end + 1 + number * size)
         data = counts.reshape(ny, nx)[::-1].astype(np.float64) * scale
         check_grid(data, pitch, f"{name} 'xLength'/'yLength'")
-        channels.append(AfmChannel(f"{label} ({trace})", data, unit, pitch, trace.lower(),
-                                   "size/N", quantity=quantity_of(label, unit)))
+        direction: Direction = "trace" if trace == "Trace" else "retrace"
+        channels.append(AfmChannel(f"{label} ({trace})", data, unit, pitch, direction, "size/N",
+                                   quantity=quantity_of(label, unit)))
     meta = {"header": fields, "buffers": buffers, "date": fields.get("dateAcquired"),
             "setpoint": fields.get("servoSetpoint"), "scan_up": fields.get("scanUp"),
             "instrument": fields.get("version"), "mode": fields.get("mode")}

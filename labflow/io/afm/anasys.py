@@ -19,11 +19,12 @@ from __future__ import annotations
 import base64
 import binascii
 import xml.etree.ElementTree as ET
+from typing import Any
 
 import numpy as np
 
 from labflow.errors import InputError
-from labflow.io.afm.model import AfmChannel, check_grid, si_unit
+from labflow.io.afm.model import AfmChannel, Direction, check_grid, si_unit
 from labflow.io.afm.quantity import quantity_of
 
 _NS = "{www.anasysinstruments.com}"
@@ -70,7 +71,8 @@ def read(inner: bytes, name: str) -> tuple[list[AfmChannel], dict]:
     if maps is None or not len(maps):
         raise InputError(f"{name}: the Analysis Studio document has no HeightMaps; only images "
                          f"are read (spectra are not)")
-    channels, described = [], []
+    channels: list[AfmChannel] = []
+    described: list[dict[str, Any]] = []  # each map's label, channel, tags, time and unit
     for number, node in enumerate(maps.findall(f"{_NS}HeightMap")):
         label = node.get("Label") or f"HeightMap {number}"
         where = f"{name} HeightMap {number} ({label!r})"
@@ -93,8 +95,8 @@ def read(inner: bytes, name: str) -> tuple[list[AfmChannel], dict]:
         pitch = (height / ny, width / nx)
         check_grid(data, pitch, f"{where} Size")
         tags = {t.get("Name"): t.get("Value") for t in node.iter(f"{_NS}Tag")}
-        trace = tags.get("TraceRetrace", "")
-        direction = "trace" if trace.endswith("Trace") and "Retrace" not in trace else \
+        trace = tags.get("TraceRetrace") or ""
+        direction: Direction = "trace" if trace.endswith("Trace") and "Retrace" not in trace else \
             "retrace" if trace.endswith("Retrace") else "unknown"
         channel_kind = node.get("DataChannel", "")
         channels.append(AfmChannel(label, data, unit, pitch, direction, "size/N",

@@ -20,11 +20,12 @@ from __future__ import annotations
 
 import re
 import struct
+from typing import Any
 
 import numpy as np
 
 from labflow.errors import InputError
-from labflow.io.afm.model import AfmChannel, check_grid, si_unit
+from labflow.io.afm.model import AfmChannel, Direction, check_grid, si_unit
 from labflow.io.afm.quantity import quantity_of
 
 MAGIC = b"GWYP"
@@ -54,7 +55,8 @@ def _cstring(raw: bytes, pos: int, stop: int) -> tuple[str, int]:
     return raw[pos:end].decode("utf-8", "replace"), end + 1
 
 
-def _take(fmt: str, raw: bytes, pos: int, stop: int) -> tuple[object, int]:
+def _take(fmt: str, raw: bytes, pos: int, stop: int) -> tuple[Any, int]:
+    """The one value ``fmt`` unpacks at ``pos`` (bool, bytes, int or float) and the next position."""
     size = struct.calcsize(fmt)
     if pos + size > stop:
         raise _Damaged(f"value at byte {pos} runs past its object's end ({stop})")
@@ -147,7 +149,7 @@ def _channel(container: GwyObject, n: int, name: str) -> AfmChannel:
     pitch = (yreal * xy_factor / ny, xreal * xy_factor / nx) if xy_unit == "m" else None
     check_grid(data, pitch, f"{where} xreal/yreal")
     low = title.lower()
-    direction = "retrace" if "retrace" in low else "trace" if "trace" in low else "unknown"
+    direction: Direction = "retrace" if "retrace" in low else "trace" if "trace" in low else "unknown"
     origin = (offsets[0] * xy_factor, offsets[1] * xy_factor) if pitch else None
     return AfmChannel(title, data * z_factor, z_unit, pitch, direction, "size/N", origin,
                       quantity=quantity_of(title))

@@ -22,7 +22,7 @@ import numpy as np
 
 from labflow.errors import InputError
 from labflow.io.afm.library import decoding
-from labflow.io.afm.model import AfmChannel, check_grid, si_unit
+from labflow.io.afm.model import AfmChannel, Direction, PitchConvention, check_grid, si_unit
 from labflow.io.afm.quantity import quantity_of
 
 _LABEL_BYTES = 32
@@ -99,7 +99,7 @@ def _labels(raw: bytes, wave: dict, count: int) -> list[str]:
     return [f.split(b"\x00")[0].decode("latin-1") for f in fields]
 
 
-def _convention(note: dict[str, str], key: str, step: float, n: int) -> str:
+def _convention(note: dict[str, str], key: str, step: float, n: int) -> PitchConvention:
     try:
         size = float(note[key])
     except (KeyError, ValueError):
@@ -144,8 +144,8 @@ def read(raw: bytes, name: str) -> tuple[list[AfmChannel], dict]:
         scale = z_factor if unit == z_unit else 1.0
         data = layers[:, :, k].T[::-1].astype(np.float64) * scale
         check_grid(data, pitch, f"{name} wave scaling sfA")
-        direction = ("retrace" if "retrace" in label.lower() else
-                     "trace" if "trace" in label.lower() else "unknown")
+        direction: Direction = ("retrace" if "retrace" in label.lower() else
+                                "trace" if "trace" in label.lower() else "unknown")
         channels.append(AfmChannel(label, data, unit, pitch, direction, convention, origin,
                                    quantity=quantity_of(label)))
     return channels, {"note": note}

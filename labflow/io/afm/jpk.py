@@ -38,7 +38,7 @@ import numpy as np
 
 from labflow.errors import InputError
 from labflow.io.afm.library import decoding
-from labflow.io.afm.model import AfmChannel, check_grid
+from labflow.io.afm.model import AfmChannel, Direction, check_grid
 from labflow.io.afm.quantity import quantity_of
 
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
@@ -106,8 +106,8 @@ def _slot_scaling(tags: dict, where: str) -> tuple[float, float, str, str]:
         if tags.get(base) == default:
             kind, multiplier, offset = tags.get(base + 0x13), tags.get(base + 0x14), tags.get(
                 base + 0x15)
-            if kind != "LinearScaling" or not all(isinstance(v, float) and np.isfinite(v)
-                                                  for v in (multiplier, offset)):
+            if kind != "LinearScaling" or not (isinstance(multiplier, float) and isinstance(offset, float)
+                                               and np.isfinite([multiplier, offset]).all()):
                 raise InputError(f"{where}: default slot {default!r} has scaling {kind!r} "
                                  f"({multiplier!r}, {offset!r}); only finite LinearScaling is "
                                  f"read")
@@ -171,7 +171,7 @@ def read_tiff(raw: bytes, name: str) -> tuple[list[AfmChannel], dict]:
         pitch = (height / ny, width / nx)
         check_grid(data, pitch, f"{name} JPK grid 0x8042/0x8043")
         retrace = bool(tags.get(_RETRACE))
-        direction = "retrace" if retrace else "trace"
+        direction: Direction = "retrace" if retrace else "trace"
         channels.append(AfmChannel(f"{_name(tags, where)} ({direction})", data, unit, pitch,
                                    direction, "size/N",
                                    quantity=quantity_of(str(tags.get(_NAME, "")), unit)))
@@ -191,8 +191,8 @@ def _text(value: object) -> str:
 
 def _conversion(attrs, where: str) -> tuple[float, float, str]:
     """Multiplier, offset and unit from the stored integer to ``conversions.default``."""
-    steps, slot, base = [], _text(attrs.get("conversions.default", "")), _text(
-        attrs.get("conversions.base", ""))
+    steps: list[tuple[float, float, str]] = []  # (multiplier, offset, unit) of each calibration slot
+    slot, base = _text(attrs.get("conversions.default", "")), _text(attrs.get("conversions.base", ""))
     while slot != base:
         key = f"conversion.{slot}"
         if len(steps) > 16 or f"{key}.scaling.multiplier" not in attrs:
@@ -273,7 +273,7 @@ def read_hdf5(raw: bytes, name: str) -> tuple[list[AfmChannel], dict]:
             multiplier, offset, unit = _conversion(group.attrs, where)
             fancy = _text(group.attrs.get("channel.fancy-name", key))
             retrace = _text(group.attrs.get("retrace", "false")) == "true"
-            direction = "retrace" if retrace else "trace"
+            direction: Direction = "retrace" if retrace else "trace"
             quantity = quantity_of(_text(group.attrs.get("channel.name", "")), unit)
             for frame in range(values.shape[1]):
                 data = values[:, frame].reshape(ny, nx).astype(np.float64) * multiplier + offset

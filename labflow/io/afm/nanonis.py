@@ -150,12 +150,13 @@ def read_3ds(raw: bytes, name: str) -> tuple[list[AfmChannel], dict]:
         if sep:
             header[key.strip()] = value.strip().strip('"')
     try:
-        nx, ny = (int(v) for v in re.fullmatch(r"(\d+)\s*x\s*(\d+)", header["Grid dim"]).groups())
+        dims = re.fullmatch(r"(\d+)\s*x\s*(\d+)", header["Grid dim"])
+        nx, ny = (int(dims[1]), int(dims[2])) if dims else (0, 0)  # 0: refused below as damaged
         settings = [float(v) for v in header["Grid settings"].split(";")]
         n_params, n_points = int(header["# Parameters (4 byte)"]), int(header["Points"])
         params = header["Fixed parameters"].split(";") + header["Experiment parameters"].split(";")
         spectra = header["Channels"].split(";")
-    except (KeyError, ValueError, AttributeError):
+    except (KeyError, ValueError):
         raise InputError(f"{name}: .3ds header lacks a readable 'Grid dim', 'Grid settings', "
                          f"'# Parameters (4 byte)', 'Points', parameters or 'Channels'; the "
                          f"header is damaged") from None

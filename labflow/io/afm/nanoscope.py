@@ -34,7 +34,7 @@ import re
 import numpy as np
 
 from labflow.errors import InputError
-from labflow.io.afm.model import AfmChannel, check_grid, si_unit
+from labflow.io.afm.model import AfmChannel, Direction, check_grid, si_unit
 from labflow.io.afm.quantity import quantity_of
 
 MAGIC = b"\\*File list"
@@ -131,7 +131,8 @@ def _channel_name(image: dict[str, str]) -> str:
     field = image.get("@2:image data", "")
     quoted = re.search(r'"([^"]*)"', field)
     bracket = re.search(r"\[([^\]]*)\]", field)
-    return (bracket or quoted).group(1) if (quoted or bracket) else "Image"
+    found = bracket or quoted
+    return found.group(1) if found else "Image"
 
 
 def read(raw: bytes, name: str) -> tuple[list[AfmChannel], dict]:
@@ -167,7 +168,8 @@ def read(raw: bytes, name: str) -> tuple[list[AfmChannel], dict]:
     if header_bytes and header_bytes < end:
         raise InputError(f"{name}: '\\*File list' gives the header as {header_bytes} bytes but "
                          f"it ends at byte {end}; the header is damaged")
-    channels, meta_images, extents = [], [], []
+    channels, meta_images = [], []
+    extents: list[tuple[int, int]] = []  # (start, stop) bytes of each image's data
     for number, image in enumerate(images):
         where = f"{name} image {number} ({_channel_name(image)!r})"
         nx, ny = _int(image, "samps/line", where), _int(image, "number of lines", where)
@@ -193,7 +195,7 @@ def read(raw: bytes, name: str) -> tuple[list[AfmChannel], dict]:
         pitch = (height / ny, width / nx)
         check_grid(data, pitch, f"{where} '\\Scan Size'")
         line = image.get("line direction", "").lower()
-        direction = line if line in ("trace", "retrace") else "unknown"
+        direction: Direction = "trace" if line == "trace" else "retrace" if line == "retrace" else "unknown"
         channels.append(AfmChannel(_channel_name(image), data, unit, pitch, direction, "size/N",
                                    quantity=quantity_of(_channel_name(image))))
         meta_images.append(parts)

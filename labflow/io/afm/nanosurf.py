@@ -27,7 +27,7 @@ import re
 import numpy as np
 
 from labflow.errors import InputError
-from labflow.io.afm.model import AfmChannel, check_grid, si_unit
+from labflow.io.afm.model import AfmChannel, Direction, check_grid, si_unit
 from labflow.io.afm.quantity import quantity_of
 
 MAGIC = b"[DataSet]"
@@ -153,7 +153,8 @@ def read(raw: bytes, name: str) -> tuple[list[AfmChannel], dict]:
         data = z[::-1] if up else z
         check_grid(data, pitch, f"{where} Dim0Range/Dim1Range")
         frame = groups.get(f"Gr{group}-Name", section.get("Frame", "")).lower()
-        direction = "trace" if "forward" in frame else "retrace" if "backward" in frame else "unknown"
+        direction: Direction = ("trace" if "forward" in frame else "retrace" if "backward" in frame
+                                else "unknown")
         label = section.get("Dim2Name", "")
         prefix = {"trace": "Forward ", "retrace": "Backward "}.get(direction, "")
         channels.append(AfmChannel(f"{prefix}{label or section_name}", data, unit, pitch,

@@ -27,7 +27,7 @@ import struct
 import numpy as np
 
 from labflow.errors import InputError
-from labflow.io.afm.model import AfmChannel, check_grid, si_unit
+from labflow.io.afm.model import AfmChannel, Direction, check_grid, si_unit
 from labflow.io.afm.quantity import quantity_of
 
 MAGIC = b"\x01\xb0\x93\xff"
@@ -114,7 +114,7 @@ def _mda_image(raw: bytes, start: int, size: int, where: str) -> tuple[AfmChanne
                                                  rtol=1e-6):
             raise InputError(f"{where}: XML scsh{axis}Size = {stated} um but the axis calibration"
                              f" gives ({n} - 1) × {step:g} m; the file is damaged")
-    direction = "trace" if ":" in title and "F" in title.split(":")[0] else \
+    direction: Direction = "trace" if ":" in title and "F" in title.split(":")[0] else \
         "retrace" if ":" in title and "B" in title.split(":")[0] else "unknown"
     signal = title.split(":")[-1]
     channel = AfmChannel(title, data, z_unit, pitch, direction, "size/(N-1)",

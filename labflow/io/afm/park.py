@@ -21,7 +21,7 @@ import numpy as np
 
 from labflow.errors import InputError
 from labflow.io.afm.library import decoding
-from labflow.io.afm.model import AfmChannel, check_grid, si_unit
+from labflow.io.afm.model import AfmChannel, Direction, check_grid, si_unit
 from labflow.io.afm.quantity import quantity_of
 
 MAGIC = 0x0E031301
@@ -133,7 +133,7 @@ def read(raw: bytes, name: str) -> tuple[list[AfmChannel], dict]:
     z = factor * fields["data_gain"] * (scale * counts + fields["data_offset"])
     pitch = (fields["height_um"] * 1e-6 / ny, fields["width_um"] * 1e-6 / nx)
     check_grid(z, pitch, f"{name} Park header scan size")
-    direction = "trace" if fields["forward"] else "retrace"
+    direction: Direction = "trace" if fields["forward"] else "retrace"
     origin = (fields["y_offset_um"] * 1e-6, fields["x_offset_um"] * 1e-6)
     channel = AfmChannel(fields["source_name"] or "Height", z, unit, pitch, direction, "size/N",
                          origin, quantity=quantity_of(fields["source_name"]))

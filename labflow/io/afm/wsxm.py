@@ -26,7 +26,7 @@ import re
 import numpy as np
 
 from labflow.errors import InputError
-from labflow.io.afm.model import AfmChannel, check_grid, si_unit
+from labflow.io.afm.model import AfmChannel, Direction, check_grid, si_unit
 from labflow.io.afm.quantity import quantity_of
 
 MAGIC = b"WSxM file copyright"
@@ -129,7 +129,7 @@ def read(raw: bytes, name: str) -> tuple[list[AfmChannel], dict]:
     check_grid(data, pitch, f"{name} '[Control] X/Y Amplitude'")
     channel_name = info.get("Acquisition channel", "Topography")
     x_dir = info.get("X scanning direction", "").lower()
-    direction = "trace" if x_dir == "forward" else "retrace" if x_dir == "backward" else "unknown"
+    direction: Direction = "trace" if x_dir == "forward" else "retrace" if x_dir == "backward" else "unknown"
     channel = AfmChannel(channel_name, data, z_unit, pitch, direction, "size/N",
                          quantity=quantity_of(channel_name, z_unit))
     meta = {"header": sections, "z_amplitude": info.get("Z Amplitude"),
