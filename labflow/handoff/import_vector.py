@@ -60,7 +60,7 @@ def rasterise_vector_file(path: Path, pitch_m: float, levels: int, layer_map: tu
     shape = (int(grid_pts[:, 1].max() - lo[1]), int(grid_pts[:, 0].max() - lo[0]))
     polys = Polygons((grid_pts - lo) * p, np.r_[0, np.cumsum(sizes)].astype(np.int64), gray_of)
     raster = rasterise(polys, Grid(shape, (p, p)), str(path), union=True)
-    if raster.conflict.any():
+    if raster.conflict is not None and raster.conflict.any():  # union=True always marks conflicts
         r, c = np.argwhere(raster.conflict)[0]
         x, y = (lo[0] + c + 0.5) * p / 1e3, (lo[1] + shape[0] - r - 0.5) * p / 1e3
         raise InputError(f"{path}: polygons of different gray levels overlap at pixel (row {r}, col {c}), "

@@ -218,7 +218,7 @@ def _level_table(src: LayoutSource, opt: ExportOptions, counts: np.ndarray, laye
     table = []
     for i, g in enumerate(used):
         row: dict[str, Any] = {"gray": int(g), "pixels": int(counts[g])}
-        if layer is not None and (g != 0 or opt.write_zero):
+        if layer is not None and datatype is not None and (g != 0 or opt.write_zero):
             row.update(layer=int(layer[g]), datatype=int(datatype[g]))
             if polygons is not None:
                 row["polygons"] = int(polygons[g])
@@ -309,12 +309,11 @@ def _write_into(tmp: Path, src: LayoutSource, opt: ExportOptions, name: str) -> 
     used = np.flatnonzero(counts)
     layer = datatype = polygons = None
     gds_info: dict[str, Any] = {}
-    if vector:
-        layer, datatype = layer_tables(src.levels, opt.layer_map,
-                                       used if opt.write_zero else used[used != 0])
     stem = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name) or "layout"
     files: list[dict[str, Any]] = []
     if vector:
+        layer, datatype = layer_tables(src.levels, opt.layer_map,
+                                       used if opt.write_zero else used[used != 0])
         gds_path = tmp / f"{stem}.gds"
         gds_info = _write_gds(gds_path, src, opt, name, layer, datatype)
         polygons = gds_info.pop("polygons_per_level")

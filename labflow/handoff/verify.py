@@ -92,7 +92,7 @@ def _digest(gray: np.ndarray, dtype: str) -> str:
     import hashlib
 
     a = np.ascontiguousarray(gray.astype(np.dtype(dtype).newbyteorder("<")))
-    return hashlib.sha256(a.reshape(-1).view(np.uint8)).hexdigest()
+    return hashlib.sha256(a.reshape(-1).view(np.uint8).data).hexdigest()
 
 
 def _structure(path: Path, fmt: str, rep: FileReport):
@@ -217,6 +217,7 @@ def _check_vector(path: Path, fmt: str, manifest: dict, grid: Grid, rep: FileRep
 
 def _read_bitmap(path: Path, fmt: str, rep: FileReport) -> np.ndarray | None:
     want = np.uint8 if fmt == "bmp" else np.uint16
+    image: np.ndarray | None
     try:
         if fmt == "tiff":
             import tifffile

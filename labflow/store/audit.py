@@ -12,6 +12,7 @@ written. Every check raises :class:`IntegrityError` naming the object and what i
 from __future__ import annotations
 
 from collections.abc import Mapping
+from collections.abc import Set as AbstractSet
 from typing import Any
 
 import h5py
@@ -108,7 +109,7 @@ def _text(value: Any) -> Any:
 
 
 def _attrs(obj: h5py.HLObject, expected: Mapping[str, Any], where: str,
-           also: set[str] = frozenset()) -> None:
+           also: AbstractSet[str] = frozenset()) -> None:
     keys = set(obj.attrs.keys())
     extra = sorted(keys - set(expected) - also)
     if extra:

@@ -39,7 +39,7 @@ def digest_blocks(blocks: Iterable[np.ndarray]) -> str:
     h = hashlib.sha256()
     for block in blocks:
         block = np.require(block, dtype=canonical_dtype(block.dtype), requirements="C")
-        h.update(block.reshape(-1).view(np.uint8))
+        h.update(block.reshape(-1).view(np.uint8).data)
     return h.hexdigest()
 
 

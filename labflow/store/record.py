@@ -50,9 +50,16 @@ class ArrayInfo:
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> ArrayInfo:
-        tup = lambda v: None if v is None else tuple(float(x) for x in v)  # noqa: E731
-        return cls(d["dtype"], tuple(d["shape"]), d["units"], d["sha256"], tup(d.get("pitch")),
-                   tup(d.get("origin")))
+        return cls(d["dtype"], tuple(d["shape"]), d["units"], d["sha256"], _pair(d.get("pitch")),
+                   _pair(d.get("origin")))
+
+
+def _pair(value: Any) -> tuple[float, float] | None:
+    """A stored ``[y, x]`` as two floats (ValueError for another count); ``None`` stays ``None``."""
+    if value is None:
+        return None
+    y, x = (float(v) for v in value)
+    return y, x
 
 
 @dataclass(frozen=True)

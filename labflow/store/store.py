@@ -455,7 +455,9 @@ class Store:
                                     f"({', '.join(i[:12] for i in ids[:5])}); give more digits")
             raise NotFoundError(f"no record with id '{ref}' in store {self.root}; "
                                 f"`labflow log` lists the records")
-        where, args = "name=?", [r.name]
+        name = r.name or ""  # a reference without an id prefix always has a name
+        where = "name=?"
+        args: list[str | int] = [name]
         if r.kind:
             where += " AND kind=?"
             args.append(r.kind)
@@ -466,7 +468,7 @@ class Store:
             rows = con.execute(f"SELECT id, kind FROM records WHERE {where} "
                                f"ORDER BY version DESC", args).fetchall()
         if not rows:
-            close = difflib.get_close_matches(f"{r.kind}:{r.name}" if r.kind else r.name,
+            close = difflib.get_close_matches(f"{r.kind}:{name}" if r.kind else name,
                                               self.catalog.names() if r.kind else
                                               [n.split(":", 1)[1] for n in self.catalog.names()], n=3)
             hint = f"did you mean {', '.join(close)}?" if close else "`labflow log` lists the records"
