@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Collection
-from numbers import Real
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -17,13 +17,9 @@ UPSAMPLE_RATIOS = (1, 2, 4, 8, 10)
 
 def check_int(what: str, value: Any, allowed: Collection[int] | None = None, minimum: int = 1) -> int:
     """Return ``value`` as an int, refusing non-integers, values below ``minimum`` or not in ``allowed``."""
-    if (
-        not isinstance(value, Real)
-        or isinstance(value, bool)
-        or int(value) != value
-        or value < minimum
-        or (allowed and value not in allowed)
-    ):
+    whole = (isinstance(value, (int, np.integer)) and not isinstance(value, bool)) or (
+        isinstance(value, (float, np.floating)) and float(value).is_integer())  # not inf or NaN
+    if not whole or value < minimum or (allowed and value not in allowed):
         choices = f"one of {sorted(allowed)}" if allowed else f"an integer >= {minimum}"
         raise InputError(f"{what} must be {choices}; got {value!r}")
     return int(value)

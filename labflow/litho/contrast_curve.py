@@ -386,10 +386,14 @@ class ContrastCurve:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ContrastCurve:
         """Rebuild a curve stored with :meth:`to_dict`."""
-        arrays = {k: np.asarray(data[k], float) for k in ("gray", "depth", "knots_gray", "knots_depth")}
-        sigma = None if data["sigma"] is None else np.asarray(data["sigma"], float)
-        scalars = {k: data[k] for k in ("noise", "dead_zone", "saturation", "n_levels", "ok", "message")}
-        return cls(sigma=sigma, **arrays, **scalars)
+        def array(key: str) -> np.ndarray:
+            return np.asarray(data[key], float)
+
+        return cls(gray=array("gray"), depth=array("depth"),
+                   sigma=None if data["sigma"] is None else array("sigma"), noise=data["noise"],
+                   knots_gray=array("knots_gray"), knots_depth=array("knots_depth"),
+                   dead_zone=data["dead_zone"], saturation=data["saturation"], n_levels=data["n_levels"],
+                   ok=data["ok"], message=data["message"])
 
 
 def fit_contrast_curve(

@@ -131,8 +131,11 @@ class NeuralLitho(LithoModel):
 
     def shift_heights(self, offset: float) -> None:
         """Add ``offset`` metres to every output through the projection bias."""
+        bias = self.project.bias
+        if bias is None:  # __init__ builds the projection with one
+            raise RuntimeError("the projection has no bias, so its heights cannot be shifted")
         with torch.no_grad():
-            self.project.bias += offset / self.height_scale
+            bias += offset / self.height_scale
 
     @property
     def receptive_field(self) -> int:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from numbers import Real
 from typing import Any, Literal, get_args
 
 import torch
@@ -102,7 +101,7 @@ class GaussianBlur(nn.Module):
 
     def __init__(self, sigma: float | tuple[float, float], pitch: float, truncate: float = 4.0) -> None:
         super().__init__()
-        sy, sx = (sigma, sigma) if isinstance(sigma, Real) else sigma
+        sy, sx = sigma if isinstance(sigma, Sequence) else (sigma, sigma)
         if min(sy, sx) <= 0 or pitch <= 0:
             raise InputError(f"blur σ and pitch must be > 0 m; got σ = ({sy}, {sx}) m, pitch = {pitch} m")
         self.pitch, self.truncate = float(pitch), float(truncate)
@@ -191,7 +190,7 @@ class PhysicalLitho(LithoModel):
     def shift_heights(self, offset: float) -> None:
         """Add ``offset`` metres to every output through the curve's offset (the blur keeps constants)."""
         with torch.no_grad():
-            self.curve.offset += offset / self.curve.y_max
+            self.curve.offset.add_(offset / self.curve.y_max)
 
     @property
     def receptive_field(self) -> int:
