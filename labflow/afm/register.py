@@ -20,6 +20,7 @@ slow-scan axis. Heights keep whatever unit they come in (metres in labflow); onl
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Any
 
 import cv2
 import numpy as np
@@ -289,8 +290,8 @@ def refine(scan: np.ndarray, layout: np.ndarray, scan_pitch: float | tuple[float
     scan_z, valid = prepare_scan(scan, line_level=False)
     layout_z = prepare_layout(layout)
     full = resampled_shape(scan.shape, scan_p, layout_p)
-    start = dict(k90=placement.k90, mirror=placement.mirror, polarity=placement.polarity,
-                 coarse_ncc=placement.ncc)
+    start: dict[str, Any] = dict(k90=placement.k90, mirror=placement.mirror,
+                                 polarity=placement.polarity, coarse_ncc=placement.ncc)
     method = f"ncc-coarse+ecc-{motion}"
     try:
         matrix, scan_z = fit_global(placement.polarity * scan_z, valid, layout_z, placement.matrix,
@@ -396,7 +397,7 @@ def warp_to_layout(scan: np.ndarray, result: Registration,
     """
     z = np.asarray(scan, dtype=np.float64)
     finite = np.isfinite(z)
-    maps = source_coordinates(result.matrix, tuple(layout_shape), result.row_shift)
+    maps = source_coordinates(result.matrix, (layout_shape[0], layout_shape[1]), result.row_shift)
     warped = cv2.remap(np.where(finite, z, 0.0), *maps, cv2.INTER_LINEAR,
                        borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
     valid = remap(finite.astype(np.float32), maps) > 0.999

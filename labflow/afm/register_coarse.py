@@ -207,4 +207,7 @@ def coarse_placement(scan: np.ndarray, layout: np.ndarray, scan_pitch: float | t
             if best is None or ncc > best.ncc:
                 matrix = to_layout @ shift @ resize_matrix(view.shape, shape) @ to_view @ to_base
                 best = Placement(matrix, k90, mirror, float(angle), float(scale), sign, ncc, factor)
+    if best is None:
+        raise InputError(f"orientations {list(orientations)!r} is empty; give (k90, mirror) pairs to "
+                         "search, e.g. [(0, False)], or leave the default (all 8)")
     return best

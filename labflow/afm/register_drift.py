@@ -38,11 +38,11 @@ def strip_shifts(scan_z: np.ndarray, target: np.ndarray, target_mask: np.ndarray
     for top in np.linspace(0, rows - height, strips).round().astype(int):
         warp = np.array([[1, 0, 0], [0, 1, top]], dtype=np.float32)
         try:
-            cc, warp = cv2.findTransformECC(np.ascontiguousarray(scan_z[top:top + height]), target,
-                                            warp, cv2.MOTION_TRANSLATION, criteria, target_mask, 5)
+            cc, fitted = cv2.findTransformECC(np.ascontiguousarray(scan_z[top:top + height]), target,
+                                              warp, cv2.MOTION_TRANSLATION, criteria, target_mask, 5)
         except cv2.error:
             continue
-        found.append((top + (height - 1) / 2, warp[0, 2], warp[1, 2] - top, cc))
+        found.append((top + (height - 1) / 2, fitted[0, 2], fitted[1, 2] - top, cc))
     return np.array(found, dtype=float).reshape(-1, 4)
 
 

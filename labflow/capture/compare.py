@@ -146,7 +146,7 @@ def bayer_sampled(image: np.ndarray, colour: str, pattern: str, origin_px: tuple
 
     r0, c0 = origin_px
     shifted = "".join(pattern[((r0 + a) % 2) * 2 + (c0 + b) % 2] for a in (0, 1) for b in (0, 1))
-    cell = RawFrame(np.zeros((2, 2), np.uint16), shifted, (0.0,) * 4, 1.0, (1.0,) * 4)  # type: ignore[arg-type]
+    cell = RawFrame(np.zeros((2, 2), np.uint16), shifted, (0.0,) * 4, 1.0, (1.0,) * 4)
     h, w = image.shape
     even = np.pad(np.asarray(image, np.float64), ((0, h % 2), (0, w % 2)), mode="edge")
     sites = [cell.position("G"), cell.position("G", True)] if colour == "G" else [cell.position(colour)]

@@ -37,7 +37,8 @@ def radial_profile(image: np.ndarray, pitch: float, centre: tuple[float, float] 
         Bin centres in metres and the mean intensity in each bin.
     """
     if centre is None:
-        centre = np.unravel_index(int(np.argmax(image)), image.shape)
+        cy, cx = np.unravel_index(int(np.argmax(image)), image.shape)
+        centre = (float(cy), float(cx))
     y, x = np.indices(image.shape)
     r = np.hypot(y - centre[0], x - centre[1]) * pitch
     width = bin_width or pitch / 2

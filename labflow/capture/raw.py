@@ -85,7 +85,7 @@ class RawFrame:
     @property
     def size(self) -> tuple[int, int]:
         """(rows, columns) of the visible mosaic, pixels."""
-        return self.mosaic.shape  # type: ignore[return-value]
+        return self.mosaic.shape
 
     def position(self, colour: str, second: bool = False) -> tuple[int, int]:
         """(row, column) offset in the 2x2 cell of ``colour`` (``"R"``, ``"G"``, ``"B"``).
@@ -240,8 +240,8 @@ def _frame(raw: Any, path: Path, data: bytes, camera: str) -> RawFrame:
             raise InputError(f"RAW file {path}: no usable white balance (as shot {wb}, daylight "
                              f"{list(raw.daylight_whitebalance)})")
     return RawFrame(
-        mosaic=mosaic, pattern=pattern, black_level=black, white_level=white,  # type: ignore[arg-type]
-        white_balance=balance,  # type: ignore[arg-type]
+        mosaic=mosaic, pattern=pattern, black_level=black, white_level=white,
+        white_balance=balance,
         color_matrix=np.array(raw.color_matrix, dtype=float),
         rgb_xyz_matrix=np.array(raw.rgb_xyz_matrix, dtype=float), exposure=_exposure(raw),
         camera=camera, source_name=path.name,

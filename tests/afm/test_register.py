@@ -225,6 +225,8 @@ def test_bad_options_are_refused(shared_data):
         register(scan, layout, LAYOUT_PITCH, LAYOUT_PITCH, polarity=0)
     with pytest.raises(InputError, match="scale search"):
         register(scan, layout, LAYOUT_PITCH, LAYOUT_PITCH, max_scale_error=0.6)
+    with pytest.raises(InputError, match=r"orientations \[\] is empty"):  # was an AttributeError
+        register(scan, layout, LAYOUT_PITCH, LAYOUT_PITCH, orientations=[])
     with pytest.raises(InputError, match="constant"):
         register(np.ones((64, 64)), layout, LAYOUT_PITCH, LAYOUT_PITCH)
     with pytest.raises(InputError, match="16..32768 px"):
