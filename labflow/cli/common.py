@@ -27,8 +27,11 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     typer.echo(f"labflow: warning: {message}", err=True)
 
 
-def _usage_error(e: Exception) -> typer.Exit:
-    """Print click's usage error (unknown option, missing argument, bad value) as one line."""
+def _usage_error(e: Any) -> typer.Exit:
+    """Print click's usage error (unknown option, missing argument, bad value) as one line.
+
+    ``e`` is a ClickException of whichever click typer uses, a class found at run time (above).
+    """
     if isinstance(e, _NoArgsIsHelp):  # a bare group: its help, as asked
         raise e
     ctx = getattr(e, "ctx", None)
@@ -45,13 +48,15 @@ class _Group(TyperGroup):
     exit code 2; a group run without a command still shows its help.
     """
 
-    def parse_args(self, ctx: typer.Context, args: list[str]) -> list[str]:
+    # typer's base class declares click's Context, which has no public name where typer vendors
+    # click; typer.Context is its subclass
+    def parse_args(self, ctx: typer.Context, args: list[str]) -> list[str]:  # type: ignore[override]
         try:
             return super().parse_args(ctx, args)
         except ClickException as e:
             raise _usage_error(e) from None
 
-    def invoke(self, ctx: typer.Context) -> Any:
+    def invoke(self, ctx: typer.Context) -> Any:  # type: ignore[override]  # as parse_args
         if signal.getsignal(signal.SIGINT) is console.at_start_up:  # the command starts now
             signal.signal(signal.SIGINT, signal.default_int_handler)
         before = len(_stored())
