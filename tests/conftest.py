@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -12,8 +13,10 @@ SHARED_DATA = ROOT.parent / "shared" / "data"
 
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
-    """The folder of real measured files (``../shared/data``); skip where it is absent."""
+    """The folder of real measured files (``../shared/data``); skip where it is absent, fail in CI."""
     if not SHARED_DATA.is_dir():
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"real data folder {SHARED_DATA} is absent; CI runs the real-data tests (README)")
         pytest.skip(f"real data folder {SHARED_DATA} is absent on this machine")
     return SHARED_DATA
 
