@@ -52,7 +52,8 @@ def test_upsample_then_area_downsample_is_identity(as_tensor: bool) -> None:
     values = np.arange(12.0).reshape(3, 4)
     values = torch.tensor(values) if as_tensor else values
     up = resample(values, coarse, fine, "nearest")
-    assert up.shape == (12, 16) and float(up[5, 9]) == float(values[1, 2])  # fine px (5, 9) lies in coarse (1, 2)
+    assert up.shape == (12, 16)
+    assert float(up[5, 9]) == float(values[1, 2])  # fine px (5, 9) lies in coarse (1, 2)
     back = resample(up, fine, coarse, "area")
     assert np.array_equal(np.asarray(back), np.asarray(values))
 
