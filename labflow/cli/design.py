@@ -55,3 +55,41 @@ def design_hologram(
         return
     typer.echo(f"{design.ref}  {design.short_id}  PSNR {design.metadata['metrics']['psnr_db']:.2f} dB  "
                f"loss {design.metadata['metrics']['loss']:.4g}  ({result.run.metadata['wall_time_s']:.1f} s)")
+
+
+@design_app.command("imaging")
+def design_imaging(
+    focal_length: Annotated[str, typer.Option(help="Focal length, e.g. 50mm.")] = "50mm",
+    aperture: Annotated[str, typer.Option(help="Clear aperture D, e.g. 2mm.")] = "2mm",
+    litho: Annotated[str, typer.Option(help="litho_model record to design through; omit: conventional.")
+                     ] = "",
+    design_pitch: Annotated[str, typer.Option(help="Writer pitch of the design, e.g. 2um.")] = "2um",
+    sensor_pitch: Annotated[str, typer.Option(help="Sensor pixel pitch, e.g. 5.36um.")] = "5.36um",
+    steps: Annotated[int, typer.Option(help="Adam steps.")] = 500,
+    name: Annotated[str, typer.Option(help="Record name.")] = "imaging-lens",
+    resume: Annotated[str, typer.Option(help="Checkpoint record to continue, or 'latest'.")] = "",
+    set_: SetOpt = None, store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    """Design a broadband imaging DOE lens through a litho model (supplement B.3), with its report.
+
+    Example: labflow design imaging --focal-length 50mm --aperture 2mm --litho litho_model:neural-r8
+    """
+    from labflow.recipes.params import parse_overrides
+    from labflow.recipes.runner import run_recipe
+    from labflow.units import parse_length
+
+    params = {"focal_length_m": parse_length(focal_length, "--focal-length"),
+              "aperture_m": parse_length(aperture, "--aperture"), "litho": litho,
+              "design_pitch_m": parse_length(design_pitch, "--design-pitch"),
+              "sensor_pitch_m": parse_length(sensor_pitch, "--sensor-pitch"), "steps": steps, "name": name,
+              "resume": resume}
+    with progress_bar("design.imaging") as progress:
+        result = run_recipe(open_store(store), "design.imaging", params, parse_overrides(set_ or []),
+                            progress=progress)
+    design = next(r for r in result.outputs if r.kind == "design")
+    m = design.metadata["metrics"]
+    if as_json:
+        print_json({"run": record_summary(result.run), "outputs": [record_summary(r) for r in result.outputs],
+                    "metrics": m})
+        return
+    typer.echo(f"{design.ref}  {design.short_id}  L_total {m['loss']['total']:.4g}  L_cst {m['cst']:.3g}  "
+               f"worst peak {m['worst_peak']:.3g}  ({result.run.metadata['wall_time_s']:.1f} s)")

@@ -26,6 +26,7 @@ RECIPES: dict[str, str] = {
     "layout.import": "labflow.recipes.layout_import",
     "design.fresnel-lens": "labflow.recipes.design_lens",
     "design.hologram": "labflow.recipes.design_hologram",
+    "design.imaging": "labflow.recipes.design_imaging",
     "layout.from-design": "labflow.recipes.layout_from_design",
     "simulate.psf": "labflow.recipes.simulate_psf",
     "report.psf": "labflow.recipes.report_psf",
