@@ -72,6 +72,7 @@ def design_imaging(
     """Design a broadband imaging DOE lens through a litho model (supplement B.3), with its report.
 
     Example: labflow design imaging --focal-length 50mm --aperture 2mm --litho litho_model:neural-r8
+    (then: labflow report write report:imaging-lens.report@latest -o lens.html)
     """
     from labflow.recipes.params import parse_overrides
     from labflow.recipes.runner import run_recipe

@@ -214,7 +214,7 @@ class ImagingForward:
         half = lens.aperture / 2
         inside = ((y**2 + x**2 <= half**2) if lens.shape == "circular"
                   else (y.abs() <= half) & (x.abs() <= half))
-        self.mask = inside.to(torch.float64)
+        self.mask = inside  # bool: 1 byte per simulation pixel
         if not bool(inside.any()):
             raise InputError(f"the {lens.aperture:.4g} m aperture holds no simulation pixel")
 
@@ -410,7 +410,7 @@ def psf_metrics(psf: torch.Tensor, names: Sequence[str], sensor_pitch: float, ee
     dict
         ``channels[name]``: ``peak`` (axis pixel), ``encircled_energy`` (within ``ee_radius``) and
         ``window_energy``, all fractions of the aperture's power, and ``mtf50_cy_per_mm`` (radial MTF
-        of the sensor PSF, pixel aperture included); ``energy_cst``, ``channel_cst`` and ``cst``
+        of the sensor PSF window, pixel aperture included, zero-padded to >= 64 px); ``energy_cst``, ``channel_cst`` and ``cst``
         (B.3, 0 when all channels are alike); ``worst_peak`` and ``worst_encircled_energy`` (the
         minimum over channels).
     """
@@ -425,7 +425,7 @@ def psf_metrics(psf: torch.Tensor, names: Sequence[str], sensor_pitch: float, ee
         total = float(image.sum())
         ee = float(encircled_energy(image, (sensor_pitch, sensor_pitch), np.asarray([ee_radius]),
                                     centre_px=(m // 2, m // 2))[0]) * total if total > 0 else 0.0
-        mtf = psf_mtf(image, sensor_pitch).radial if total > 0 else None
+        mtf = psf_mtf(image, sensor_pitch, size=max(64, m)).radial if total > 0 else None
         channels[name] = {"peak": float(image[m // 2, m // 2]), "encircled_energy": ee,
                           "window_energy": total,
                           "mtf50_cy_per_mm": (None if mtf is None or not math.isfinite(mtf.mtf50_cy_per_px)

@@ -54,7 +54,7 @@ def mtf_figure(psfs: Mapping[str, np.ndarray], names: Sequence[str], pitch: floa
     for ax, (label, stack) in zip(axes[0], psfs.items()):
         for name, image, colour in zip(names, stack, colours):
             if image.sum() > 0:
-                curve = psf_mtf(image, pitch).radial
+                curve = psf_mtf(image, pitch, size=max(64, image.shape[-1])).radial
                 ax.plot(curve.cy_per_mm(pitch), curve.mtf, color=colour, label=name)
         ax.axhline(0.5, color="0.6", lw=0.8)
         ax.set_title(label, fontsize="small")

@@ -52,6 +52,14 @@ def test_fresnel_baseline_focuses_at_f_to_the_diffraction_limited_airy_disk():
     first_zero = 1.22 * lam * f / aperture / d
     assert abs(int(profile[8:18].argmin()) + 8 - first_zero) <= 1
     assert profile[round(first_zero)] < 1e-3 * profile[0]
+    # it focuses at f: seen 3 % nearer or farther, the defocus phase at the rim is
+    # φ = π R² |1/f − 1/z| / λ ≈ 0.56 rad and the axial peak of a perfect lens drops to
+    # sinc²(φ / 2) = 0.974 of the in-focus Airy peak at that distance, π D² d² / (4 λ² z²)
+    for z in (0.97 * f, 1.03 * f):
+        off = ImagingForward(conventional(d), d, SILICA, Spectrum.band([lam]), Lens(z, aperture), d, 63)
+        peak = float(off.psf(fw.fresnel_heights(lam).double())[0, c, c])
+        phi = math.pi * (aperture / 2) ** 2 * abs(1 / f - 1 / z) / lam
+        assert peak / (psf[c, c] * (f / z) ** 2) == pytest.approx(np.sinc(phi / 2 / math.pi) ** 2, abs=0.002)
 
 
 def test_the_propagation_conserves_energy_and_the_sensor_integrates_it_exactly():
