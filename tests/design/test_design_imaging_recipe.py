@@ -121,3 +121,15 @@ def test_refusals_are_one_line_exit_2_and_store_nothing(store, litho, args, mess
     assert out.exit_code == 2, out.output
     assert message in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
     assert "Traceback" not in out.output and [r.id for r in store.log()] == before
+
+
+def test_the_paper_recipe_file_is_complete_and_valid():
+    from labflow.recipes.design_imaging import Params
+    from labflow.recipes.params import build_params
+
+    name, params = load_recipe_file(ROOT / "recipes" / "imaging_lens.toml")
+    p = build_params(name, Params, params)  # every key known, every value in range, memory estimate fits
+    assert name == "design.imaging" and set(params) == set(Params.__dataclass_fields__)
+    assert (p.design_pitch_m, p.simulation_pitch_m, p.fresnel_wavelength_m) == (2e-6, 250e-9, 550e-9)
+    assert (p.wavelength_min_m, p.wavelength_max_m, p.material, p.optic) == (450e-9, 650e-9, "OrmoComp",
+                                                                             "replica")
