@@ -145,6 +145,7 @@ def _spectrum(p: Params):
 def run(ctx: RunContext, p: Params) -> None:
     """Design a broadband imaging DOE lens through a litho model; compare it with Fresnel and conventional."""
     import json
+    import warnings
 
     import numpy as np
     import torch
@@ -181,8 +182,13 @@ def run(ctx: RunContext, p: Params) -> None:
         return ImagingForward(litho, p.design_pitch_m, material, spectrum, lens, p.sensor_pitch_m,
                               p.sensor_px, levels=levels, polarity=p.optic, tile=p.tile_px)
 
-    aware = forward_for(stage)
-    conventional = forward_for(nearest) if p.litho else aware
+    with warnings.catch_warnings(record=True) as caught:  # kept for the report, then shown as usual
+        warnings.simplefilter("always")
+        aware = forward_for(stage)
+        conventional = forward_for(nearest) if p.litho else aware
+    notes = list(dict.fromkeys(str(w.message) for w in caught))
+    for w in caught:
+        warnings.warn(w.message, stacklevel=2)
     target = target_psf(aware.channels, p.sensor_px, p.target_sigma_px).to(device)
     centre = spectrum.wavelengths[len(spectrum.wavelengths) // 2]
     ee_radius = p.ee_radius_m or 1.22 * centre * p.focal_length_m / p.aperture_m
@@ -274,12 +280,12 @@ def run(ctx: RunContext, p: Params) -> None:
 
         page = build({k: v.cpu().numpy() for k, v in psfs.items()}, evaluated, list(spectrum.names),
                      p.sensor_pitch_m, ee_radius, meta["extra"] | {"litho_model": stage.label},
-                     {"design": result.losses, **({"conventional": conv.losses} if p.litho else {})})
+                     {"design": result.losses, **({"conventional": conv.losses} if p.litho else {})}, notes)
         ctx.put("report", f"{base}.report", {
             "report_type": "imaging_design", "title": f"Broadband imaging lens {base}",
             "inputs": {"design": design_id, **({"conventional": ids["conventional (nearest upsample)"]}
                                                if p.litho else {})},
-            "metrics": {"designs": evaluated, "ee_radius_m": ee_radius}, "warnings": []},
+            "metrics": {"designs": evaluated, "ee_radius_m": ee_radius}, "warnings": notes},
             {"html": Array(np.frombuffer(page.html().encode("utf-8"), np.uint8), "1")},
             parents + [design_id])
 

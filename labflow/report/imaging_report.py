@@ -105,7 +105,7 @@ def loss_figure(losses: Mapping[str, Sequence[float]]):
 
 def build(psfs: Mapping[str, np.ndarray], evaluated: Mapping[str, Mapping[str, Any]], names: Sequence[str],
           pitch: float, radius: float, settings: Mapping[str, Any],
-          losses: Mapping[str, Sequence[float]]) -> Report:
+          losses: Mapping[str, Sequence[float]], warnings: Sequence[str] = ()) -> Report:
     """The report page.
 
     Parameters
@@ -122,6 +122,8 @@ def build(psfs: Mapping[str, np.ndarray], evaluated: Mapping[str, Mapping[str, A
         The design's settings, shown as a table.
     losses
         Optimised design → its loss per step.
+    warnings
+        Findings to flag at the top (e.g. a material used outside its valid wavelength range).
     """
     rep = Report("Broadband imaging DOE lens")
     rep.text(f"Lens f = {settings['focal_length_m'] * 1e3:.4g} mm, {settings['aperture_shape']} aperture "
@@ -130,6 +132,8 @@ def build(psfs: Mapping[str, np.ndarray], evaluated: Mapping[str, Mapping[str, A
              f"{settings['levels']} levels, propagated by BL-ASM to the focal plane and integrated over "
              f"{settings['sensor_pitch_m'] * 1e6:.4g} µm sensor pixels. Powers are fractions of the power "
              f"through the aperture.")
+    for text in warnings:
+        rep.warning(text)
     rep.table(["setting", "value"], [[k, v] for k, v in settings.items()])
     rep.heading("PSFs per channel")
     rep.figure(psf_figure(psfs, names, pitch), "PSF of each design (rows) and channel (columns)",

@@ -105,6 +105,24 @@ def test_the_broadband_design_is_more_consistent_and_better_in_its_worst_channel
     assert base["channels"]["550nm"]["peak"] > mine["channels"]["550nm"]["peak"]  # the price: λ0's peak
 
 
+
+@pytest.mark.slow
+def test_designing_through_the_litho_model_beats_the_nearest_upsample_design_under_it():
+    from labflow.litho.physical import PhysicalLitho
+
+    # a fabrication process that blurs the written depth by σ = 1.5 µm (zones at the rim are ~13 µm
+    # wide), the design's litho model; the conventional design assumes the nearest upsample
+    process = LithoStage(PhysicalLitho(sigma=1.5e-6, pitch=1e-6, r=1), 1e-6, 1e-6, "physical")
+    spectrum = Spectrum.even(450e-9, 650e-9, 3)
+    aware, nearest = (ImagingForward(stage, 2e-6, SILICA, spectrum, Lens(1.5e-3, 128e-6), 4e-6, 9)
+                      for stage in (process, LithoStage(NearestUpsample(r=1), 1e-6, 1e-6, "nearest")))
+    target, start = target_psf(3, 9), aware.fresnel_heights()
+    runs = [design_imaging(fw, target, start, steps=20, lr=0.03, max_height=aware.two_pi_height(650e-9))
+            for fw in (aware, nearest)]
+    # both judged under the process (measured: L_total 9.90 vs 10.33, L_cst 0.61 vs 0.64)
+    (mine, conventional) = (aware.loss(r.heights, target).as_floats() for r in runs)
+    assert mine["total"] < conventional["total"] - 0.2 and mine["cst"] < conventional["cst"]
+
 def test_psf_gradcheck_float64():
     fw = ImagingForward(conventional(2e-6), 2e-6, SILICA, Spectrum(
         (450e-9, 650e-9), ((1.0, 0.5), (0.0, 1.0)), ("B", "R")), Lens(1e-3, 12e-6), 2.5e-6, 3)

@@ -56,10 +56,15 @@ def test_the_small_recipe_file_designs_and_reports(store):
 
 
 @pytest.mark.slow
-def test_through_a_litho_model_all_three_designs(store, litho):
-    params = TINY | {"litho": litho.id, "steps": 2, "checkpoint_every": 100}
-    result = run_recipe(store, "design.imaging", params)
+def test_through_a_litho_model_all_three_designs_and_a_material_out_of_range(store, litho):
+    # OrmoComp's dispersion holds from 589 nm: the 450 nm channel warns, and the report says so
+    params = TINY | {"litho": litho.id, "steps": 2, "checkpoint_every": 100, "material": "OrmoComp"}
+    with pytest.warns(UserWarning) as caught:
+        result = run_recipe(store, "design.imaging", params)
+    assert any("valid range" in str(w.message) for w in caught)
     design, conventional, report = result.outputs
+    assert any("valid range" in w for w in report.metadata["warnings"])
+    assert 'class="warning"' in report.read("html").tobytes().decode()
     assert litho.id in design.parents and design.metadata["extra"]["simulation_pitch_m"] == 0.5e-6
     assert conventional.ref == "design:imaging-lens.conventional@1"
     assert list(report.metadata["metrics"]["designs"]) == [
