@@ -244,13 +244,15 @@ class ImagingForward:
         relief = self.forward.fabricate(heights)
         real = relief.dtype
         cdtype = torch.complex128 if real == torch.float64 else torch.complex64
-        mask = self.mask.to(relief.device, real)
-        s = self._s.to(relief.device, real)
+        if self.mask.device != relief.device:  # moved once, not every step
+            self.mask, self._s = self.mask.to(relief.device), self._s.to(relief.device)
+        outside = ~self.mask
+        s = self._s.to(real)
         a, b = self._rows
         lam = self.forward.wavelengths.to(relief.device)
         per_wavelength = []
         for w in range(len(lam)):  # one field at a time: memory is one padded spectrum, not W of them
-            t = transmission(relief, lam[w], self.forward.material, dtype=cdtype) * mask
+            t = transmission(relief, lam[w], self.forward.material, dtype=cdtype).masked_fill(outside, 0)
             # no band-limit warning: light beyond the band limit travels more than the grid's width
             # sideways over f, so it lands outside the sensor window (which lies inside the grid)
             # and counts as lost, as it would be on the sensor
@@ -258,7 +260,7 @@ class ImagingForward:
                                  check=False)
             power = u[..., a:b, a:b].abs() ** 2
             per_wavelength.append(s @ power @ s.T)
-        stack = torch.stack(per_wavelength) / mask.sum()
+        stack = torch.stack(per_wavelength) / self.mask.sum().to(real)
         return torch.einsum("cw,whx->chx", self.spectrum.matrix(real).to(relief.device), stack)
 
     def loss(self, heights: torch.Tensor, target: torch.Tensor, eps: float = EPS) -> BroadbandLoss:
@@ -410,9 +412,9 @@ def psf_metrics(psf: torch.Tensor, names: Sequence[str], sensor_pitch: float, ee
     dict
         ``channels[name]``: ``peak`` (axis pixel), ``encircled_energy`` (within ``ee_radius``) and
         ``window_energy``, all fractions of the aperture's power, and ``mtf50_cy_per_mm`` (radial MTF
-        of the sensor PSF window, pixel aperture included, zero-padded to >= 64 px); ``energy_cst``, ``channel_cst`` and ``cst``
-        (B.3, 0 when all channels are alike); ``worst_peak`` and ``worst_encircled_energy`` (the
-        minimum over channels).
+        of the sensor PSF window, pixel aperture included, zero-padded to >= 64 px); ``energy_cst``,
+        ``channel_cst`` and ``cst`` (B.3, 0 when all channels are alike); ``worst_peak`` and
+        ``worst_encircled_energy`` (the minimum over channels).
     """
     from labflow.capture.compare import encircled_energy
     from labflow.capture.mtf import psf_mtf
@@ -420,7 +422,7 @@ def psf_metrics(psf: torch.Tensor, names: Sequence[str], sensor_pitch: float, ee
     p = psf.detach().to("cpu", torch.float64)
     terms = broadband_loss(p, p, eps=eps)  # only the target-free terms are read
     m = p.shape[-1]
-    channels = {}
+    channels: dict[str, dict[str, Any]] = {}
     for name, image in zip(names, p.numpy()):
         total = float(image.sum())
         ee = float(encircled_energy(image, (sensor_pitch, sensor_pitch), np.asarray([ee_radius]),

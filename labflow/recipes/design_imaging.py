@@ -4,8 +4,9 @@ Wires records only; the maths is :mod:`labflow.design.imaging`. Outputs: the fab
 ``design`` record (heights, loss curve, PSF stack, per-channel metrics; parents: the litho model and
 a material calibration where one is named), the conventional nearest-upsample design
 ``<name>.conventional`` where a litho model is given, and a ``report`` record comparing them with the
-Fresnel baseline. Checkpoints ``<name>.checkpoint`` are stored as they are made, outside the run's
-all-or-nothing outputs, so that an interrupted or diverged design resumes from its last good step.
+Fresnel baseline. Checkpoints ``<name>.checkpoint`` of the fabrication-aware design are stored as they
+are made, outside the run's all-or-nothing outputs, so that an interrupted or diverged design resumes
+from its last good step (the conventional design, run after it, is made again in full).
 """
 
 from __future__ import annotations
