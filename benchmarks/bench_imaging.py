@@ -9,9 +9,9 @@ F = 16, N = 2, r = 4 from 1 µm to the 250 nm simulation pitch, fused silica, th
 650 nm, BL-ASM to f = 10 mm, an 11 px sensor window of 5.36 µm) and one Adam step. The baseline, in
 the same process on the same grid, is the forward and backward pass of the optics alone (the
 transmission of a height map at the simulation pitch inside the aperture, BL-ASM at the three
-wavelengths, |U|²): the ratio says what the levels, the litho model, the sensor integration and the
-loss add. Each size runs in its own subprocess, so its peak memory (``ru_maxrss`` on CPU,
-``torch.cuda.max_memory_allocated`` on CUDA) is its own.
+wavelengths, |U|² on the sensor window's rows and columns): the ratio says what the levels, the
+litho model, the sensor integration and the loss add. Each size runs in its own subprocess, so its
+peak memory (``ru_maxrss`` on CPU, ``torch.cuda.max_memory_allocated`` on CUDA) is its own.
 """
 
 from __future__ import annotations
@@ -68,10 +68,13 @@ def run_size(n: int, steps: int, threads: int) -> dict:
         fw.loss(u * h2pi, target).total.backward()
         adam.step()
 
+    a, b = fw._rows  # the simulation rows and columns the sensor window covers, as the design crops
+
     def optics_only() -> None:
         relief.grad = None
-        total = sum((angular_spectrum(transmission(relief, lam, silica) * mask, fw.grid, lam, F, check=False)
-                     .abs() ** 2).sum() for lam in LAMBDAS)
+        fields = (angular_spectrum(transmission(relief, lam, silica).masked_fill(~mask, 0), fw.grid, lam, F,
+                                   check=False) for lam in LAMBDAS)
+        total = sum((u[a:b, a:b].abs() ** 2).sum() for u in fields)
         total.backward()
 
     design_step(), optics_only()  # warm-up: transfer functions cached, kernels loaded

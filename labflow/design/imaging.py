@@ -209,8 +209,9 @@ class ImagingForward:
         used = torch.nonzero(s.sum(dim=0) > 0)[:, 0]
         self._rows = (int(used[0]), int(used[-1]) + 1)
         self._s = s[:, self._rows[0]:self._rows[1]]
-        y = torch.as_tensor(self.grid.y, dtype=torch.float64)[:, None]
-        x = torch.as_tensor(self.grid.x, dtype=torch.float64)[None, :]
+        # float32 is ample for a stop (1e-7 relative) and halves the full-grid temporary
+        y = torch.as_tensor(self.grid.y, dtype=torch.float32)[:, None]
+        x = torch.as_tensor(self.grid.x, dtype=torch.float32)[None, :]
         half = lens.aperture / 2
         inside = ((y**2 + x**2 <= half**2) if lens.shape == "circular"
                   else (y.abs() <= half) & (x.abs() <= half))
