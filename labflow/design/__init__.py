@@ -6,4 +6,6 @@ Pure torch code; nothing here opens the store or files. Import the submodule you
 - :mod:`~labflow.design.losses` — B.2 hologram loss, B.3 broadband PSF loss, PSNR
 - :mod:`~labflow.design.forward` — heights → levels → litho model → phase → propagation → intensity
 - :mod:`~labflow.design.hologram` — Adam hologram design with checkpoints; Gerchberg–Saxton
+- :mod:`~labflow.design.imaging` — broadband imaging lens (B.3): PSFs on the sensor, Fresnel baseline
+- :mod:`~labflow.design.adam` — the Adam loop on heights: checkpoints, resume, NaN stop
 """

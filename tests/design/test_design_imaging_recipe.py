@@ -109,6 +109,11 @@ def test_cli_designs_and_prints_json(store):
     assert out.exit_code == 0, out.output
     data = json.loads(out.stdout)
     assert data["metrics"]["steps"] == 2 and set(data["metrics"]["channels"]) == {"450nm", "550nm", "650nm"}
+    out = invoke("design", "imaging", "--focal-length", "2mm", "--aperture", "128um", "--sensor-pitch", "4um",
+                 "--steps", 1, "--name", "again", "--set", "channels=3", "--set", "material='fused silica'",
+                 "--set", "sensor_px=9", "--set", "report=false", "--store", store.root)
+    assert out.exit_code == 0, out.output
+    assert out.stdout.startswith("design:again@1") and "L_cst" in out.stdout
 
 
 @pytest.mark.parametrize(("args", "message"), [
