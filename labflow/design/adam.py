@@ -18,7 +18,7 @@ from labflow.errors import InputError
 
 
 def adam_heights(
-    objective: Callable[[torch.Tensor], torch.Tensor],
+    objective: Callable[[torch.Tensor], torch.Tensor | tuple[torch.Tensor, torch.Tensor]],
     start: torch.Tensor | Checkpoint,
     *,
     steps: int,
@@ -26,15 +26,16 @@ def adam_heights(
     max_height: float,
     checkpoint_every: int = 0,
     on_checkpoint: Callable[[Checkpoint], None] | None = None,
-    progress: Callable[[int, float], None] | None = None,
+    progress: Callable[[int, float, float | None], None] | None = None,
     device: torch.device | str | None = None,
-) -> tuple[torch.Tensor, list[float]]:
+) -> tuple[torch.Tensor, list[float], list[float]]:
     """Minimise ``objective(heights)`` over the heights with Adam.
 
     Parameters
     ----------
     objective : callable
-        ``objective(heights) -> loss``: heights (H, W) in metres to a scalar tensor, differentiable.
+        ``objective(heights) -> loss``: heights (H, W) in metres to a scalar tensor, differentiable;
+        or ``-> (loss, metric)`` with a scalar figure of merit to log beside it (a hologram's PSNR).
     start : torch.Tensor or Checkpoint
         (H, W) starting heights, metres, or a checkpoint to resume from.
     steps : int
@@ -46,9 +47,9 @@ def adam_heights(
     checkpoint_every : int
         K: hand a checkpoint to ``on_checkpoint`` after every K steps (0: never).
     on_checkpoint : callable, optional
-        Receives each :class:`Checkpoint` (its ``psnr_db`` list is left empty).
+        Receives each :class:`Checkpoint` (its ``psnr_db`` holds the metrics, if any).
     progress : callable, optional
-        ``progress(step, loss)`` after every step.
+        ``progress(step, loss, metric)`` after every step (``metric`` ``None`` without one).
     device : torch.device or str, optional
         Where to optimise; default the start's device.
 
@@ -56,8 +57,8 @@ def adam_heights(
     -------
     heights : torch.Tensor
         (H, W) continuous heights after the last step, metres, float32.
-    losses : list of float
-        The loss at the input of each step (the history of a checkpoint included).
+    losses, metrics : list of float
+        The loss (and metric) at the input of each step (the history of a checkpoint included).
 
     Raises
     ------
@@ -72,6 +73,7 @@ def adam_heights(
     u = (heights.detach().to(device or heights.device, torch.float32) / max_height).clone().requires_grad_()
     adam = torch.optim.Adam([u], lr=lr)
     losses = [] if resume is None else list(resume.losses)
+    metrics = [] if resume is None else list(resume.psnr_db)
     if resume is not None:
         if resume.exp_avg.shape != u.shape or resume.exp_avg_sq.shape != u.shape:
             raise InputError(f"checkpoint moments {tuple(resume.exp_avg.shape)} do not match its heights "
@@ -82,7 +84,8 @@ def adam_heights(
     last_good = resume
     for step in range(0 if resume is None else resume.step, steps):
         adam.zero_grad()
-        loss = objective(u * max_height)
+        out = objective(u * max_height)
+        loss, metric = out if isinstance(out, tuple) else (out, None)
         if not bool(torch.isfinite(loss)):
             where = (f"the last good checkpoint is step {last_good.step}" if last_good
                      else "no checkpoint was made")
@@ -93,12 +96,14 @@ def adam_heights(
         with torch.no_grad():
             u.clamp_(0, 1)
         losses.append(loss.item())
+        if metric is not None:
+            metrics.append(float(metric))
         if progress is not None:
-            progress(step + 1, losses[-1])
+            progress(step + 1, losses[-1], None if metric is None else metrics[-1])
         if checkpoint_every and (step + 1) % checkpoint_every == 0 and on_checkpoint is not None:
             state = adam.state[u]
             last_good = Checkpoint(step + 1, (u.detach() * max_height).cpu(),
                                    state["exp_avg"].to("cpu", copy=True),
-                                   state["exp_avg_sq"].to("cpu", copy=True), list(losses))
+                                   state["exp_avg_sq"].to("cpu", copy=True), list(losses), list(metrics))
             on_checkpoint(last_good)
-    return u.detach() * max_height, losses
+    return u.detach() * max_height, losses, metrics

@@ -147,61 +147,29 @@ def design_hologram(
         At the first step whose loss is NaN or infinite, naming the step and the last good
         checkpoint (which was handed to ``on_checkpoint`` before and is not touched).
     """
+    from labflow.design.adam import adam_heights
+
     target = check_target(target)
     if steps < 0 or checkpoint_every < 0 or not max_height > 0 or not lr > 0:
         raise InputError(f"design_hologram: steps ({steps}) and checkpoint_every ({checkpoint_every}) "
                          f"must be >= 0, max_height ({max_height} m) and lr ({lr}) > 0")
-    resume = start if isinstance(start, Checkpoint) else None
-    heights = (resume.heights if resume else start).detach().to(target.device, torch.float32)
-    u = (heights / max_height).clone().requires_grad_()
-    adam = torch.optim.Adam([u], lr=lr)
-    losses = [] if resume is None else list(resume.losses)
-    psnrs = [] if resume is None else list(resume.psnr_db)
-    first = 0 if resume is None else resume.step
-    if resume is not None:
-        if resume.exp_avg.shape != u.shape or resume.exp_avg_sq.shape != u.shape:
-            raise InputError(f"checkpoint moments {tuple(resume.exp_avg.shape)} do not match its heights "
-                             f"{tuple(u.shape)}")
-        adam.state[u] = {"step": torch.tensor(float(resume.step)),
-                         "exp_avg": resume.exp_avg.to(u.device, torch.float32, copy=True),
-                         "exp_avg_sq": resume.exp_avg_sq.to(u.device, torch.float32, copy=True)}
-    last_good = resume
 
-    def evaluate(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        intensity = forward.intensity(x * max_height, tuple(target.shape))
+    def evaluate(heights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        intensity = forward.intensity(heights, tuple(target.shape))
         t = target.to(intensity.dtype)
         loss = hologram_loss(intensity, t.expand_as(intensity), beta, eps).mean()
         return loss, psnr(intensity.detach(), t.expand_as(intensity)).mean()
 
-    for step in range(first, steps):
-        adam.zero_grad()
-        loss, quality = evaluate(u)
-        if not bool(torch.isfinite(loss)):
-            where = (f"the last good checkpoint is step {last_good.step}" if last_good
-                     else "no checkpoint was made")
-            raise LossNotFinite(f"the design loss is {loss.item()} at step {step + 1}; {where}; resume from "
-                                f"it with a smaller lr", step + 1, last_good)
-        loss.backward()
-        adam.step()
-        with torch.no_grad():
-            u.clamp_(0, 1)
-        losses.append(loss.item())
-        psnrs.append(quality.item())
-        if progress is not None:
-            progress(step + 1, losses[-1], psnrs[-1])
-        if checkpoint_every and (step + 1) % checkpoint_every == 0 and on_checkpoint is not None:
-            state = adam.state[u]
-            last_good = Checkpoint(step + 1, (u.detach() * max_height).cpu(),
-                                   state["exp_avg"].to("cpu", copy=True),
-                                   state["exp_avg_sq"].to("cpu", copy=True), list(losses), list(psnrs))
-            on_checkpoint(last_good)
+    heights, losses, psnrs = adam_heights(
+        evaluate, start, steps=steps, lr=lr, max_height=max_height, checkpoint_every=checkpoint_every,
+        on_checkpoint=on_checkpoint, progress=progress, device=target.device)  # type: ignore[arg-type]
     with torch.no_grad():
-        final = u.detach() * max_height
+        final = heights
         if forward.levels is not None:
             from labflow.design.forward import quantise
 
             final = quantise(final, forward.levels)
-        loss, quality = evaluate(final / max_height)
+        loss, quality = evaluate(final)
     return HologramDesign(final, losses, psnrs, loss.item(), quality.item())
 
 

@@ -380,9 +380,10 @@ def design_imaging(
             or not bool((target > 0).any()):
         raise InputError(f"the target PSF must be a finite, non-negative (channels, m, m) = {want} stack "
                          f"with some energy; got shape {tuple(target.shape)}")
-    heights, losses = adam_heights(lambda h: forward.loss(h, target, eps).total, start, steps=steps, lr=lr,
-                                   max_height=max_height, checkpoint_every=checkpoint_every,
-                                   on_checkpoint=on_checkpoint, progress=progress)
+    heights, losses, _ = adam_heights(
+        lambda h: forward.loss(h, target, eps).total, start, steps=steps, lr=lr, max_height=max_height,
+        checkpoint_every=checkpoint_every, on_checkpoint=on_checkpoint,
+        progress=None if progress is None else lambda step, loss, _: progress(step, loss))
     with torch.no_grad():
         if forward.forward.levels is not None:
             heights = quantise(heights, forward.forward.levels)
