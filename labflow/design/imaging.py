@@ -190,8 +190,10 @@ class ImagingForward:
         n = max(1, math.ceil(lens.aperture / design_pitch - 1e-9))
         self.design_shape = (n, n)
         self.grid = self.forward.simulation_grid(self.design_shape)
-        # the design pixels in the simulation frame: both grids share their outer corner
-        self.design_grid = Grid(self.design_shape, (design_pitch, design_pitch), self.grid.origin)
+        # the design pixels in the simulation frame: both grids share their footprint (outer corner)
+        corner = self.grid.corner
+        self.design_grid = Grid(self.design_shape, (design_pitch, design_pitch),
+                                (corner[0] + design_pitch / 2, corner[1] + design_pitch / 2))
         check_lens_sampling(lens, self.design_grid, min(spectrum.wavelengths))
         if sensor_px < 3 or sensor_px % 2 == 0 or not sensor_pitch > 0:
             raise InputError(f"the sensor window must be an odd number >= 3 of pixels of a positive pitch; "
