@@ -130,11 +130,16 @@ def test_psf_gradcheck_float64():
     assert torch.autograd.gradcheck(lambda x: fw.psf(x * 1e-6), (h_um,), atol=1e-6)
 
 
-def test_nearest_upsample_forward_runs_on_the_simulation_grid():
+def test_nearest_upsample_forward_runs_on_the_simulation_grid_with_the_lens_on_the_axis():
     fw = ImagingForward(LithoStage(NearestUpsample(r=2), 1e-6, 0.5e-6), 2e-6, SILICA,
-                        Spectrum.band([550e-9]), Lens(2e-3, 64e-6), 4e-6, 5)
+                        Spectrum.band([550e-9]), Lens(2e-3, 64e-6), 0.5e-6, 61)
     assert fw.design_shape == (32, 32) and fw.grid.shape == (128, 128) and fw.grid.pitch == (0.5e-6, 0.5e-6)
-    assert fw.psf(fw.fresnel_heights()).shape == (1, 5, 5)
+    psf = fw.psf(fw.fresnel_heights().double())[0].numpy()
+    # the design's samples sit at its pixel centres on the simulation grid's footprint, so the
+    # Fresnel lens is centred within half a simulation pixel (0.25 µm) of the axis, not a design pixel off
+    r = (np.arange(61) - 30) * 0.5e-6
+    centroid = [float((psf.sum(axis=1 - k) * r).sum() / psf.sum()) for k in (0, 1)]
+    assert max(abs(c) for c in centroid) < 0.3e-6, centroid
 
 
 def test_aliasing_zones_name_the_largest_aperture_and_shortest_focal_length():
