@@ -7,14 +7,18 @@
    lens is designed in it, turned into writer gray levels through that measured curve, and the PSF
    of the replica it writes is simulated at three wavelengths (450, 550, 650 nm) by band-limited
    angular-spectrum propagation (the focus at the design wavelength is checked against Airy).
-3. Litho model: random layouts are "fabricated" and "scanned" at twice the layout resolution,
-   registered, cut into a pair data set, and a small neural litho model (Table S1) is trained on it
-   and compared with nearest-neighbour upsampling on held-out scans.
-4. Capture and compare: the "fabricated" lens (its simulated PSF with a little scatter added) is
+3. Litho models: random layouts (a smooth relief in gray steps, with tiles of random 2 µm pixels
+   like a hologram's) are "fabricated" and "scanned" at twice the layout resolution, registered, cut
+   into a pair data set split by scan, and a small neural litho model (Table S1) and the physical
+   one (Gaussian blur, monotone curve) are trained on it and compared with nearest-neighbour
+   upsampling on a test scan that neither trained them nor chose their epoch.
+4. Hologram: a 64² far-field hologram is designed through each of the three models
+   (``design.hologram``) and every design is evaluated under every model and under the synthetic
+   fabrication itself (Table S2's cross-evaluation, :mod:`labflow.demo_hologram`).
+5. Capture and compare: the "fabricated" lens (its simulated PSF with a little scatter added) is
    photographed as a point source and as a test chart on a synthetic Bayer sensor, written as DNG
    files, ingested, and its measured PSF reported against the simulated one (``report.psf``).
-
-4. Handoff: the lens layout is exported as a writer package (GDS with 1 mm cells and a 16-bit
+6. Handoff: the lens layout is exported as a writer package (GDS with 1 mm cells and a 16-bit
    TIFF, manifest and preview) and verified pixel for pixel by reading it back.
 
 Every step is a recipe, so the store holds the ``run`` records and the lineage a real experiment
@@ -23,6 +27,7 @@ would have. Synthetic truths come from :mod:`labflow.synthetic`.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import math
 import warnings
@@ -45,6 +50,8 @@ LEVELS = 1024
 BLUR_SIGMA_M = 0.8e-6
 SENSOR_PITCH_M = 4e-6
 SCATTER_SIGMA_M = 1.5e-6   # the fabricated lens's extra blur (surface roughness) in the synthetic truth
+LITHO_SCANS = 4            # synthetic replica scans: training, early stopping and test ones
+HOLOGRAM_MAX_GRAY = 904    # one 2π depth at 550 nm in the replica polymer (1.06 µm) in gray levels
 
 
 class _Demo:
@@ -107,7 +114,7 @@ def _lens(demo: _Demo, curve) -> dict[str, Any]:
                        "first_zero_m": first_minimum_radius(r, prof),
                        "airy_first_zero_m": 1.22 * lam * FOCAL_LENGTH_M / DIAMETER_M,
                        "focal_length_m": FOCAL_LENGTH_M * DESIGN_WAVELENGTH_M / lam})
-    return {"design": design, "layout": layout, "simulation": sim, "psf_checks": checks}
+    return {"design": design, "layout": layout, "simulation": sim, "psf_checks": checks, "material": material}
 
 
 def _calibration(demo: _Demo) -> dict[str, Any]:
@@ -138,9 +145,20 @@ def _calibration(demo: _Demo) -> dict[str, Any]:
             "fit_error_rms_m": float(np.sqrt(np.mean((fitted[inside] - true[inside]) ** 2)))}
 
 
+def _random_layout(rng: np.random.Generator, n: int = 96) -> np.ndarray:
+    """Gray levels of a training layout: a smooth relief in 10 steps, with a checkerboard of 24 px tiles
+    holding random 2 µm pixels of any level up to ``HOLOGRAM_MAX_GRAY``, as a hologram design has."""
+    from scipy.ndimage import gaussian_filter
+
+    field = gaussian_filter(rng.normal(size=(n, n)), 3.0)
+    gray = np.rint((field - field.min()) / np.ptp(field) * 9) * 100
+    pixels = np.kron(rng.integers(0, HOLOGRAM_MAX_GRAY + 1, size=(n // 2, n // 2)), np.ones((2, 2)))
+    tiles = np.kron(np.indices((n // 24, n // 24)).sum(axis=0) % 2, np.ones((24, 24), bool)).astype(bool)
+    return np.where(tiles, pixels, gray)
+
+
 def _litho(demo: _Demo) -> dict[str, Any]:
     import cv2
-    from scipy.ndimage import gaussian_filter
 
     from labflow.io.afm.gsf_writer import write_gsf
     from labflow.synthetic import ContrastTruth, afm_scan, fabricate
@@ -149,9 +167,8 @@ def _litho(demo: _Demo) -> dict[str, Any]:
     rng = np.random.default_rng(7)
     registered = []
     fine = WRITER_PITCH_M / 2
-    for i in range(4):
-        field = gaussian_filter(rng.normal(size=(96, 96)), 3.0)
-        gray = np.clip(np.rint((field - field.min()) / np.ptp(field) * 9) * 100, 0, LEVELS - 1)
+    for i in range(LITHO_SCANS):
+        gray = _random_layout(rng)
         image = demo.root / f"layout-{i}.png"
         cv2.imwrite(str(image), gray.astype(np.uint16))
         demo.wrote(image)
@@ -169,13 +186,15 @@ def _litho(demo: _Demo) -> dict[str, Any]:
     (dataset,) = demo.run("dataset.build", {"scans": registered, "input_pitch_m": WRITER_PITCH_M,
                                             "output_pitch_m": fine, "crop_px": 24, "stride_px": 12,
                                             "name": "demo-pairs"})
-    # 24 epochs at lr 1e-2: shape error (crop means removed) 24.5 nm against nearest's 33.3 nm;
-    # 12 epochs at 3e-3 left it at 43.9 nm, behind nearest
-    (model,) = demo.run("litho.train", {"dataset": dataset.id, "model": "neural", "f0": 12, "fi": 12,
-                                        "n_blocks": 2, "crop": 16, "batch": 8, "steps_per_epoch": 20,
-                                        "max_epochs": 24, "patience": 6, "lr": 1e-2, "seed": 0,
-                                        "name": "demo-neural"})
-    return {"dataset": dataset, "model": model}
+    common = {"dataset": dataset.id, "crop": 16, "batch": 8, "steps_per_epoch": 20, "seed": 0}
+    (model,) = demo.run("litho.train", common | {"model": "neural", "f0": 12, "fi": 12, "n_blocks": 2,
+                                                 "max_epochs": 24, "patience": 6, "lr": 1e-2,
+                                                 "name": "demo-neural"})
+    (physical,) = demo.run("litho.train", common | {"model": "physical", "sigma_m": 0.5e-6, "max_epochs": 24,
+                                                    "patience": 6, "lr": 3e-2, "name": "demo-physical"})
+    (nearest,) = demo.run("litho.train", {"dataset": dataset.id, "model": "nearest", "seed": 0,
+                                          "name": "demo-nearest"})
+    return {"dataset": dataset, "model": model, "physical": physical, "nearest": nearest}
 
 
 def _capture(demo: _Demo, sim) -> dict[str, Any]:
@@ -234,63 +253,107 @@ def run_demo(store: Path | None = None, echo: Callable[[str], Any] | None = None
     dict
         ``store``, ``report`` and ``bundle`` paths, the record ids, and the physical checks.
     """
-    from labflow.store.bundle import export_bundle
-
     store = Path(store or f"labflow-demo-{dt.datetime.now():%Y%m%d-%H%M%S}")
     if store.exists() and any(store.iterdir()):
         raise StoreError(f"{store} exists and is not empty; the demo makes a new store, give a new folder")
     say = echo or (lambda text: None)
-    demo = _Demo(store, say)
-    say("step 1 of 5: a contrast curve from a synthetic step-wedge scan")
+    with _one_torch_thread():
+        return _run(_Demo(store, say), say)
+
+
+@contextlib.contextmanager
+def _one_torch_thread():
+    """Torch on one thread while the demo runs: its tensors are small, and on a loaded 2-core machine
+    torch's thread pool cost 18x the work (a physical-model training step: 113 ms on 2 threads, 6 ms on 1)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _run(demo: _Demo, say: Callable[[str], Any]) -> dict[str, Any]:
+    from labflow.demo_hologram import design_holograms
+    from labflow.store.bundle import export_bundle
+    from labflow.synthetic import ContrastTruth, fabrication_litho
+
+    say("step 1 of 6: a contrast curve from a synthetic step-wedge scan")
     calib = _calibration(demo)
-    say("step 2 of 5: a Fresnel lens designed, written through that curve, its PSF simulated")
+    say("step 2 of 6: a Fresnel lens designed, written through that curve, its PSF simulated")
     lens = _lens(demo, calib["curve"])
-    say("step 3 of 5: a neural litho model trained on synthetic fabricated pairs")
+    say("step 3 of 6: neural and physical litho models trained on synthetic fabricated pairs")
     litho = _litho(demo)
-    say("step 4 of 5: the lens photographed on a synthetic sensor and compared with its simulation")
+    say("step 4 of 6: a hologram designed through each litho model, evaluated under each and the truth")
+    truth = ContrastTruth()
+    hologram = design_holograms(
+        demo, {"nearest": litho["nearest"], "physical": litho["physical"], "neural": litho["model"]},
+        lens["material"], DESIGN_WAVELENGTH_M, truth.max_depth_m / (LEVELS - 1), LEVELS,
+        fabrication_litho(truth, BLUR_SIGMA_M, WRITER_PITCH_M, 2))
+    say("step 5 of 6: the lens photographed on a synthetic sensor and compared with its simulation")
     capture = _capture(demo, lens["simulation"])
     verify = demo.store.verify()
     root = demo.root
     bundle = export_bundle(demo.store, [lens["simulation"].id, litho["model"].id], root / "demo-bundle.h5")
     demo.wrote(root / "demo-bundle.h5")
-    report = demo.wrote(_report(demo, lens, calib, litho, verify, len(bundle), capture))
+    report = demo.wrote(_report(demo, lens, calib, litho, hologram, verify, len(bundle), capture))
     design_check = next(c for c in lens["psf_checks"]
                         if math.isclose(c["wavelength_m"], DESIGN_WAVELENGTH_M))
     metrics = litho["model"].metadata["metrics"]
-    say("step 5 of 5: the lens layout handed to the writer (GDS and TIFF), read back and verified")
+    say("step 6 of 6: the lens layout handed to the writer (GDS and TIFF), read back and verified")
     handoff = _handoff(demo, lens["layout"])
     return {"store": str(demo.store.root), "report": str(report), "bundle": str(root / "demo-bundle.h5"),
             "records": [r.id for r in demo.store.log()], "verified": bool(verify),
             "airy_check": design_check, "psf_checks": lens["psf_checks"],
             "registration_ncc": calib["scan"].metadata["registration"]["ncc"],
             "contrast_curve_error_rms_m": calib["fit_error_rms_m"], "litho_metrics": metrics,
+            "physical_litho_metrics": litho["physical"].metadata["metrics"],
+            "hologram": {"table": hologram["table"].to_json(), "seconds": hologram["seconds"],
+                         "designs": {k: d.id for k, d in hologram["designs"].items()}},
             "psf_report": {"record": capture["record"].id, "html": str(capture["html"]),
                            "json": str(capture["json"]), "metrics": capture["metrics"]},
             "handoff": handoff}
 
 
-def _litho_summary(model) -> str:
-    """What the litho comparison means, and why the neural model loses where it does."""
-    m, t = model.metadata["metrics"], model.metadata["training"]
-    text = (f"Trained on {t['train_pairs']} crops of {len(t['train_scans'])} scans for {t['epochs']} epochs "
-            f"(best: {m['best_epoch']}, chosen on the scan(s) {', '.join(s[:12] for s in t['val_scans'])}), "
-            f"judged on {t['test_pairs']} crops of the test scan(s) {', '.join(s[:12] for s in t['test_scans'])}, "
-            "which neither trained it nor chose its epoch. The baseline is nearest-neighbour upsampling of the "
-            "layout's linear depth: it knows what was written, not the proximity blur or the resist's "
-            "nonlinear contrast curve, which the model must learn from the pairs.")
-    lost = [what for what, ours, theirs in (
-        ("the RMS height error", m["test_rmse_nm"], m["nearest_test_rmse_nm"]),
-        ("the shape (each crop's mean removed)", m["test_rmse_piston_free_nm"],
-         m["nearest_test_rmse_piston_free_nm"])) if ours >= theirs]
+def _litho_section(rep, store, litho: dict) -> None:
+    """The litho models against nearest upsampling on held-out scans: what each number is, on which scans."""
+    neural, physical = litho["model"], litho["physical"]
+    t, names = neural.metadata["training"], lambda ids: ", ".join(store.get(i).ref for i in ids)
+    if physical.metadata["training"]["test_scans"] != t["test_scans"]:
+        raise RuntimeError("the demo's litho models were split differently; their test errors do not compare")
+    rep.text(f"Pairs: {t['train_pairs'] + t['val_pairs'] + t['test_pairs']} crops of 24 × 24 layout pixels "
+             "(48 × 48 scan pixels) from the registered replica scans, each of a layout of a smooth relief "
+             "in 10 gray steps with a checkerboard of tiles of random 2 µm pixels like a hologram's. "
+             f"Split by scan: {t['train_pairs']} crops of {names(t['train_scans'])} trained the models, "
+             f"{t['val_pairs']} of {names(t['val_scans'])} chose their epoch (early stopping; the neural "
+             f"model's best of {t['epochs']} was {neural.metadata['metrics']['best_epoch'] + 1}), and the "
+             f"{t['test_pairs']} of {names(t['test_scans'])} did neither: the test errors are the ones to "
+             "judge by. The neural model is Table S1's with 12 channels; the physical one a Gaussian dose "
+             "blur (fitted σ) and a monotone resist curve; nearest-neighbour upsampling takes the layout's "
+             "linear depth as fabricated, knowing neither the proximity blur nor the resist's nonlinear "
+             "contrast curve (dead zone, power law, saturation) that the synthetic fabrication applies.")
+    rows = []
+    for part, label in (("test", "test"), ("val", "early-stopping")):
+        for what, key, unit in (("RMS height error", "rmse_nm", "nm"),
+                                ("RMS error, each crop's mean removed (shape)", "rmse_piston_free_nm", "nm"),
+                                ("PSNR (peak = the scans' height range)", "psnr_db", "dB")):
+            m, q = neural.metadata["metrics"], physical.metadata["metrics"]
+            rows.append([f"{what} on the {label} scan ({unit})", f"{m[f'{part}_{key}']:.1f}",
+                         f"{q[f'{part}_{key}']:.1f}", f"{m[f'nearest_{part}_{key}']:.1f}"])
+    rep.table(["held-out scans", "neural model", "physical model", "nearest-neighbour upsampling"], rows)
+    lost = [f"the {name} model on {what}" for name, rec in (("neural", neural), ("physical", physical))
+            for what, key in (("RMS height", "test_rmse_nm"), ("shape", "test_rmse_piston_free_nm"))
+            if rec.metadata["metrics"][key] >= rec.metadata["metrics"][f"nearest_{key}"]]
     if lost:
-        text += (f" Here it does not beat the baseline on {' or '.join(lost)}: the demo trains a small model "
-                 "(12 channels) briefly on two synthetic scans so that it finishes in minutes; Table S1's "
-                 "model trained on real pairs does (benchmarks/results/litho_full_training.json).")
-    return text
+        rep.warning(f"Nearest upsampling is as good as or better than {' and '.join(lost)} on the test scan: "
+                    "the demo trains briefly on few scans so that it finishes in minutes.")
 
 
-def _report(demo: _Demo, lens: dict, calib: dict, litho: dict, verify, n_bundle: int,
+def _report(demo: _Demo, lens: dict, calib: dict, litho: dict, hologram: dict, verify, n_bundle: int,
             capture: dict) -> Path:
+    from labflow.demo_hologram import hologram_section
     from labflow.report.html import Report
 
     store = demo.store
@@ -328,16 +391,11 @@ def _report(demo: _Demo, lens: dict, calib: dict, litho: dict, verify, n_bundle:
               [[f"{c['wavelength_m'] * 1e9:.0f}", f"{c['focal_length_m'] * 1e3:.2f}",
                 f"{c['first_zero_m'] * 1e6:.2f}", f"{c['airy_first_zero_m'] * 1e6:.2f}", f"{c['peak']:.4f}"]
                for c in lens["psf_checks"]])
-    rep.heading("3. A neural litho model trained on synthetic fabricated pairs")
-    rep.text(_litho_summary(litho["model"]))
-    m = litho["model"].metadata["metrics"]
-    rep.table(["held-out scans", "neural model", "nearest-neighbour upsampling"], [
-        [f"{what} on the {label} scan(s) ({unit})", f"{m[f'{part}_{key}']:.1f}", f"{m[f'nearest_{part}_{key}']:.1f}"]
-        for part, label in (("test", "test"), ("val", "early-stopping"))
-        for what, key, unit in (("RMS height error", "rmse_nm", "nm"),
-                                ("RMS error with each crop's mean removed", "rmse_piston_free_nm", "nm"),
-                                ("PSNR", "psnr_db", "dB"))])
-    rep.heading("4. The fabricated lens photographed, and compared with its simulation")
+    rep.heading("3. Neural and physical litho models trained on synthetic fabricated pairs")
+    _litho_section(rep, store, litho)
+    rep.heading("4. A hologram designed through each litho model")
+    hologram_section(rep, hologram)
+    rep.heading("5. The fabricated lens photographed, and compared with its simulation")
     m = capture["metrics"]
     rep.text(f"{capture['record'].ref}: the measured-vs-simulated PSF report is {capture['html'].name} "
              f"(metrics in {capture['json'].name}); `labflow lineage {capture['record'].ref} --store "

@@ -55,6 +55,49 @@ def fabricate(gray: np.ndarray, levels: int, pitch_m: float, blur_sigma_m: float
     return curve.depth(dose)
 
 
+def fabrication_litho(curve: ContrastTruth, blur_sigma_m: float, pitch_m: float, r: int):
+    """:func:`fabricate` as a :class:`~labflow.litho.base.LithoModel`: the truth a design is judged by.
+
+    Layout depths (metres) at ``pitch_m`` in, the depth written on the ``pitch_m / r`` grid out:
+    the layout is nearest-upsampled, its relative dose ``depth / curve.max_depth_m`` (a layout of
+    ``curve.max_depth_m / (L − 1)`` per gray level) blurred by the Gaussian of ``blur_sigma_m``
+    with nothing written outside, and turned into depth by ``curve``; the same numbers as
+    :func:`fabricate` on the upsampled gray levels (no gradients).
+    """
+    import torch
+    import torch.nn.functional as F
+
+    from labflow.litho.base import LithoModel, upsample_nearest
+
+    sigma = blur_sigma_m / (pitch_m / r)  # fine pixels
+    radius = int(4.0 * sigma + 0.5)  # scipy.ndimage.gaussian_filter's kernel (truncate = 4)
+
+    class FabricationTruth(LithoModel):
+        name = "synthetic-fabrication"
+        scale = r
+
+        def predict(self, x: torch.Tensor) -> torch.Tensor:
+            with torch.no_grad():
+                k = torch.arange(-radius, radius + 1, dtype=x.dtype, device=x.device)
+                k = torch.exp(-0.5 * (k / sigma) ** 2)
+                k = k / k.sum()
+                dose = upsample_nearest(x, r) / curve.max_depth_m
+                dose = F.conv2d(F.conv2d(dose, k.view(1, 1, -1, 1), padding=(radius, 0)),
+                                k.view(1, 1, 1, -1), padding=(0, radius))
+                t = ((dose - curve.dead_zone) / (curve.saturation - curve.dead_zone)).clamp(0, 1)
+                return curve.max_depth_m * t**curve.gamma
+
+        @property
+        def receptive_field(self) -> int:
+            return 2 * -(-radius // r) + 1
+
+        @property
+        def config(self) -> dict:
+            return {"name": self.name, "r": r, "pitch_m": pitch_m, "blur_sigma_m": blur_sigma_m}
+
+    return FabricationTruth().eval()
+
+
 def afm_scan(surface: np.ndarray, surface_pitch_m: float, shape: tuple[int, int], scan_pitch_m: float,
              *, centre_px: tuple[float, float], angle_deg: float = 0.0, tilt: tuple[float, float] = (0, 0),
              line_offset_m: float = 0.0, noise_m: float = 0.0, seed: int = 0) -> np.ndarray:

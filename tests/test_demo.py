@@ -1,8 +1,10 @@
-"""`labflow demo` runs the loop end to end: its focus is the Airy pattern, its capture is reported."""
+"""`labflow demo` runs the loop end to end: its focus is the Airy pattern, its litho models beat nearest
+upsampling on a held-out scan, its hologram designs cross-evaluate as Table S2, its capture is reported."""
 
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 from typer.testing import CliRunner
@@ -19,13 +21,13 @@ def test_demo_runs_the_loop_and_its_focus_is_airy(tmp_path, monkeypatch):
     assert out["store"] == str(tmp_path / "demo")  # --store DIR makes DIR the store
     store = Store.open(tmp_path / "demo")
     # progress and every file written, on stderr
-    assert "step 5 of 5" in result.stderr and f"wrote {out['report']}" in result.stderr
+    assert "step 6 of 6" in result.stderr and f"wrote {out['report']}" in result.stderr
     assert f"wrote {tmp_path / 'demo' / 'demo' / 'step-wedge-scan.gsf'}" in result.stderr
     kinds = [r.kind for r in store.log()]
     assert {"design", "layout", "simulation", "run"} <= set(kinds)
     assert out["verified"] and store.verify()
     report = (tmp_path / "demo" / "demo" / "report.html").read_text()
-    assert "<img" in report and "RMS height error on the test scan(s) (nm)" in report and "nearest-neighbour" in report
+    assert "<img" in report and "RMS height error on the test scan (nm)" in report
     check = out["airy_check"]
     # first dark ring of a uniformly lit circular aperture at its focus: 1.22 lambda f / D; the
     # 1 um sampling and 1024-level quantisation keep it within 2 % (measured: 0.3 %)
@@ -34,10 +36,31 @@ def test_demo_runs_the_loop_and_its_focus_is_airy(tmp_path, monkeypatch):
     # synthetic truth to a few nm over 0..1.2 um (3 nm pixel noise, patches of 16 px eroded)
     assert out["contrast_curve_error_rms_m"] < 5e-9
     assert out["registration_ncc"] > 0.7  # gray vs a nonlinear depth: not 1 even when aligned
-    m = out["litho_metrics"]
-    assert m["val_rmse_nm"] < 0.5 * m["nearest_val_rmse_nm"]
-    assert m["val_rmse_piston_free_nm"] < m["nearest_val_rmse_piston_free_nm"]  # the shape too
+    # on the test scan (it neither trained the models nor chose their epoch) both litho models beat
+    # nearest upsampling on height and on shape (each crop's mean removed) by more than 2x; measured
+    # over three layout seeds, errors are 0.15..0.18x nearest's raw and 0.23..0.27x piston-free
+    for m in (out["litho_metrics"], out["physical_litho_metrics"]):
+        for key in ("test_rmse_nm", "test_rmse_piston_free_nm"):
+            assert m[key] < 0.5 * m[f"nearest_{key}"], (key, m)
+    assert "physical model" in report and "nearest-neighbour upsampling" in report
     assert {"afm_scan", "calibration", "dataset", "litho_model"} <= set(kinds)
+    # the hologram designed through each litho model, evaluated under each model and the truth
+    table = out["hologram"]["table"]
+    models = ["nearest", "physical", "neural"]
+    assert table["columns"] == models and table["rows"] == [*models, "truth"]
+    psnr = {(r, c): v for r, row in zip(table["rows"], table["psnr_db"])
+            for c, v in zip(table["columns"], row)}
+    assert all(math.isfinite(v) for v in psnr.values()) and "evaluated under" in report
+    # each design scores best under the model it was designed through (Table S2's diagonal), by
+    # more than 3 dB: measured 10..15 dB over three layout seeds, it is what each design optimised
+    for c in models:
+        assert all(psnr[c, c] > psnr[r, c] + 3 for r in models if r != c), (c, table)
+    # under the synthetic fabrication itself the design through the neural model beats the one
+    # through nearest upsampling by more than 3 dB (measured 9..13 dB over three layout seeds)
+    assert psnr["truth", "neural"] > psnr["truth", "nearest"] + 3, table
+    for name, rid in out["hologram"]["designs"].items():
+        design = store.get(rid)
+        assert design.kind == "design" and store.get(f"litho_model:demo-{name}").id in design.parents
     # the lens layout was made through the measured curve: its error is at most half a level's step
     layout, cal = store.get("layout:demo-lens@latest"), store.get("calibration:contrast-demo-wedge")
     assert cal.id in layout.parents and "level_height_m" not in layout.metadata

@@ -1,0 +1,123 @@
+"""``labflow demo``'s hologram step: one small far-field hologram designed through each litho model the
+demo has, and every design evaluated under every model and under the synthetic fabrication itself.
+
+The designs run the recipe ``design.hologram`` (supplement B.2: Adam through writer levels → litho
+model → dispersion → Fraunhofer propagation); the cross-evaluation is Table S2's
+(:func:`labflow.design.crosseval.cross_evaluate`), with one more row: the demo's synthetic
+fabrication (:func:`labflow.synthetic.fabrication_litho`), the truth the litho models were trained
+to imitate, i.e. what the lab would measure.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+TARGET_PX = 32        # the target image, far-field pixels (λz / (N · 2 µm) each)
+DESIGN_PX = 64        # the design grid: 128 µm at 2 µm, 256² simulation pixels at 0.5 µm
+DESIGN_PITCH_M = 2e-6  # the paper's design pitch; the litho models take 1 µm
+DISTANCE_M = 0.1      # to the hologram plane (Fraunhofer)
+STEPS = 150           # Adam steps per design
+LR = 0.03             # Adam step, in units of one 2π height
+
+
+def target_image() -> np.ndarray:
+    """The target: the letters "LF" in white on black, (TARGET_PX, TARGET_PX) uint8."""
+    import cv2
+
+    image = np.zeros((TARGET_PX, TARGET_PX), np.uint8)
+    cv2.putText(image, "LF", (1, 26), cv2.FONT_HERSHEY_SIMPLEX, 0.95, 255, 2)
+    return image
+
+
+def design_holograms(demo, models: dict[str, Any], material, wavelength_m: float, level_height_m: float,
+                     levels: int, truth) -> dict[str, Any]:
+    """Design a hologram through each litho model record in ``models`` and cross-evaluate the designs.
+
+    Parameters
+    ----------
+    demo
+        The demo's store and runner (``labflow.demo._Demo``).
+    models : dict of str to Record
+        Column name → ``litho_model`` record, all on one input pitch (1 µm) and r.
+    material : Record
+        The replica polymer's dispersion (a ``calibration`` record).
+    wavelength_m, level_height_m : float
+        Design wavelength and the depth of one gray level (the layouts' linear scale), metres.
+    levels : int
+        Writer gray levels.
+    truth : LithoModel
+        The synthetic fabrication, for the extra evaluation row ``"truth"``.
+
+    Returns
+    -------
+    dict
+        ``designs`` (name → design record), ``target`` (record), ``table`` (a
+        :class:`~labflow.design.crosseval.CrossTable`, rows = evaluation, columns = design) and
+        ``seconds`` (wall time of each design, s).
+    """
+    import cv2
+    import torch
+
+    from labflow.design.crosseval import cross_evaluate
+    from labflow.design.forward import DesignForward, LithoStage
+    from labflow.recipes.litho_train import load_litho_model
+    from labflow.recipes.material_calibration import material_from_record
+
+    path = demo.wrote(demo.root / "hologram-target.png")
+    cv2.imwrite(str(path), target_image())
+    designs, seconds = {}, {}
+    for name, rec in models.items():
+        start = time.perf_counter()
+        (designs[name],) = demo.run("design.hologram", {
+            "target": str(path), "litho": rec.id, "name": f"demo-hologram-{name}",
+            "design_pitch_m": DESIGN_PITCH_M, "design_px": DESIGN_PX, "wavelength_m": wavelength_m,
+            "distance_m": DISTANCE_M, "material": material.ref, "levels": levels,
+            "level_height_m": level_height_m, "steps": STEPS, "lr": LR, "checkpoint_every": STEPS, "seed": 0})
+        seconds[name] = time.perf_counter() - start
+    first = next(iter(designs.values()))
+    (target,) = [t for t in map(demo.store.get, first.parents) if t.kind == "target"]
+    dispersion = material_from_record(material)
+
+    def forward(model, rec) -> DesignForward:
+        pin, pout = rec.metadata["input_pitch_m"][0], rec.metadata["output_pitch_m"][0]
+        return DesignForward(LithoStage(model, pin, pout, rec.ref), DESIGN_PITCH_M, dispersion, wavelength_m,
+                             DISTANCE_M)
+
+    evaluators = {name: forward(load_litho_model(rec), rec) for name, rec in models.items()}
+    evaluators["truth"] = forward(truth, next(iter(models.values())))  # on the models' grids
+    heights = {name: torch.as_tensor(d.read("height")) for name, d in designs.items()}
+    table = cross_evaluate(heights, evaluators, torch.as_tensor(target.read("intensity")))
+    return {"designs": designs, "target": target, "table": table, "seconds": seconds}
+
+
+def hologram_section(rep, result: dict[str, Any]) -> None:
+    """The hologram step in the demo's report: target, designs, and the PSNR of each under each model."""
+    table, designs = result["table"], result["designs"]
+    rep.image(result["target"].read("intensity"),
+              f"{result['target'].ref}: the target, {TARGET_PX}² far-field pixels", width_px=160)
+    rep.text(f"Each design is {DESIGN_PX}² pixels of {DESIGN_PITCH_M * 1e6:g} µm (writer gray levels of the "
+             f"layouts the litho models learnt, up to one 2π depth), optimised by {STEPS} Adam steps of "
+             f"supplement B.2's loss through one litho model (recipe design.hologram), then simulated "
+             f"through every model: fabricated on the 0.5 µm grid, phase through the replica polymer, "
+             f"Fraunhofer propagation to {DISTANCE_M * 1e3:g} mm. The last row fabricates it with the demo's "
+             f"synthetic process itself (the truth the models were trained to imitate).")
+    for name, design in designs.items():
+        rep.image(design.read("intensity"), f"{design.ref}: its far field through the {name} model it was "
+                  f"designed with, PSNR {design.metadata['metrics']['psnr_db']:.1f} dB, designed in "
+                  f"{result['seconds'][name]:.1f} s", width_px=160)
+    rep.table(["evaluated under ↓ / designed through →", *table.columns],
+              [[row, *(f"{v:.1f}" for v in values)] for row, values in zip(table.rows, table.psnr_db)])
+    rep.text("PSNR in dB of the simulated far-field intensity against the target in its window, after the "
+             "optimal scale of B.2 (α), so designs under different models compare fairly.")
+    models = [r for r in table.rows if r in table.columns]
+    off = [c for c in table.columns if max(models, key=lambda r: table.value(r, c)) != c]
+    truth = {c: table.value("truth", c) for c in table.columns}
+    best = max(truth, key=lambda c: truth[c])
+    rep.text(("Each design scores best under the model it was designed through (each column's best "
+              "model row is its diagonal): it exploits what that model predicts. " if not off else
+              f"The design(s) through {', '.join(off)} score better under another model than their own. ")
+             + f"Under the truth the {best} model's design is best ({truth[best]:.1f} dB): a design is as "
+             "good there as its model is faithful to the process on hologram-like layouts.")
