@@ -311,7 +311,8 @@ def _run(demo: _Demo, say: Callable[[str], Any]) -> dict[str, Any]:
             "contrast_curve_error_rms_m": calib["fit_error_rms_m"], "litho_metrics": metrics,
             "physical_litho_metrics": litho["physical"].metadata["metrics"],
             "hologram": {"table": hologram["table"].to_json(), "seconds": hologram["seconds"],
-                         "designs": {k: d.id for k, d in hologram["designs"].items()}},
+                         "designs": {k: d.id for k, d in hologram["designs"].items()},
+                         "surface_error_m": hologram["surface_error_m"]},
             "psf_report": {"record": capture["record"].id, "html": str(capture["html"]),
                            "json": str(capture["json"]), "metrics": capture["metrics"]},
             "handoff": handoff}

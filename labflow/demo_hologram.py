@@ -19,7 +19,7 @@ TARGET_PX = 32        # the target image, far-field pixels (λz / (N · 2 µm) e
 DESIGN_PX = 64        # the design grid: 128 µm at 2 µm, 256² simulation pixels at 0.5 µm
 DESIGN_PITCH_M = 2e-6  # the paper's design pitch; the litho models take 1 µm
 DISTANCE_M = 0.1      # to the hologram plane (Fraunhofer)
-STEPS = 150           # Adam steps per design
+STEPS = 80            # Adam steps per design, from a Gerchberg–Saxton start
 LR = 0.03             # Adam step, in units of one 2π height
 
 
@@ -56,7 +56,8 @@ def design_holograms(demo, models: dict[str, Any], material, wavelength_m: float
     dict
         ``designs`` (name → design record), ``target`` (record), ``table`` (a
         :class:`~labflow.design.crosseval.CrossTable`, rows = evaluation, columns = design) and
-        ``seconds`` (wall time of each design, s).
+        ``seconds`` (wall time of each design, s) and ``surface_error_m`` (RMS difference between the
+        surface each model predicts for its own design and the truth's, m).
     """
     import cv2
     import torch
@@ -75,7 +76,8 @@ def design_holograms(demo, models: dict[str, Any], material, wavelength_m: float
             "target": str(path), "litho": rec.id, "name": f"demo-hologram-{name}",
             "design_pitch_m": DESIGN_PITCH_M, "design_px": DESIGN_PX, "wavelength_m": wavelength_m,
             "distance_m": DISTANCE_M, "material": material.ref, "levels": levels,
-            "level_height_m": level_height_m, "steps": STEPS, "lr": LR, "checkpoint_every": STEPS, "seed": 0})
+            "level_height_m": level_height_m, "steps": STEPS, "lr": LR, "init": "gs",
+            "checkpoint_every": STEPS, "seed": 0})
         seconds[name] = time.perf_counter() - start
     first = next(iter(designs.values()))
     (target,) = [t for t in map(demo.store.get, first.parents) if t.kind == "target"]
@@ -90,7 +92,11 @@ def design_holograms(demo, models: dict[str, Any], material, wavelength_m: float
     evaluators["truth"] = forward(truth, next(iter(models.values())))  # on the models' grids
     heights = {name: torch.as_tensor(d.read("height")) for name, d in designs.items()}
     table = cross_evaluate(heights, evaluators, torch.as_tensor(target.read("intensity")))
-    return {"designs": designs, "target": target, "table": table, "seconds": seconds}
+    with torch.no_grad():  # each model against the truth on its own design, 4 µm borders left out
+        error = {name: (evaluators[name].fabricate(h) - evaluators["truth"].fabricate(h))[8:-8, 8:-8]
+                 for name, h in heights.items()}
+    return {"designs": designs, "target": target, "table": table, "seconds": seconds,
+            "surface_error_m": {name: float(e.square().mean().sqrt()) for name, e in error.items()}}
 
 
 def hologram_section(rep, result: dict[str, Any]) -> None:
@@ -112,6 +118,9 @@ def hologram_section(rep, result: dict[str, Any]) -> None:
               [[row, *(f"{v:.1f}" for v in values)] for row, values in zip(table.rows, table.psnr_db)])
     rep.text("PSNR in dB of the simulated far-field intensity against the target in its window, after the "
              "optimal scale of B.2 (α), so designs under different models compare fairly.")
+    rep.table(["", *table.columns], [["RMS difference of the model's fabricated surface from the truth's, "
+                                      "on its own design (nm)",
+                                      *(f"{result['surface_error_m'][c] * 1e9:.1f}" for c in table.columns)]])
     models = [r for r in table.rows if r in table.columns]
     off = [c for c in table.columns if max(models, key=lambda r: table.value(r, c)) != c]
     truth = {c: table.value("truth", c) for c in table.columns}
@@ -120,4 +129,5 @@ def hologram_section(rep, result: dict[str, Any]) -> None:
               "model row is its diagonal): it exploits what that model predicts. " if not off else
               f"The design(s) through {', '.join(off)} score better under another model than their own. ")
              + f"Under the truth the {best} model's design is best ({truth[best]:.1f} dB): a design is as "
-             "good there as its model is faithful to the process on hologram-like layouts.")
+             "good there as its model is faithful to the process on the layout it designed (the table above, "
+             "inside the design's 4 µm border).")

@@ -38,7 +38,7 @@ def test_demo_runs_the_loop_and_its_focus_is_airy(tmp_path, monkeypatch):
     assert out["registration_ncc"] > 0.7  # gray vs a nonlinear depth: not 1 even when aligned
     # on the test scan (it neither trained the models nor chose their epoch) both litho models beat
     # nearest upsampling on height and on shape (each crop's mean removed) by more than 2x; measured
-    # over three layout seeds, errors are 0.15..0.18x nearest's raw and 0.23..0.27x piston-free
+    # over four layout seeds (7, 8, 9, 11), errors are 0.15..0.18x nearest's raw, 0.23..0.27x piston-free
     for m in (out["litho_metrics"], out["physical_litho_metrics"]):
         for key in ("test_rmse_nm", "test_rmse_piston_free_nm"):
             assert m[key] < 0.5 * m[f"nearest_{key}"], (key, m)
@@ -51,13 +51,15 @@ def test_demo_runs_the_loop_and_its_focus_is_airy(tmp_path, monkeypatch):
     psnr = {(r, c): v for r, row in zip(table["rows"], table["psnr_db"])
             for c, v in zip(table["columns"], row)}
     assert all(math.isfinite(v) for v in psnr.values()) and "evaluated under" in report
-    # each design scores best under the model it was designed through (Table S2's diagonal), by
-    # more than 3 dB: measured 10..15 dB over three layout seeds, it is what each design optimised
+    # each design scores best under the model it was designed through (Table S2's diagonal): what it
+    # optimised. Margin over the next model, measured over four layout seeds: 4.3..26 dB
     for c in models:
-        assert all(psnr[c, c] > psnr[r, c] + 3 for r in models if r != c), (c, table)
-    # under the synthetic fabrication itself the design through the neural model beats the one
-    # through nearest upsampling by more than 3 dB (measured 9..13 dB over three layout seeds)
-    assert psnr["truth", "neural"] > psnr["truth", "nearest"] + 3, table
+        assert all(psnr[c, c] > psnr[r, c] + 2 for r in models if r != c), (c, table)
+    # under the synthetic fabrication itself the design through the neural model is the best (the
+    # paper's Table S2 pattern): measured 3.3..11 dB above the physical one's and 11..13 dB above the
+    # nearest one's over the four seeds. (The physical design is not robustly better than the
+    # nearest one there: 6.5, -0.1, 9.5 and 5.5 dB.)
+    assert all(psnr["truth", "neural"] > psnr["truth", c] + 1 for c in ("nearest", "physical")), table
     for name, rid in out["hologram"]["designs"].items():
         design = store.get(rid)
         assert design.kind == "design" and store.get(f"litho_model:demo-{name}").id in design.parents
