@@ -67,8 +67,9 @@ def design_holograms(demo, models: dict[str, Any], material, wavelength_m: float
     from labflow.recipes.litho_train import load_litho_model
     from labflow.recipes.material_calibration import material_from_record
 
-    path = demo.wrote(demo.root / "hologram-target.png")
+    path = demo.root / "hologram-target.png"
     cv2.imwrite(str(path), target_image())
+    demo.wrote(path)
     designs, seconds = {}, {}
     for name, rec in models.items():
         start = time.perf_counter()
@@ -79,17 +80,17 @@ def design_holograms(demo, models: dict[str, Any], material, wavelength_m: float
             "level_height_m": level_height_m, "steps": STEPS, "lr": LR, "init": "gs",
             "checkpoint_every": STEPS, "seed": 0})
         seconds[name] = time.perf_counter() - start
-    first = next(iter(designs.values()))
+    first, first_model = next(iter(designs.values())), next(iter(models.values()))
     (target,) = [t for t in map(demo.store.get, first.parents) if t.kind == "target"]
     dispersion = material_from_record(material)
 
-    def forward(model, rec) -> DesignForward:
+    def forward(model, rec, label: str) -> DesignForward:
         pin, pout = rec.metadata["input_pitch_m"][0], rec.metadata["output_pitch_m"][0]
-        return DesignForward(LithoStage(model, pin, pout, rec.ref), DESIGN_PITCH_M, dispersion, wavelength_m,
+        return DesignForward(LithoStage(model, pin, pout, label), DESIGN_PITCH_M, dispersion, wavelength_m,
                              DISTANCE_M)
 
-    evaluators = {name: forward(load_litho_model(rec), rec) for name, rec in models.items()}
-    evaluators["truth"] = forward(truth, next(iter(models.values())))  # on the models' grids
+    evaluators = {name: forward(load_litho_model(rec), rec, rec.ref) for name, rec in models.items()}
+    evaluators["truth"] = forward(truth, first_model, "the synthetic fabrication")  # on the models' grids
     heights = {name: torch.as_tensor(d.read("height")) for name, d in designs.items()}
     table = cross_evaluate(heights, evaluators, torch.as_tensor(target.read("intensity")))
     with torch.no_grad():  # each model against the truth on its own design, 4 µm borders left out
