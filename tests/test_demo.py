@@ -106,6 +106,7 @@ def test_demo_runs_the_loop_and_its_focus_is_airy(tmp_path, monkeypatch):
     (tmp_path / "readme" / "demo-lab").symlink_to(tmp_path / "demo")
     run_as_written(steps, tmp_path / "readme", monkeypatch)
     assert (tmp_path / "readme" / "psf-report.html").stat().st_size > 10_000
-    assert store.get("report:demo-lens@latest").parents and (tmp_path / "readme" / "demo-report.html").exists()
+    assert store.get("report:demo-lens@latest").parents
+    assert (tmp_path / "readme" / "demo-report.html").exists()
     again = CliRunner().invoke(app, ["demo", "--store", str(tmp_path / "demo")])
     assert again.exit_code == 2 and "not empty" in again.stderr
