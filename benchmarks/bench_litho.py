@@ -37,7 +37,8 @@ def case_idle() -> dict:
     """Resident memory of a process that has only imported torch and labflow.litho."""
     import torch  # noqa: F401
 
-    import labflow.litho.tiled  # noqa: F401
+    import labflow.litho.base  # noqa: F401
+    import labflow.optics.tiling  # noqa: F401
 
     return {}
 
@@ -49,7 +50,6 @@ def case_infer(growth: int, tiled: bool) -> dict:
     import torch
 
     from labflow.litho.registry import build_model
-    from labflow.litho.tiled import predict_tiled
 
     torch.manual_seed(0)
     model = build_model(**TABLE_S1).eval()
@@ -65,7 +65,7 @@ def case_infer(growth: int, tiled: bool) -> dict:
         )
         start = time.perf_counter()
         if tiled:
-            predict_tiled(model, layout, tile=TILE, out=out)
+            model.predict_array(layout, out, tile=TILE)
         else:
             with torch.no_grad():
                 out[...] = model(torch.from_numpy(layout[...])[None, None])[0, 0].numpy()
@@ -83,7 +83,6 @@ def case_grad(mode: str, side: int) -> dict:
     import torch
 
     from labflow.litho.registry import build_model
-    from labflow.litho.tiled import forward_tiled
 
     torch.manual_seed(0)
     model = build_model(**TABLE_S1)
@@ -92,7 +91,7 @@ def case_grad(mode: str, side: int) -> dict:
     if mode == "plain":
         heights = model(layout)
     else:
-        heights = forward_tiled(model, layout, tile=TILE // 2, use_checkpoint=mode == "tiled_checkpoint")
+        heights = model.forward_tiled(layout, tile=TILE // 2, use_checkpoint=mode == "tiled_checkpoint")
     (heights / 1e-6).square().mean().backward()
     seconds = time.perf_counter() - start
     return {

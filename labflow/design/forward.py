@@ -26,7 +26,6 @@ import torch
 
 from labflow.errors import InputError, SamplingError
 from labflow.litho.base import LithoModel, upsample_nearest
-from labflow.litho.tiled import forward_tiled
 from labflow.optics.grid import Grid, integer_ratio
 from labflow.optics.materials import Material
 from labflow.optics.propagation import angular_spectrum, fraunhofer, fresnel_output_grid, fresnel_single_fft
@@ -168,7 +167,7 @@ class DesignForward:
         angular spectrum (output on the simulation grid, for lenses).
     tile : int
         Tile side of the litho inference, litho-input pixels; layouts larger than this run tiled
-        with checkpointed gradients (:func:`labflow.litho.tiled.forward_tiled`).
+        with checkpointed gradients (:meth:`labflow.litho.base.LithoModel.forward_tiled`).
     """
 
     def __init__(
@@ -264,7 +263,7 @@ class DesignForward:
         x = upsample_nearest(x[None, None], self.factor)
         model = self.litho.model.to(device=x.device, dtype=x.dtype)
         if max(x.shape[-2:]) > self.tile:
-            depth = forward_tiled(model, x, self.tile, use_checkpoint=x.requires_grad)
+            depth = model.forward_tiled(x, self.tile, use_checkpoint=x.requires_grad)
         else:
             depth = model(x)
         return relief_height(depth[0, 0], self.polarity)

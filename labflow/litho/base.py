@@ -83,6 +83,56 @@ class LithoModel(torch.nn.Module, ABC):
         """
         raise InputError(f"litho model '{self.name}' has no height offset to shift")
 
+    def predict_array(self, layout: Any, out: Any = None, tile: int = 256, executor: Any = None) -> Any:
+        """Predict over a 2-D layout of any size tile by tile, without gradients; equals the untiled result.
+
+        Parameters
+        ----------
+        layout : array_like
+            (H, W) layout heights, metres; numpy array, memmap or h5py dataset, read a window at a time.
+        out : array_like, optional
+            Writable (scale·H, scale·W) destination (e.g. a chunked h5py dataset); float32 numpy if omitted.
+        tile : int
+            Core tile side, input pixels.
+        executor : optional
+            As for :func:`labflow.optics.tiling.tile_map`.
+
+        Returns
+        -------
+        array_like
+            ``out``, filled with predicted heights in metres.
+        """
+        from labflow.optics.tiling import tile_map
+
+        return tile_map(self._predict_block, layout, out, tile, self.receptive_field // 2, self.scale,
+                        "inside", executor)
+
+    def _predict_block(self, block: Any, tile: Any) -> Any:
+        with torch.no_grad():
+            return self(torch.as_tensor(block, dtype=torch.float32)[None, None])[0, 0].numpy()
+
+    def forward_tiled(self, layout: torch.Tensor, tile: int = 256,
+                      use_checkpoint: bool = True) -> torch.Tensor:
+        """Differentiable tiled forward pass: the same values and gradients as ``self(layout)``.
+
+        Parameters
+        ----------
+        layout : torch.Tensor
+            (B, 1, H, W) layout heights, metres (may require grad).
+        tile : int
+            Core tile side, input pixels.
+        use_checkpoint : bool
+            Recompute each tile's activations in the backward pass instead of storing them.
+
+        Returns
+        -------
+        torch.Tensor
+            (B, 1, scale·H, scale·W) predicted heights, metres.
+        """
+        from labflow.optics.tiling import tile_forward
+
+        return tile_forward(self, layout, tile, self.receptive_field // 2, self.scale, use_checkpoint)
+
     @property
     @abstractmethod
     def receptive_field(self) -> int:

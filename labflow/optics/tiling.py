@@ -12,6 +12,13 @@ Memory: at most ``max_in_flight`` tiles are alive at once (read, in the function
 so peak memory is about ``max_in_flight * (block_in + block_out)`` bytes, with ``block`` =
 ``(tile + 2 halo)^2`` pixels, independent of the array size. Reads and writes happen in the calling
 thread (h5py objects are never shared between threads); only the function runs in the executor.
+
+``boundary="inside"`` pads nothing: at the array edge the read window is shifted inward instead, so
+every block has one shape and the function sees the array's true edge. A function that handles its
+own edge (a convolutional litho model with its zero padding) then gives exactly its untiled result.
+:func:`tile_forward` runs a torch function over the same tiles keeping the autograd graph, each tile's
+activations recomputed in the backward pass (``torch.utils.checkpoint``), so gradients reach a layout
+larger than the activations' memory.
 """
 
 from __future__ import annotations
@@ -19,13 +26,17 @@ from __future__ import annotations
 import functools
 from collections import deque
 from dataclasses import dataclass
-from typing import Any, Callable, Iterator, Literal, Protocol
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Literal, Protocol
 
 import numpy as np
 
 from labflow.errors import InputError
 
-Boundary = Literal["constant", "edge", "symmetric", "reflect"]
+if TYPE_CHECKING:
+    import torch
+
+Boundary = Literal["constant", "edge", "symmetric", "reflect", "inside"]
+BOUNDARIES = ("constant", "edge", "symmetric", "reflect", "inside")
 
 
 class ArrayLike2D(Protocol):
@@ -64,8 +75,15 @@ class Tile:
         """Shape of the core, pixels."""
         return (self.core[0].stop - self.core[0].start, self.core[1].stop - self.core[1].start)
 
+    @property
+    def inner(self) -> tuple[slice, slice]:
+        """Where the core lies within the block (``read`` plus ``pad``), pixels."""
+        return tuple(slice(c.start - r.start + p[0], c.stop - r.start + p[0])  # type: ignore[return-value]
+                     for c, r, p in zip(self.core, self.read, self.pad))
 
-def tiles(shape: tuple[int, int], tile: tuple[int, int] | int, halo: tuple[int, int] | int = 0) -> list[Tile]:
+
+def tiles(shape: tuple[int, int], tile: tuple[int, int] | int, halo: tuple[int, int] | int = 0,
+          inside: bool = False) -> list[Tile]:
     """Cut an array of ``shape`` into row-major tiles of at most ``tile`` pixels with a ``halo``.
 
     Parameters
@@ -76,6 +94,10 @@ def tiles(shape: tuple[int, int], tile: tuple[int, int] | int, halo: tuple[int, 
         Core size ``(ty, tx)``, pixels.
     halo : int or tuple of int
         Halo width ``(hy, hx)`` read on each side, pixels.
+    inside : bool
+        Keep every read window inside the array: ``min(n, tile + 2 halo)`` long, shifted inward at
+        the edges (so it holds at least ``halo`` pixels beyond the core wherever the array has them),
+        with no padding. Otherwise windows are clipped to the array and ``pad`` makes up the rest.
     """
     tile = _pair(tile, "tile", minimum=1)
     halo = _pair(halo, "halo", minimum=0)
@@ -85,10 +107,14 @@ def tiles(shape: tuple[int, int], tile: tuple[int, int] | int, halo: tuple[int, 
             core, read, pad = [], [], []
             for start, size, n, h in ((y0, tile[0], shape[0], halo[0]), (x0, tile[1], shape[1], halo[1])):
                 stop = min(start + size, n)
-                lo, hi = max(start - h, 0), min(stop + h, n)
+                if inside:
+                    lo = min(max(start - h, 0), n - min(n, size + 2 * h))
+                    hi = lo + min(n, size + 2 * h)
+                else:
+                    lo, hi = max(start - h, 0), min(stop + h, n)
                 core.append(slice(start, stop))
                 read.append(slice(lo, hi))
-                pad.append((h - (start - lo), h - (hi - stop)))
+                pad.append((0, 0) if inside else (h - (start - lo), h - (hi - stop)))
             result.append(Tile((row, col), tuple(core), tuple(read), tuple(pad)))
     return result
 
@@ -110,8 +136,9 @@ def tile_map(
     ----------
     func : callable
         ``func(block, tile) -> result``. ``block`` is a numpy array of the tile's core plus halo
-        (``tile.core_shape + 2 * halo``); ``result`` is either that shape times ``scale`` (the halo is
-        cropped off) or the core shape times ``scale``. Must be picklable for process executors.
+        (``tile.core_shape + 2 * halo``; with ``"inside"``, the shifted window); ``result`` is either
+        that shape times ``scale`` (cropped to ``tile.inner``) or the core shape times ``scale``.
+        Must be picklable for process executors.
     source : array-like
         2-D input (numpy array, memmap, h5py dataset, ...), any unit.
     out : array-like, optional
@@ -123,8 +150,9 @@ def tile_map(
         Halo width on each side, source pixels.
     scale : int
         Output pixels per source pixel per axis (e.g. 4 for a litho model that upsamples 1 um -> 250 nm).
-    boundary : {"constant", "edge", "symmetric", "reflect"}
-        ``numpy.pad`` mode for the halo beyond the array edge (``"constant"`` pads zeros).
+    boundary : {"constant", "edge", "symmetric", "reflect", "inside"}
+        ``numpy.pad`` mode for the halo beyond the array edge (``"constant"`` pads zeros), or
+        ``"inside"``: no padding, windows shifted inward (see the module notes).
     executor : optional
         Anything with ``submit(fn, *args)`` returning futures with ``.result()``
         (``concurrent.futures`` executors, a ``dask.distributed.Client``) or with ``map(fn, iterable)``;
@@ -139,8 +167,8 @@ def tile_map(
     """
     if len(source.shape) != 2:
         raise InputError(f"tile_map takes a 2-D source, got shape {tuple(source.shape)}")
-    if boundary not in ("constant", "edge", "symmetric", "reflect"):
-        raise InputError(f"boundary must be constant, edge, symmetric or reflect, got {boundary!r}")
+    if boundary not in BOUNDARIES:
+        raise InputError(f"boundary must be one of {', '.join(BOUNDARIES)}; got {boundary!r}")
     if int(scale) != scale or scale < 1:
         raise InputError(f"scale must be a positive integer, got {scale}")
     out_shape = (source.shape[0] * scale, source.shape[1] * scale)
@@ -149,7 +177,7 @@ def tile_map(
                          f"needs {out_shape}")
     halo = _pair(halo, "halo", minimum=0)
     in_flight = max_in_flight or (1 if executor is None else 4)
-    run = functools.partial(_run_tile, func, halo, scale)
+    run = functools.partial(_run_tile, func, scale)
     holder = {"out": out}
 
     def write(tile_: Tile, result: np.ndarray) -> None:
@@ -158,18 +186,18 @@ def tile_map(
         ys, xs = tile_.core
         holder["out"][ys.start * scale:ys.stop * scale, xs.start * scale:xs.stop * scale] = result
 
-    jobs = ((t, _read_block(source, t, boundary)) for t in tiles(source.shape, tile, halo))
+    grid = tiles(source.shape, tile, halo, inside=boundary == "inside")  # type: ignore[arg-type]
+    jobs = ((t, _read_block(source, t, boundary)) for t in grid)
     for tile_, result in _execute(run, jobs, executor, in_flight):
         write(tile_, result)
     return holder["out"]
 
 
-def _run_tile(func: Callable, halo: tuple[int, int], scale: int, block: np.ndarray, tile_: Tile) -> np.ndarray:
+def _run_tile(func: Callable, scale: int, block: np.ndarray, tile_: Tile) -> np.ndarray:
     result = np.asarray(func(block, tile_))
     core = tile_.core_shape
     if result.shape == (block.shape[0] * scale, block.shape[1] * scale):
-        hy, hx = halo[0] * scale, halo[1] * scale
-        return result[hy:hy + core[0] * scale, hx:hx + core[1] * scale]
+        return result[_scaled(tile_.inner[0], scale), _scaled(tile_.inner[1], scale)]
     if result.shape == (core[0] * scale, core[1] * scale):
         return result
     raise InputError(
@@ -178,9 +206,56 @@ def _run_tile(func: Callable, halo: tuple[int, int], scale: int, block: np.ndarr
     )
 
 
+def _scaled(s: slice, scale: int) -> slice:
+    return slice(s.start * scale, s.stop * scale)
+
+
+def tile_forward(
+    func: Callable[[torch.Tensor], torch.Tensor],
+    x: torch.Tensor,
+    tile: tuple[int, int] | int,
+    halo: tuple[int, int] | int,
+    scale: int = 1,
+    use_checkpoint: bool = True,
+) -> torch.Tensor:
+    """Differentiable tiled ``func(x)``: the same values and gradients as untiled, tiles as in ``"inside"``.
+
+    Parameters
+    ----------
+    func : callable
+        ``(..., h, w) -> (..., scale h, scale w)`` torch function (e.g. a litho model) whose output at a
+        pixel depends on input within ``halo`` pixels, or on the array edge within that distance.
+    x : torch.Tensor
+        ``(..., H, W)`` input (may require grad), any unit.
+    tile, halo : int or tuple of int
+        Core size and context on each side, input pixels.
+    scale : int
+        Output pixels per input pixel per axis.
+    use_checkpoint : bool
+        Recompute each tile's activations during backward instead of storing them, so the graph holds
+        only the tile inputs and the assembled output.
+
+    Returns
+    -------
+    torch.Tensor
+        ``(..., scale H, scale W)``.
+    """
+    import torch
+    from torch.utils.checkpoint import checkpoint
+
+    def run(block: torch.Tensor, inner: tuple[slice, slice]) -> torch.Tensor:
+        return func(block)[..., _scaled(inner[0], scale), _scaled(inner[1], scale)]
+
+    grid = tiles(tuple(x.shape[-2:]), tile, halo, inside=True)  # type: ignore[arg-type]
+    columns = max(t.index[1] for t in grid) + 1
+    parts = [checkpoint(run, x[..., t.read[0], t.read[1]], t.inner, use_reentrant=False) if use_checkpoint
+             else run(x[..., t.read[0], t.read[1]], t.inner) for t in grid]
+    return torch.cat([torch.cat(parts[i:i + columns], dim=-1) for i in range(0, len(parts), columns)], dim=-2)
+
+
 def _read_block(source: ArrayLike2D, tile_: Tile, boundary: Boundary) -> np.ndarray:
     block = np.asarray(source[tile_.read])
-    if any(p for pair in tile_.pad for p in pair):
+    if boundary != "inside" and any(p for pair in tile_.pad for p in pair):
         block = np.pad(block, tile_.pad, mode=boundary)
     return block
 

@@ -1,4 +1,4 @@
-"""Tiled inference equals untiled inference, in values and in gradients."""
+"""The one tiler (``labflow.optics.tiling``) under litho models: tiled equals untiled, values and gradients."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import torch
 
 from labflow.errors import InputError
 from labflow.litho.registry import build_model, model_names
-from labflow.litho.tiled import forward_tiled, predict_tiled, windows
+from labflow.optics.tiling import tile_map, tiles
 
 SMALL = {
     "conventional": {},
@@ -27,15 +27,17 @@ def _model(name: str) -> torch.nn.Module:
     return model
 
 
-def test_windows_cover_the_axis_once_with_equal_windows_and_full_halos():
-    spans = list(windows(18, 4, 3))
+def test_inside_windows_cover_the_axis_once_with_equal_windows_and_full_halos():
+    spans = [(t.core[1], t.read[1], t.inner[1]) for t in tiles((1, 18), (1, 4), (0, 3), inside=True)]
     assert [(c.start, c.stop) for c, _, _ in spans] == [(0, 4), (4, 8), (8, 12), (12, 16), (16, 18)]
     assert [(r.start, r.stop) for _, r, _ in spans] == [(0, 10), (1, 11), (5, 15), (8, 18), (8, 18)]
     for core, read, crop in spans:
         assert np.array_equal(np.arange(18)[read][crop], np.arange(18)[core])
         assert core.start - read.start >= 3 or read.start == 0
         assert read.stop - core.stop >= 3 or read.stop == 18
-    assert [(r.start, r.stop) for _, r, _ in windows(5, 4, 3)] == [(0, 5), (0, 5)]
+    short = tiles((1, 5), (1, 4), 3, inside=True)
+    assert [(t.read[1].start, t.read[1].stop) for t in short] == [(0, 5), (0, 5)]
+    assert all(t.pad == ((0, 0), (0, 0)) for t in tiles((7, 5), 4, 3, inside=True))
 
 
 @pytest.mark.parametrize("name", model_names())
@@ -44,7 +46,7 @@ def test_tiled_prediction_equals_untiled(name):
     layout = np.random.default_rng(0).random((37, 29)).astype(np.float32) * 1e-6
     with torch.no_grad():
         whole = model(torch.from_numpy(layout)[None, None])[0, 0].numpy()
-    tiled = predict_tiled(model, layout, tile=8)
+    tiled = model.predict_array(layout, tile=8)
     np.testing.assert_allclose(tiled, whole, rtol=1e-5, atol=1e-6 * 1e-6)
 
 
@@ -62,7 +64,7 @@ def test_tiled_gradients_equal_untiled(name, use_checkpoint):
         return layout.grad.clone(), [p.grad.clone() for p in model.parameters()]
 
     g_whole, p_whole = grads(lambda: model(layout))
-    g_tiled, p_tiled = grads(lambda: forward_tiled(model, layout, tile=7, use_checkpoint=use_checkpoint))
+    g_tiled, p_tiled = grads(lambda: model.forward_tiled(layout, tile=7, use_checkpoint=use_checkpoint))
     torch.testing.assert_close(g_tiled, g_whole, rtol=1e-10, atol=0)
     for a, b in zip(p_tiled, p_whole):
         torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-30)
@@ -72,9 +74,22 @@ def test_tiled_output_can_be_any_writable_array(tmp_path):
     model = _model("nearest")
     layout = np.arange(30, dtype=np.float32).reshape(5, 6) * 1e-8
     out = np.lib.format.open_memmap(tmp_path / "out.npy", mode="w+", dtype=np.float32, shape=(10, 12))
-    predict_tiled(model, layout, tile=2, out=out)
+    model.predict_array(layout, out, tile=2)
     np.testing.assert_array_equal(out, np.repeat(np.repeat(layout, 2, 0), 2, 1))
     with pytest.raises(InputError, match=r"needs \(10, 12\)"):
-        predict_tiled(model, layout, out=np.zeros((5, 6), np.float32))
+        model.predict_array(layout, out=np.zeros((5, 6), np.float32))
     with pytest.raises(InputError, match="2-D"):
-        predict_tiled(model, layout[None])
+        model.predict_array(layout[None])
+
+
+def test_inside_boundary_is_exact_for_a_function_with_its_own_edge_and_padding_is_not():
+    """A model that zero-pads each of two layers is not the same model on a zero-padded input; "inside" is."""
+    model = _model("neural")
+    layout = np.random.default_rng(1).random((33, 26)).astype(np.float32) * 1e-6
+    with torch.no_grad():
+        whole = model(torch.from_numpy(layout)[None, None])[0, 0].numpy()
+    halo = model.receptive_field // 2
+    inside = tile_map(model._predict_block, layout, tile=9, halo=halo, scale=model.scale, boundary="inside")
+    padded = tile_map(model._predict_block, layout, tile=9, halo=halo, scale=model.scale)
+    np.testing.assert_allclose(inside, whole, rtol=1e-5, atol=1e-12)
+    assert np.abs(padded - whole).max() > 1e-3 * np.abs(whole).max()
