@@ -9,6 +9,7 @@ positive where resist was removed, in metres.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -291,7 +292,7 @@ class ContrastCurve:
         """Lowest and highest measured gray level: the range :meth:`forward` is calibrated over."""
         return float(self.gray.min()), float(self.gray.max())
 
-    def require_in_range(self, gray: np.ndarray | float, where: str) -> None:
+    def require_in_range(self, gray: np.ndarray | float | Iterable[np.ndarray], where: str) -> None:
         """Refuse gray levels that :meth:`forward` would map outside the calibrated range.
 
         :meth:`forward` clips a level below the lowest or above the highest measured level to
@@ -300,8 +301,9 @@ class ContrastCurve:
 
         Parameters
         ----------
-        gray : array_like
-            Gray levels about to go through :meth:`forward` (e.g. a layout's gray map).
+        gray : array_like or iterable of array_like
+            Gray levels about to go through :meth:`forward` (e.g. a layout's gray map), whole or
+            as the blocks of a layout read tile by tile (the message counts over all of them).
         where : str
             What is mapped through which curve, for the message (e.g. ``"layout:lens@1 through
             calibration:contrast-wedge@1"``).
@@ -312,16 +314,25 @@ class ContrastCurve:
             One line: how many pixels lie outside, the gray range found, the calibrated range,
             ``where``, and what to do.
         """
-        g = np.asarray(gray)
         lo, hi = self.gray_range
-        if g.size == 0 or (g.min() >= lo and g.max() <= hi):  # NaN fails both comparisons
+        blocks = [gray] if isinstance(gray, (np.ndarray, float, int, np.number)) else gray
+        size = outside = n_finite = 0
+        g_min, g_max = math.inf, -math.inf
+        for block in blocks:
+            g = np.asarray(block)
+            size += g.size
+            finite = g[np.isfinite(g)] if g.dtype.kind in "fc" else g
+            n_finite += finite.size
+            if finite.size:
+                g_min, g_max = min(g_min, float(finite.min())), max(g_max, float(finite.max()))
+            if g.size and not (g.min() >= lo and g.max() <= hi):  # NaN fails both comparisons
+                outside += int(np.count_nonzero(~((g >= lo) & (g <= hi))))
+        if not outside:
             return
-        outside = int(np.count_nonzero(~((g >= lo) & (g <= hi))))
-        finite = g[np.isfinite(g)] if g.dtype.kind in "fc" else g
-        found = f"{finite.min():g}..{finite.max():g}" if finite.size else "no finite level"
-        nan = f" and {g.size - finite.size} NaN" if finite.size < g.size else ""
+        found = f"{g_min:g}..{g_max:g}" if n_finite else "no finite level"
+        nan = f" and {size - n_finite} NaN" if n_finite < size else ""
         raise InputError(
-            f"{where}: {outside} of {g.size} pixels have gray levels outside the calibrated range "
+            f"{where}: {outside} of {size} pixels have gray levels outside the calibrated range "
             f"{lo:g}..{hi:g} (found {found}{nan}), so the depth they write would be extrapolated; "
             f"re-make the layout through this curve, or calibrate over a wider gray range"
         )

@@ -354,6 +354,26 @@ def _quadrant(
     the cost to build and to keep.
     """
     fy, fx = (torch.arange(p // 2 + 1, dtype=torch.float64, device=lam.device) / (p * d) for p, d in zip(shape, grid.pitch))
+    return transfer_at(method, grid, shape, fy, fx, lam, z, band_limit, real)
+
+
+def transfer_at(
+    method: str,
+    grid: Grid,
+    shape: tuple[int, int],
+    fy: torch.Tensor,
+    fx: torch.Tensor,
+    lam: torch.Tensor,
+    z: torch.Tensor,
+    band_limit: bool,
+    real: torch.dtype,
+) -> torch.Tensor:
+    """Transfer function ``(len(fy), len(fx))`` at frequency moduli ``fy``, ``fx`` (cycles/m, float64).
+
+    ``method`` is ``"asm"`` or ``"fresnel"``; ``shape`` the padded FFT shape (it sets the band limit);
+    ``lam``, ``z`` one wavelength and distance (metres, float64 0-d tensors); ``real`` the real dtype of
+    the result's parts. A block of any transfer function here, for streamed propagation.
+    """
     if method == "fresnel":
         # separable chirp: exp(i k z) exp(-i pi lambda z fy^2) exp(-i pi lambda z fx^2)
         phase = (TWO_PI * z / lam - math.pi * lam * z * fy**2)[:, None] - (math.pi * lam * z * fx**2)[None, :]

@@ -49,15 +49,22 @@ class RunContext:
         return rec
 
     def put(self, kind: str, name: str, metadata: Mapping[str, Any],
-            arrays: Mapping[str, Array] | None = None, parents: Sequence[str] | None = None) -> str:
+            arrays: Mapping[str, Array] | None = None, parents: Sequence[str] | None = None,
+            fill: Callable[[RecordWriter], None] | None = None) -> str:
         """Store (or stage) an output record, note it as an output of the run; returns its id.
 
         ``parents`` default to every record the run has read so far; an output staged earlier in
-        the run may be a parent.
+        the run may be a parent. ``fill(writer)``, if given, adds arrays too large for memory
+        tile by tile (:meth:`RecordWriter.create_array`); if it raises, nothing is stored.
         """
         parents = list(self.inputs) if parents is None else list(parents)
         if self.staged is None:
-            rid = self.store.put(kind, name, metadata, arrays, parents).id
+            with self.store.writer(kind, name, metadata, parents) as w:
+                for array_name, a in (arrays or {}).items():
+                    w.add_array(array_name, a.data, a.units, pitch=a.pitch, origin=a.origin)
+                if fill is not None:
+                    fill(w)
+            rid = w.record.id
         else:
             self.store._require_writable(f"write {kind}:{name}")
             staged = set(self.outputs)
@@ -66,6 +73,8 @@ class RunContext:
             self.staged.append(writer)
             for array_name, a in (arrays or {}).items():
                 writer.add_array(array_name, a.data, a.units, pitch=a.pitch, origin=a.origin)
+            if fill is not None:
+                fill(writer)
             rid = writer.seal()["id"]
         self.outputs.append(rid)
         return rid

@@ -1,22 +1,33 @@
-"""Recipe ``simulate.psf``: the point-spread function of a layout's replica, by BL-ASM propagation."""
+"""Recipe ``simulate.psf``: the point-spread function of a layout's replica, by BL-ASM propagation.
+
+The layout is read, and the intensity written, in strips of rows: memory stays within about
+``working_memory_bytes`` whatever the layout's size (:mod:`labflow.optics.streaming`); the padded spectrum
+lives in a scratch file in the store's ``tmp/`` for the length of the run.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from labflow.errors import InputError
 from labflow.recipes.material_calibration import resolve_material
 from labflow.recipes.runner import RunContext
-from labflow.store import Array, Record
+from labflow.store import Record
 
 if TYPE_CHECKING:
     import numpy as np
 
+    from labflow.litho.contrast_curve import ContrastCurve
+
 
 @dataclass(frozen=True)
 class Params:
-    """Parameters (SI units). ``aperture_diameter_m`` 0 means the whole layout is open."""
+    """Parameters (SI units). ``aperture_diameter_m`` 0 means the whole layout is open.
+
+    ``working_memory_bytes`` is the working memory of the propagation (one strip of rows or columns and
+    its transforms); the run needs this plus the interpreter's own.
+    """
 
     layout: str
     distance_m: float
@@ -24,67 +35,124 @@ class Params:
     material: str = "OrmoComp"
     aperture_diameter_m: float = 0.0
     name: str = ""
+    working_memory_bytes: int = 256 << 20
 
 
-def written_depth(ctx: RunContext, layout: Record) -> np.ndarray:
-    """Depth (m) the layout writes: linear levels, or its contrast-curve parent's forward curve.
+def depth_source(ctx: RunContext, layout: Record) -> tuple[float | None, ContrastCurve | None, str]:
+    """How the layout's levels become depth: its ``level_height_m``, or its contrast-curve parent.
+
+    Returns ``(level_height_m, curve, what)``, one of the first two ``None``; ``what`` names the
+    mapping for messages. The curve's calibration record is noted as an input of the run.
 
     Raises
     ------
     InputError
-        If the layout says neither, or has gray levels outside the curve's calibrated range
-        (:meth:`~labflow.litho.contrast_curve.ContrastCurve.require_in_range`).
+        If the layout says neither.
     """
-    import numpy as np
-
-    gray = layout.read("gray")
     step = layout.metadata.get("level_height_m")
     if step:
-        return gray.astype(np.float64) * step
+        return float(step), None, layout.ref
     for parent in layout.parents:
         rec = ctx.store.get(parent)
         if rec.kind == "calibration" and rec.metadata["calibration_type"] == "contrast_curve":
             from labflow.litho.contrast_curve import ContrastCurve
 
             ctx.input(rec.id)
-            curve = ContrastCurve.from_dict(rec.metadata["params"])
-            curve.require_in_range(gray, f"{layout.ref} through {rec.ref}")
-            return np.asarray(curve.forward(gray), np.float64)
+            return None, ContrastCurve.from_dict(rec.metadata["params"]), f"{layout.ref} through {rec.ref}"
     raise InputError(f"{layout.ref} has neither level_height_m nor a contrast-curve parent, so the depth "
                      f"it writes is unknown; import it with --level-height, or make it through a calibration "
                      f"with layout.from-design")
 
 
+def written_depth(ctx: RunContext, layout: Record) -> np.ndarray:
+    """Depth (m) the whole layout writes (:func:`labflow.litho.written.written_depth`), in memory."""
+    from labflow.litho.written import written_depth as depth_of
+
+    step, curve, where = depth_source(ctx, layout)
+    gray = layout.read("gray")
+    if curve is not None:
+        curve.require_in_range(gray, where)
+    return depth_of(gray, step, curve)
+
+
 def run(ctx: RunContext, p: Params) -> None:
-    """Simulate the replica's PSF at a distance: thin element with dispersion, then BL-ASM."""
+    """Simulate the replica's PSF at a distance: thin element with dispersion, then BL-ASM, streamed."""
     import numpy as np
     import torch
 
-    from labflow.optics import Grid, angular_spectrum, phase_from_height
+    from labflow.litho.written import written_depth as depth_of
+    from labflow.optics import Grid, padded_shape, transmission
+    from labflow.optics.streaming import angular_spectrum_streamed, strip_size
 
     layout = ctx.input(p.layout, "layout")
     if not p.wavelengths_m or min(p.wavelengths_m) <= 0:
         raise InputError(f"simulate.psf: wavelengths_m = {list(p.wavelengths_m)} must be positive metres")
-    info = layout.arrays["gray"]
-    height = torch.as_tensor(written_depth(ctx, layout))  # the replica's height is the master's depth
-    ny, nx = height.shape
+    if p.working_memory_bytes < 1 << 20:
+        raise InputError(f"simulate.psf: working_memory_bytes = {p.working_memory_bytes} is below 1 MiB; "
+                         f"give it at least 1048576")
+    info = layout.arrays.get("gray")
+    if info is None or len(info.shape) != 2 or info.pitch is None:
+        found = "none" if info is None else f"shape {info.shape}, pitch {info.pitch}"
+        raise InputError(f"{layout.ref}: simulate.psf needs a 2-D 'gray' array with a pitch (found {found}); "
+                         f"re-import the layout with --pitch")
+    step, curve, where = depth_source(ctx, layout)
+    material = resolve_material(ctx, p.material)
+    ny, nx = info.shape
     pitch = info.pitch
     origin = info.origin or (0.0, 0.0)
     grid = Grid((ny, nx), pitch, origin=(origin[0] - pitch[0] / 2, origin[1] - pitch[1] / 2))
     lam = torch.tensor(p.wavelengths_m, dtype=torch.float64)
-    phase = phase_from_height(height, lam, resolve_material(ctx, p.material))
-    field_in = torch.polar(torch.ones_like(phase), phase)
-    if p.aperture_diameter_m:
-        r2 = torch.as_tensor(grid.y[:, None] ** 2 + grid.x[None, :] ** 2)
-        field_in = field_in * (r2 <= (p.aperture_diameter_m / 2) ** 2)
-    out = angular_spectrum(field_in.to(torch.complex64), grid, lam, p.distance_m)
-    intensity = out.abs().square().numpy().astype(np.float32)
-    intensity /= intensity.sum(axis=(-2, -1), keepdims=True)
-    ctx.progress("propagated", 1.0)
-    ctx.put("simulation", p.name or layout.name, {
-        "method": "band-limited angular spectrum, 2x padding (Matsushima & Shimobaba 2009)",
-        "wavelengths_m": list(p.wavelengths_m), "distance_m": p.distance_m,
-        "pitch_m": list(pitch), "material": p.material,
-        "extra": {"normalisation": "each wavelength's intensity sums to 1 over the window"}},
-        {"intensity": Array(intensity, "1", pitch=pitch, origin=info.origin)},
-        parents=[layout.id])
+    rows = strip_size(nx, len(lam), p.working_memory_bytes // 4)  # the field strip: depth, phase and phasor
+    if curve is not None:
+        curve.require_in_range((b for _, b in layout.tiles("gray", (rows, nx))), where)
+
+    def strips() -> Any:
+        """The replica's transmission by row strips (its height is the master's depth)."""
+        for (ys, _), gray in layout.tiles("gray", (rows, nx)):
+            u = transmission(torch.as_tensor(depth_of(gray, step, curve)), lam, material)
+            if p.aperture_diameter_m:
+                r2 = grid.y[ys, None] ** 2 + grid.x[None, :] ** 2
+                u = u * torch.as_tensor(r2 <= (p.aperture_diameter_m / 2) ** 2)
+            yield ys, u
+
+    shape = (len(lam), ny, nx)
+    path = ctx.store.scratch_path()
+    try:
+        import h5py
+
+        with h5py.File(path, "w") as scratch:
+            px = padded_shape(grid, 2.0)[1]
+            spectrum = scratch.create_dataset("spectrum", (len(lam), ny, px), np.complex64,
+                                              chunks=(1, min(ny, 64), min(px, 64)))
+            raw = scratch.create_dataset("intensity", shape, np.float32,
+                                         chunks=(1, min(ny, 64), min(nx, 1024)))
+            sums = np.zeros(len(lam))
+
+            def sink(ys: slice, u: torch.Tensor) -> None:
+                block = u.abs().square().numpy()
+                sums[:] += block.sum(axis=(-2, -1), dtype=np.float64)
+                raw[:, ys, :] = block
+
+            angular_spectrum_streamed(strips(), sink, spectrum, grid, lam, p.distance_m,
+                                      strip_bytes=p.working_memory_bytes)
+            ctx.progress("propagated", 1.0)
+            if not np.all(sums > 0):
+                raise InputError(f"simulate.psf: no light reaches the {ny} x {nx} px window at "
+                                 f"{list(p.wavelengths_m)} m (aperture {p.aperture_diameter_m} m); "
+                                 f"open the aperture or check the layout")
+
+            def fill(writer: Any) -> None:
+                out = writer.create_array("intensity", shape, np.float32, "1", pitch=pitch,
+                                          origin=info.origin)
+                for y0 in range(0, ny, rows):
+                    ys = slice(y0, min(y0 + rows, ny))
+                    out[:, ys, :] = raw[:, ys, :] / sums[:, None, None].astype(np.float32)
+
+            ctx.put("simulation", p.name or layout.name, {
+                "method": "band-limited angular spectrum, 2x padding (Matsushima & Shimobaba 2009)",
+                "wavelengths_m": list(p.wavelengths_m), "distance_m": p.distance_m,
+                "pitch_m": list(pitch), "material": p.material,
+                "extra": {"normalisation": "each wavelength's intensity sums to 1 over the window"}},
+                parents=[layout.id], fill=fill)
+    finally:
+        path.unlink(missing_ok=True)

@@ -7,9 +7,10 @@ numbers give the same id whatever the machine, the chunking or the order tiles w
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from typing import Any
 
 import numpy as np
@@ -75,3 +76,22 @@ def content_id(header: dict[str, Any], array_digests: dict[str, str]) -> str:
     for name in sorted(array_digests):
         h.update(f"\0{name}\0{array_digests[name]}".encode())
     return h.hexdigest()
+
+
+def c_order_bands(shape: tuple[int, ...], max_bytes: int, itemsize: int) -> Iterator[tuple[int | slice, ...]]:
+    """Indices of consecutive C-order blocks of an array, each at most ``max_bytes`` (at least one row).
+
+    Unlike :func:`row_bands`, leading axes are split too, so a ``(W, ny, nx)`` stack is read a band
+    of rows of one plane at a time rather than a plane at a time.
+    """
+    k = 0
+    while k < len(shape) - 1 and itemsize * math.prod(shape[k + 1:]) > max_bytes:
+        k += 1
+    if not shape:
+        yield ()
+        return
+    step = max(1, max_bytes // max(itemsize * math.prod(shape[k + 1:]), 1))
+    for lead in itertools.product(*map(range, shape[:k])):
+        for start in range(0, shape[k], step):
+            yield lead + (slice(start, min(start + step, shape[k])),)
+

@@ -294,6 +294,13 @@ class Store:
                 w.add_array(array_name, a.data, a.units, pitch=a.pitch, origin=a.origin)
         return w.record
 
+    def scratch_path(self) -> Path:
+        """A fresh path for a temporary working file in the store's ``tmp/`` (same disk as the records).
+
+        The caller deletes it; if the process dies first, the next writer's recovery does.
+        """
+        return self._new_temp_path()
+
     def _new_temp_path(self) -> Path:
         self.tmp_dir.mkdir(exist_ok=True)
         return self.tmp_dir / f"{self.tmp_prefix}{secrets.token_hex(8)}.part"

@@ -13,7 +13,14 @@ import numpy as np
 
 from labflow.errors import LabflowError, SchemaError, StoreError, reason
 from labflow.store import h5layout
-from labflow.store.hashing import array_digest, canonical_dtype, content_id, digest_blocks, row_bands
+from labflow.store.hashing import (
+    array_digest,
+    c_order_bands,
+    canonical_dtype,
+    content_id,
+    digest_blocks,
+    row_bands,
+)
 from labflow.store.record import ENTRY, ArrayInfo, Record
 
 if TYPE_CHECKING:
@@ -221,7 +228,7 @@ class RecordWriter:
                 else:
                     ds = self._datasets[name]
                     digests[name] = digest_blocks(
-                        ds[band] for band in row_bands(ds.shape, BAND_BYTES, ds.dtype.itemsize))
+                        ds[band] for band in c_order_bands(ds.shape, BAND_BYTES, ds.dtype.itemsize))
                 self._arrays[name] = ArrayInfo(**{**self._arrays[name].__dict__,
                                                   "sha256": digests[name]})
                 self._datasets[name].attrs["sha256"] = digests[name]
