@@ -31,7 +31,9 @@ from labflow.optics.sampling import SamplingWarning, asm_band_limit, asm_critica
 from labflow.optics.tiling import tiles
 
 COMPLEX_BYTES = 8
-WORK_COPIES = 4  # a strip, its transform, the transfer function block and the numpy copy written out
+# bytes per complex sample, in units of 8: a strip, its transform, its copy written out, its power (band
+# check) and the transfer function's float64 temporaries (one wavelength at a time)
+WORK_COPIES = 12
 ALIGN = 64  # strips are whole multiples of this many rows/columns where they can be (HDF5 chunks)
 
 
@@ -56,6 +58,27 @@ def strip_size(length: int, n_wavelengths: int, budget: int) -> int:
     return n - n % ALIGN if n >= ALIGN else n
 
 
+def strip_shape(grid: Grid, n_wavelengths: int, padding: float, budget: int) -> tuple[int, int]:
+    """``(rows, columns)`` of the row and column strips :func:`angular_spectrum_streamed` uses.
+
+    A scratch array chunked in ``(1, min(rows, 64), min(columns, 64))`` is read and written whole
+    chunks at a time by both passes.
+
+    Parameters
+    ----------
+    grid : Grid
+        Grid of the field.
+    n_wavelengths : int
+        Wavelengths propagated together.
+    padding : float
+        Zero-padding factor per axis.
+    budget : int
+        Working memory, bytes.
+    """
+    py, px = padded_shape(grid, padding)
+    return strip_size(px, n_wavelengths, budget), strip_size(py, n_wavelengths, budget)
+
+
 def angular_spectrum_streamed(
     strips: Iterable[tuple[slice, torch.Tensor]],
     sink: Callable[[slice, torch.Tensor], None],
@@ -68,7 +91,7 @@ def angular_spectrum_streamed(
     check: bool = True,
     strip_bytes: int = 256 << 20,
 ) -> None:
-    """Band-limited angular-spectrum propagation, streamed; as :func:`~labflow.optics.propagation.angular_spectrum`.
+    """:func:`~labflow.optics.propagation.angular_spectrum` (band-limited), streamed in strips.
 
     Parameters
     ----------
@@ -79,8 +102,8 @@ def angular_spectrum_streamed(
         ``sink(rows, u)`` receives the propagated field by row strips in order, ``u`` complex64
         ``(W, len(rows), nx)`` on ``grid``.
     scratch : array-like
-        Writable ``(W, ny, Px)`` complex64 array with numpy slicing (an h5py dataset chunked in
-        blocks of at most 64 x 64 keeps both passes cheap); ``Px`` from
+        Writable ``(W, ny, Px)`` complex64 array with numpy slicing (an h5py dataset chunked as
+        :func:`strip_shape` says keeps both passes cheap); ``Px`` from
         :func:`~labflow.optics.sampling.padded_shape`.
     grid : Grid
         Grid of the field, metres.
@@ -102,7 +125,7 @@ def angular_spectrum_streamed(
     if tuple(scratch.shape) != (n_lam, ny, px):
         raise InputError(f"scratch has shape {tuple(scratch.shape)}; {n_lam} wavelengths on a {grid.shape} "
                          f"grid padded {padding}x need {(n_lam, ny, px)}")
-    rows_per = strip_size(px, n_lam, strip_bytes)
+    rows_per, cols_per = strip_shape(grid, n_lam, padding, strip_bytes)
     covered = 0
     for rows, u in strips:  # pass 1: FFT along x
         if rows.start != covered or u.shape[-2:] != (rows.stop - rows.start, nx):
@@ -116,7 +139,7 @@ def angular_spectrum_streamed(
     fy = _mirror(py) / (py * grid.pitch[0])
     fx = _mirror(px) / (px * grid.pitch[1])
     lost = _BandLimitLoss(grid, lam, float(z), padding, fy) if check and band_limit else None
-    for t in tiles((ny, px), (ny, strip_size(py, n_lam, strip_bytes))):  # pass 2: along y, filter
+    for t in tiles((ny, px), (ny, cols_per)):  # pass 2: along y, filter
         cols = t.core[1]
         spectrum = torch.fft.fft(torch.from_numpy(scratch[:, :, cols]), n=py, dim=-2)
         if lost is not None:
@@ -163,6 +186,7 @@ class _BandLimitLoss:
             if lost > 1e-4 and math.isfinite(lost):
                 warnings.warn(
                     f"band-limited ASM drops {lost:.3%} of the field's spectral energy at "
-                    f"z = {self.z:.6g} m, lambda = {lam:.6g} m (band limit {lx:.6g} cycles/m along x, critical distance "
+                    f"z = {self.z:.6g} m, lambda = {lam:.6g} m (band limit {lx:.6g} cycles/m along x, "
+                    f"critical distance "
                     f"{asm_critical_distance(self.grid, lam, self.padding):.6g} m); "
                     "pad more or use a Fresnel/Fraunhofer propagator", SamplingWarning, stacklevel=3)

@@ -1,12 +1,16 @@
 """Recipe ``simulate.psf``: the point-spread function of a layout's replica, by BL-ASM propagation.
 
 The layout is read, and the intensity written, in strips of rows: memory stays within about
-``working_memory_bytes`` whatever the layout's size (:mod:`labflow.optics.streaming`); the padded spectrum
-lives in a scratch file in the store's ``tmp/`` for the length of the run.
+``working_memory_bytes`` whatever the layout's size (:mod:`labflow.optics.streaming`). The padded
+spectrum is held in memory when it fits in half of that, else in a scratch file in the store's
+``tmp/`` for the length of the run.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -82,7 +86,7 @@ def run(ctx: RunContext, p: Params) -> None:
 
     from labflow.litho.written import written_depth as depth_of
     from labflow.optics import Grid, padded_shape, transmission
-    from labflow.optics.streaming import angular_spectrum_streamed, strip_size
+    from labflow.optics.streaming import angular_spectrum_streamed, strip_shape, strip_size
 
     layout = ctx.input(p.layout, "layout")
     if not p.wavelengths_m or min(p.wavelengths_m) <= 0:
@@ -116,43 +120,56 @@ def run(ctx: RunContext, p: Params) -> None:
             yield ys, u
 
     shape = (len(lam), ny, nx)
+    px = padded_shape(grid, 2.0)[1]
+    chunk = tuple(min(n, 64) for n in strip_shape(grid, len(lam), 2.0, p.working_memory_bytes))
+    with _scratch(ctx, (len(lam), ny, px), shape, p.working_memory_bytes, chunk) as (spectrum, raw):
+        sums = np.zeros(len(lam))
+
+        def sink(ys: slice, u: torch.Tensor) -> None:
+            block = u.abs().square().numpy()
+            sums[:] += block.sum(axis=(-2, -1), dtype=np.float64)
+            raw[:, ys, :] = block
+
+        angular_spectrum_streamed(strips(), sink, spectrum, grid, lam, p.distance_m,
+                                  strip_bytes=p.working_memory_bytes)
+        ctx.progress("propagated", 1.0)
+        if not np.all(sums > 0):
+            raise InputError(f"simulate.psf: no light reaches the {ny} x {nx} px window at "
+                             f"{list(p.wavelengths_m)} m (aperture {p.aperture_diameter_m} m); "
+                             f"open the aperture or check the layout")
+
+        def fill(writer: Any) -> None:
+            out = writer.create_array("intensity", shape, np.float32, "1", pitch=pitch, origin=info.origin)
+            for y0 in range(0, ny, rows):
+                ys = slice(y0, min(y0 + rows, ny))
+                out[:, ys, :] = raw[:, ys, :] / sums[:, None, None].astype(np.float32)
+
+        ctx.put("simulation", p.name or layout.name, {
+            "method": "band-limited angular spectrum, 2x padding (Matsushima & Shimobaba 2009)",
+            "wavelengths_m": list(p.wavelengths_m), "distance_m": p.distance_m,
+            "pitch_m": list(pitch), "material": p.material,
+            "extra": {"normalisation": "each wavelength's intensity sums to 1 over the window"}},
+            parents=[layout.id], fill=fill)
+
+
+@contextmanager
+def _scratch(ctx: RunContext, spectrum_shape: tuple[int, int, int], intensity_shape: tuple[int, int, int],
+             budget: int, chunk: tuple[int, ...]) -> Iterator[tuple[Any, Any]]:
+    """The padded spectrum (complex64) and raw intensity (float32) arrays of a run: in memory when both
+    fit in half of ``budget`` bytes, else datasets (spectrum chunked ``(1, *chunk)``) of a scratch file
+    in the store's ``tmp/``."""
+    import numpy as np
+
+    if 8 * math.prod(spectrum_shape) + 4 * math.prod(intensity_shape) <= budget // 2:
+        yield np.zeros(spectrum_shape, np.complex64), np.zeros(intensity_shape, np.float32)
+        return
+    import h5py
+
     path = ctx.store.scratch_path()
     try:
-        import h5py
-
-        with h5py.File(path, "w") as scratch:
-            px = padded_shape(grid, 2.0)[1]
-            spectrum = scratch.create_dataset("spectrum", (len(lam), ny, px), np.complex64,
-                                              chunks=(1, min(ny, 64), min(px, 64)))
-            raw = scratch.create_dataset("intensity", shape, np.float32,
-                                         chunks=(1, min(ny, 64), min(nx, 1024)))
-            sums = np.zeros(len(lam))
-
-            def sink(ys: slice, u: torch.Tensor) -> None:
-                block = u.abs().square().numpy()
-                sums[:] += block.sum(axis=(-2, -1), dtype=np.float64)
-                raw[:, ys, :] = block
-
-            angular_spectrum_streamed(strips(), sink, spectrum, grid, lam, p.distance_m,
-                                      strip_bytes=p.working_memory_bytes)
-            ctx.progress("propagated", 1.0)
-            if not np.all(sums > 0):
-                raise InputError(f"simulate.psf: no light reaches the {ny} x {nx} px window at "
-                                 f"{list(p.wavelengths_m)} m (aperture {p.aperture_diameter_m} m); "
-                                 f"open the aperture or check the layout")
-
-            def fill(writer: Any) -> None:
-                out = writer.create_array("intensity", shape, np.float32, "1", pitch=pitch,
-                                          origin=info.origin)
-                for y0 in range(0, ny, rows):
-                    ys = slice(y0, min(y0 + rows, ny))
-                    out[:, ys, :] = raw[:, ys, :] / sums[:, None, None].astype(np.float32)
-
-            ctx.put("simulation", p.name or layout.name, {
-                "method": "band-limited angular spectrum, 2x padding (Matsushima & Shimobaba 2009)",
-                "wavelengths_m": list(p.wavelengths_m), "distance_m": p.distance_m,
-                "pitch_m": list(pitch), "material": p.material,
-                "extra": {"normalisation": "each wavelength's intensity sums to 1 over the window"}},
-                parents=[layout.id], fill=fill)
+        with h5py.File(path, "w") as f:
+            yield (f.create_dataset("spectrum", spectrum_shape, np.complex64, chunks=(1, *chunk)),
+                   f.create_dataset("intensity", intensity_shape, np.float32,
+                                    chunks=(1, chunk[0], min(intensity_shape[2], 1024))))
     finally:
         path.unlink(missing_ok=True)

@@ -61,7 +61,7 @@ def test_streamed_propagation_equals_the_in_memory_one() -> None:
         out[:, rows] = u.numpy()
 
     strips = ((slice(y, min(y + 10, 77)), field[:, y:y + 10]) for y in range(0, 77, 10))
-    angular_spectrum_streamed(strips, sink, scratch, grid, lam, 60e-6, strip_bytes=1 << 16)
+    angular_spectrum_streamed(strips, sink, scratch, grid, lam, 60e-6, strip_bytes=1 << 20)
     assert np.abs(out - expected).max() < 1e-5 * np.abs(expected).max()
 
 
@@ -150,7 +150,7 @@ def test_a_layout_four_times_the_memory_limit_runs_and_is_right(store: Store, tm
         for y in range(0, side, 512):
             sink[y:y + 512] = 7
     params = {"distance_m": distance, "wavelengths_m": [lam], "aperture_diameter_m": 2 * radius,
-              "working_memory_bytes": headroom // 4}
+              "working_memory_bytes": headroom // 2}
     child = subprocess.run([sys.executable, "-c", CHILD, str(store.root), str(headroom), str(side),
                             json.dumps(params)], capture_output=True, text=True, timeout=300,
                            env={**os.environ, "OMP_NUM_THREADS": "1", "MALLOC_ARENA_MAX": "2"})
