@@ -136,9 +136,10 @@ def angular_spectrum_streamed(
         scratch[:, rows, :] = spectrum.numpy()
     if covered != ny:
         raise InputError(f"field strips cover rows 0..{covered} of {ny}")
-    fy = _mirror(py) / (py * grid.pitch[0])
+    fy = torch.arange(py // 2 + 1, dtype=torch.float64) / (py * grid.pitch[0])  # |fy|: the transfer
+    row_of = _mirror(py).long()  # function depends on fy^2, so half its rows give all of them
     fx = _mirror(px) / (px * grid.pitch[1])
-    lost = _BandLimitLoss(grid, lam, float(z), padding, fy) if check and band_limit else None
+    lost = _BandLimitLoss(grid, lam, float(z), padding, fy[row_of]) if check and band_limit else None
     for t in tiles((ny, px), (ny, cols_per)):  # pass 2: along y, filter
         cols = t.core[1]
         spectrum = torch.fft.fft(torch.from_numpy(scratch[:, :, cols]), n=py, dim=-2)
@@ -146,7 +147,7 @@ def angular_spectrum_streamed(
             lost.add(spectrum, fx[cols])
         for k in range(n_lam):
             spectrum[k] *= transfer_at("asm", grid, (py, px), fy, fx[cols], lam[k], z, band_limit,
-                                       torch.float32)
+                                       torch.float32)[row_of]
         scratch[:, :, cols] = torch.fft.ifft(spectrum, dim=-2)[:, :ny].numpy()
         del spectrum
     if lost is not None:

@@ -16,6 +16,7 @@ from typer.testing import CliRunner
 
 from labflow.cli import app
 from labflow.optics import ORMOCOMP, Grid, angular_spectrum, padded_shape, transmission
+from labflow.optics.sampling import SamplingWarning
 from labflow.optics.streaming import angular_spectrum_streamed
 from labflow.recipes.runner import run_recipe
 from labflow.store import Array, Store
@@ -62,6 +63,27 @@ def test_streamed_propagation_equals_the_in_memory_one() -> None:
 
     strips = ((slice(y, min(y + 10, 77)), field[:, y:y + 10]) for y in range(0, 77, 10))
     angular_spectrum_streamed(strips, sink, scratch, grid, lam, 60e-6, strip_bytes=1 << 20)
+    assert np.abs(out - expected).max() < 1e-5 * np.abs(expected).max()
+
+
+def test_streamed_band_limit_warning_reports_the_same_loss() -> None:
+    """Far beyond the critical distance the band limit removes most of a random field's spectrum."""
+    grid = Grid((64, 64), (PITCH, PITCH))
+    lam = torch.tensor([633e-9], dtype=torch.float64)
+    phase = np.random.default_rng(3).random((1, 64, 64))
+    field = torch.from_numpy(np.exp(2j * np.pi * phase).astype(np.complex64))
+    with pytest.warns(SamplingWarning) as whole:
+        expected = angular_spectrum(field, grid, lam, 2e-3).numpy()
+    out = np.zeros_like(expected)
+
+    def sink(rows, u):
+        out[:, rows] = u.numpy()
+
+    with pytest.warns(SamplingWarning) as streamed:
+        angular_spectrum_streamed([(slice(0, 64), field)], sink, np.zeros((1, 64, 128), np.complex64), grid,
+                                  lam, 2e-3, strip_bytes=1 << 18)
+    lost = [float(str(w.message).split("drops ")[1].split("%")[0]) for w in (*whole, *streamed)]
+    assert len(lost) == 2 and lost[0] == lost[1] > 90
     assert np.abs(out - expected).max() < 1e-5 * np.abs(expected).max()
 
 
