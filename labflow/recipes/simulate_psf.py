@@ -103,8 +103,7 @@ def run(ctx: RunContext, p: Params) -> None:
     material = resolve_material(ctx, p.material)
     ny, nx = info.shape
     pitch = info.pitch
-    origin = info.origin or (0.0, 0.0)
-    grid = Grid((ny, nx), pitch, origin=(origin[0] - pitch[0] / 2, origin[1] - pitch[1] / 2))
+    grid = Grid((ny, nx), pitch, origin=info.origin or (0.0, 0.0))
     lam = torch.tensor(p.wavelengths_m, dtype=torch.float64)
     rows = strip_size(nx, len(lam), p.working_memory_bytes // 4)  # the field strip: depth, phase and phasor
     if curve is not None:
