@@ -55,7 +55,7 @@ def in_memory(store, layout) -> None:
 
     info = layout.arrays["gray"]
     depth = layout.read("gray").astype(np.float64) * META["level_height_m"]
-    grid = Grid(depth.shape, info.pitch, origin=(info.origin[0] - PITCH / 2, info.origin[1] - PITCH / 2))
+    grid = Grid(depth.shape, info.pitch, origin=info.origin)
     lam = torch.tensor([LAM], dtype=torch.float64)
     out = angular_spectrum(transmission(torch.as_tensor(depth), lam, ORMOCOMP), grid, lam, Z)
     intensity = out.abs().square().numpy().astype(np.float32)
@@ -81,8 +81,8 @@ def case(side: int, mode: str) -> dict:
             if budget is None:
                 in_memory(store, layout)
             else:
-                run_recipe(store, "simulate.psf", {"layout": layout.ref, "distance_m": Z, "wavelengths_m": [LAM],
-                                                   "working_memory_bytes": budget})
+                run_recipe(store, "simulate.psf", {"layout": layout.ref, "distance_m": Z,
+                                                   "wavelengths_m": [LAM], "working_memory_bytes": budget})
 
         go(warm)
         idle = _rss()
@@ -94,8 +94,8 @@ def case(side: int, mode: str) -> dict:
 
 
 def run_case(side: int, mode: str) -> dict:
-    code = f"import json, sys; sys.path.insert(0, {str(ROOT / 'benchmarks')!r}); import bench_simulate_psf as b; " \
-           f"print(json.dumps(b.case({side}, {mode!r})))"
+    code = (f"import json, sys; sys.path.insert(0, {str(ROOT / 'benchmarks')!r}); "
+            f"import bench_simulate_psf as b; print(json.dumps(b.case({side}, {mode!r})))")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
     return json.loads(done.stdout.strip().splitlines()[-1])

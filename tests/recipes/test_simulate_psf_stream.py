@@ -99,7 +99,7 @@ def test_streamed_recipe_equals_in_memory_and_the_on_axis_formula(store: Store) 
     for layout in (flat, rough):
         (sim,) = run_recipe(store, "simulate.psf", {**params, "layout": layout.ref}).outputs
         psf = psfs[layout.name] = sim.read("intensity")
-        grid = Grid((n, n), (PITCH, PITCH), origin=(_centred(n)[0] - PITCH / 2,) * 2)
+        grid = Grid((n, n), (PITCH, PITCH), origin=_centred(n))
         r2 = grid.y[:, None] ** 2 + grid.x[None, :] ** 2
         open_ = torch.as_tensor(r2 <= radius**2)
         lams = torch.tensor([lam], dtype=torch.float64)
@@ -184,7 +184,7 @@ def test_a_layout_four_times_the_memory_limit_runs_and_is_right(store: Store, tm
         c = side // 2
         centre = float(ds[0, c, c])
         total = sum(float(ds[0, y:y + 512].sum(dtype=np.float64)) for y in range(0, side, 512))
-    grid = Grid((side, side), (PITCH, PITCH), origin=(_centred(side)[0] - PITCH / 2,) * 2)
+    grid = Grid((side, side), (PITCH, PITCH), origin=_centred(side))
     n_open = int(((grid.y[:, None] ** 2 + grid.x[None, :] ** 2) <= radius**2).sum())
     assert total == pytest.approx(1.0, rel=1e-5)
     assert centre * n_open == pytest.approx(disc_on_axis(radius, distance, lam), rel=0.01)  # 50 px: 4e-4
