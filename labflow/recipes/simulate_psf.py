@@ -105,7 +105,8 @@ def run(ctx: RunContext, p: Params) -> None:
     pitch = info.pitch
     grid = Grid((ny, nx), pitch, origin=info.origin or (0.0, 0.0))
     lam = torch.tensor(p.wavelengths_m, dtype=torch.float64)
-    rows = strip_size(nx, len(lam), p.working_memory_bytes // 4)  # the field strip: depth, phase and phasor
+    px = padded_shape(grid, 2.0)[1]
+    rows = strip_size(px, len(lam), p.working_memory_bytes)  # field strips as the pass-3 strips: same chunks
     if curve is not None:
         curve.require_in_range((b for _, b in layout.tiles("gray", (rows, nx))), where)
 
@@ -119,7 +120,6 @@ def run(ctx: RunContext, p: Params) -> None:
             yield ys, u
 
     shape = (len(lam), ny, nx)
-    px = padded_shape(grid, 2.0)[1]
     chunk = tuple(min(n, 64) for n in strip_shape(grid, len(lam), 2.0, p.working_memory_bytes))
     with _scratch(ctx, (len(lam), ny, px), shape, p.working_memory_bytes, chunk) as (spectrum, raw):
         sums = np.zeros(len(lam))
