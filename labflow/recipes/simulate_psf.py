@@ -14,7 +14,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from labflow.errors import InputError
+from labflow.errors import InputError, StoreError
 from labflow.recipes.material_calibration import resolve_material
 from labflow.recipes.runner import RunContext
 from labflow.store import Record
@@ -162,9 +162,17 @@ def _scratch(ctx: RunContext, spectrum_shape: tuple[int, int, int], intensity_sh
     if 8 * math.prod(spectrum_shape) + 4 * math.prod(intensity_shape) <= budget // 2:
         yield np.zeros(spectrum_shape, np.complex64), np.zeros(intensity_shape, np.float32)
         return
+    import shutil
+
     import h5py
 
     path = ctx.store.scratch_path()
+    need = 8 * math.prod(spectrum_shape) + 4 * math.prod(intensity_shape)
+    free = shutil.disk_usage(path.parent).free
+    if need + need // 100 + (1 << 20) > free:  # HDF5 cannot recover from a full disk mid-write
+        raise StoreError(f"simulate.psf needs {need / 1e9:.3g} GB of scratch in {path.parent} for a "
+                         f"{intensity_shape[1]} x {intensity_shape[2]} px layout at {intensity_shape[0]} "
+                         f"wavelength(s); {free / 1e9:.3g} GB are free; free space and retry")
     try:
         with h5py.File(path, "w") as f:
             yield (f.create_dataset("spectrum", spectrum_shape, np.complex64, chunks=(1, *chunk)),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -15,6 +16,7 @@ import torch
 from typer.testing import CliRunner
 
 from labflow.cli import app
+from labflow.errors import StoreError
 from labflow.optics import ORMOCOMP, Grid, angular_spectrum, padded_shape, transmission
 from labflow.optics.sampling import SamplingWarning
 from labflow.optics.streaming import angular_spectrum_streamed
@@ -122,6 +124,17 @@ def test_a_layout_without_pitch_is_refused_in_one_line(store: Store, tmp_path) -
     assert out.exit_code == 2 and "Traceback" not in out.output, out.output
     assert "needs a 2-D 'gray' array with a pitch" in out.stderr and len(out.stderr.strip().splitlines()) == 1
     assert [r.id for r in store.log()] == before
+
+
+def test_a_scratch_the_disk_cannot_hold_is_refused(store: Store, tmp_path, monkeypatch) -> None:
+    layout = put_layout(store, "wide", np.zeros((256, 256)))  # its scratch (1.3 MB) goes to disk
+    before = [r.id for r in store.log()]
+    usage = shutil.disk_usage(tmp_path)
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage._replace(free=100_000))
+    params = {"layout": layout.ref, "distance_m": 1e-4, "working_memory_bytes": 1 << 20}
+    with pytest.raises(StoreError, match=r"needs 0\.00131 GB of scratch .* 256 x 256 px layout at 1 wave"):
+        run_recipe(store, "simulate.psf", params)
+    assert [r.id for r in store.log()] == before and not list(store.tmp_dir.glob("*.part"))
 
 
 def test_digest_bands_split_leading_axes_and_hash_the_same() -> None:
