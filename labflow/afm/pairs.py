@@ -63,7 +63,7 @@ def cut_pairs(written: np.ndarray, layout_pitch: tuple[float, float], height: np
     Parameters
     ----------
     written : numpy.ndarray
-        Depth the layout writes on its own grid, metres (:func:`labflow.litho.levels.written_depth`).
+        Depth the layout writes on its own grid, metres (:func:`labflow.litho.written.written_depth`).
     layout_pitch : (float, float)
         The layout's pitch, metres; ``written`` is nearest-upsampled to the input pitch.
     height : numpy.ndarray

@@ -1,12 +1,12 @@
-"""Gray level ↔ written depth: the writer's linear levels or its measured contrast curve, both ways.
+"""Wanted depth → gray levels, and what each level writes: linear levels or a measured contrast curve.
 
 A layout holds integer gray levels 0..L-1. The depth a level writes into the resist master is
 ``level × level_height`` for a writer with linear levels, or the measured contrast curve's
-``forward(level)`` (:class:`~labflow.litho.contrast_curve.ContrastCurve`). :func:`written_depth`
-maps levels to depth; :func:`quantise_linear` and :func:`quantise_through` map a wanted depth to the
-nearest level and say the error left; :func:`level_table` describes every level of a curve;
-:func:`mean_per_level` averages a map (e.g. the design depth) over the pixels of each level.
-Depths are metres throughout.
+``forward(level)`` (:class:`~labflow.litho.contrast_curve.ContrastCurve`); that direction is
+:func:`labflow.litho.written.written_depth`. Here :func:`quantise_linear` and
+:func:`quantise_through` map a wanted depth to the nearest level and say the error left;
+:func:`level_table` describes every level of a curve; :func:`mean_per_level` averages a map (e.g.
+the design depth) over the pixels of each level. Depths are metres throughout.
 """
 
 from __future__ import annotations
@@ -18,36 +18,6 @@ import numpy as np
 
 from labflow.errors import InputError
 from labflow.litho.contrast_curve import ContrastCurve
-
-
-def written_depth(gray: np.ndarray, level_height: float | None = None, curve: ContrastCurve | None = None,
-                  where: str = "layout") -> np.ndarray:
-    """Depth (m, float64) that gray levels write: linear levels if ``level_height``, else ``curve``.
-
-    Parameters
-    ----------
-    gray : numpy.ndarray
-        Integer gray levels, any shape.
-    level_height : float, optional
-        Depth of one level, metres (linear levels); takes precedence over ``curve``.
-    curve : ContrastCurve, optional
-        The measured gray → depth curve; levels outside its calibrated range are refused.
-    where : str
-        What the levels are, for messages.
-
-    Raises
-    ------
-    InputError
-        If neither is given, or a level is outside the curve's calibrated range.
-    """
-    if level_height:
-        return np.asarray(gray, np.float64) * level_height
-    if curve is None:
-        raise InputError(f"{where} has neither level_height_m nor a contrast-curve parent, so the depth it "
-                         f"writes is unknown; import it with --level-height, or make it through a "
-                         f"calibration with layout.from-design")
-    curve.require_in_range(gray, where)
-    return np.asarray(curve.forward(gray), np.float64)
 
 
 @dataclass(frozen=True)

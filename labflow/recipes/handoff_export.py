@@ -47,12 +47,13 @@ def _depth_columns(store: Store, rec: Record, ancestors: list[Record]) -> dict[s
     depth a contrast curve in the lineage predicts."""
     import numpy as np
 
-    from labflow.litho.levels import mean_per_level, written_depth
+    from labflow.litho.levels import mean_per_level
+    from labflow.litho.written import written_depth
 
     cols: dict[str, Any] = {}
     meta = rec.metadata
     if meta.get("level_height_m"):
-        cols["target_depth_m"] = lambda g: written_depth(g, level_height=meta["level_height_m"])
+        cols["target_depth_m"] = lambda g: written_depth(g, meta["level_height_m"])
     designs = [a for a in ancestors if a.kind == "design" and a.id in rec.parents
                and a.arrays.get("height") and a.arrays["height"].shape == rec.arrays["gray"].shape]
     if designs and "target_depth_m" not in cols:

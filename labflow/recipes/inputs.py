@@ -57,8 +57,9 @@ def depth_source(ctx: RunContext, layout: Record) -> tuple[float | None, Contras
     """How a layout's levels become depth: its ``level_height_m``, or its contrast-curve parent.
 
     Returns ``(level_height, curve, what)``, one of the first two None, ``what`` naming the mapping
-    for messages; a curve's calibration record is noted as an input of the run. Hand them to
-    :func:`labflow.litho.levels.written_depth` for the whole layout or tile by tile.
+    for messages; a curve's calibration record is noted as an input of the run. Check the levels
+    with ``curve.require_in_range`` (whole layout or its tiles), then map them with
+    :func:`labflow.litho.written.written_depth`, whole or tile by tile.
 
     Raises
     ------
@@ -80,7 +81,7 @@ def depth_source(ctx: RunContext, layout: Record) -> tuple[float | None, Contras
 
 def written_depth(ctx: RunContext, layout: Record) -> np.ndarray:
     """Depth (m) the whole layout writes, in memory (:func:`depth_source`, then
-    :func:`labflow.litho.levels.written_depth`).
+    :func:`labflow.litho.written.written_depth`).
 
     Raises
     ------
@@ -88,10 +89,13 @@ def written_depth(ctx: RunContext, layout: Record) -> np.ndarray:
         If the layout says neither a level height nor a curve, or has gray levels outside the
         curve's calibrated range.
     """
-    from labflow.litho.levels import written_depth as depth_of
+    from labflow.litho.written import written_depth as depth_of
 
     step, curve, where = depth_source(ctx, layout)
-    return depth_of(layout.read("gray"), step, curve, where)
+    gray = layout.read("gray")
+    if curve is not None:
+        curve.require_in_range(gray, where)
+    return depth_of(gray, step, curve)
 
 
 def frame_from_record(rec: Record) -> RawFrame:

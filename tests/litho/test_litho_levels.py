@@ -1,4 +1,4 @@
-"""Gray level <-> written depth (labflow.litho.levels), against analytic curves and quantisation theory."""
+"""Wanted depth -> gray levels (labflow.litho.levels), against analytic curves and quantisation theory."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ from labflow.litho.levels import (
     mean_per_level,
     quantise_linear,
     quantise_through,
-    written_depth,
 )
 
 L = 1024
@@ -38,28 +37,6 @@ def linear_curve(lo: int = 0, full: float = FULL) -> ContrastCurve:
         ok=True,
         message="linear",
     )
-
-
-def test_linear_levels_write_level_times_height():
-    gray = np.array([[0, 1], [511, 1023]], np.uint16)
-    depth = written_depth(gray, level_height=2.5e-9)
-    assert depth.dtype == np.float64
-    np.testing.assert_array_equal(depth, gray.astype(float) * 2.5e-9)
-
-
-def test_a_curve_writes_its_forward_depth_and_refuses_levels_outside_its_range():
-    curve = linear_curve(lo=100)
-    gray = np.arange(100, L).reshape(-1, 1)
-    np.testing.assert_allclose(written_depth(gray, curve=curve), FULL * gray / (L - 1), rtol=1e-12)
-    with pytest.raises(InputError, match=r"layout:x through cal:y: 1 of 2 pixels .* outside the calibrated"):
-        written_depth(np.array([99, 500]), curve=curve, where="layout:x through cal:y")
-
-
-def test_levels_with_neither_a_height_nor_a_curve_are_refused():
-    with pytest.raises(
-        InputError, match=r"layout:lens has neither level_height_m nor a contrast-curve parent"
-    ):
-        written_depth(np.zeros((2, 2), np.uint16), where="layout:lens")
 
 
 def test_linear_quantisation_error_is_uniform_over_half_a_step():
