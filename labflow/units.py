@@ -35,7 +35,10 @@ def parse_length(text: str, what: str = "length") -> float:
 
 def parse_pitch(text: str, what: str = "pitch") -> tuple[float, float]:
     """``"100nm"`` (square) or ``"100nm,120nm"`` (dy, dx) to metres; ``what`` names it in errors (``--pitch``)."""
+    from labflow.validate import check_pitch
+
     parts = [parse_length(p, what) for p in text.split(",")]
-    if len(parts) not in (1, 2) or min(parts) <= 0:
+    if len(parts) not in (1, 2):
         raise InputError(f"{what} {text!r} must be one positive length or two (dy,dx), e.g. 100nm")
+    check_pitch(parts, f"{what} {text!r}", "give it with its unit, e.g. 100nm")
     return (parts[0], parts[-1])

@@ -17,12 +17,17 @@ import abc
 import dataclasses
 import difflib
 from dataclasses import dataclass
-from typing import ClassVar, Literal
+from typing import Annotated, ClassVar
 
 import numpy as np
 
+from labflow.choices import RowAlignMethod, ZeroReferenceMethod
 from labflow.errors import InputError
 from labflow.robust import MAD_TO_SIGMA
+from labflow.validate import LENGTH, POSITIVE, Range, check_fields, fill
+
+Order = Annotated[int, Range(0, 10)]
+"""Total degree of a background polynomial."""
 
 
 def _usable(z: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
@@ -86,9 +91,12 @@ def polynomial_background(z: np.ndarray, order: int, usable: np.ndarray) -> np.n
 
 @dataclass(frozen=True)
 class Step(abc.ABC):
-    """Base of the levelling steps: (de)serialisation and parameter checks."""
+    """Base of the levelling steps: (de)serialisation and parameter checks (by their type hints)."""
 
     name: ClassVar[str] = ""
+
+    def __post_init__(self) -> None:
+        check_fields(self, f"levelling step {self.name!r}")
 
     @abc.abstractmethod
     def apply(self, z: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
@@ -107,19 +115,11 @@ class Step(abc.ABC):
             close = difflib.get_close_matches(str(step_name), STEPS, n=1)
             hint = f"; did you mean {close[0]!r}?" if close else ""
             raise InputError(f"unknown levelling step {step_name!r}; known: "
-                             f"{', '.join(sorted(STEPS))}{hint}")
+                             f"{', '.join(STEPS)}{hint}")
         target = STEPS[step_name]
         if cls is not Step and target is not cls:
             raise InputError(f"levelling step dict names {step_name!r}, not {cls.name!r}")
-        allowed = {f.name for f in dataclasses.fields(target)}
-        if set(spec) - allowed:
-            raise InputError(f"levelling step {step_name!r} has no parameter(s) "
-                             f"{sorted(set(spec) - allowed)}; it takes {sorted(allowed)}")
-        return target(**spec)
-
-    def _check(self, ok: bool, what: str) -> None:
-        if not ok:
-            raise InputError(f"levelling step {self.name!r}: {what}")
+        return fill(f"levelling step {step_name!r}", target, spec)
 
 
 @dataclass(frozen=True)
@@ -133,11 +133,7 @@ class Polynomial(Step):
     """
 
     name: ClassVar[str] = "polynomial"
-    order: int = 2
-
-    def __post_init__(self) -> None:
-        self._check(isinstance(self.order, int) and 0 <= self.order <= 10,
-                    f"order {self.order!r} must be an integer 0..10")
+    order: Order = 2
 
     def apply(self, z: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """Return ``z`` minus its polynomial background fitted on ``mask`` (metres)."""
@@ -149,10 +145,7 @@ class Plane(Polynomial):
     """Subtract a least-squares plane (a polynomial of order 1)."""
 
     name: ClassVar[str] = "plane"
-    order: int = 1
-
-    def __post_init__(self) -> None:
-        self._check(self.order == 1, f"a plane has order 1, not {self.order!r}")
+    order: Annotated[int, Range(1, 1, text="1 (a plane)")] = 1
 
 
 @dataclass(frozen=True)
@@ -177,19 +170,10 @@ class MaskedPolynomial(Step):
     """
 
     name: ClassVar[str] = "masked_polynomial"
-    order: int = 1
-    k_sigma: float = 3.0
-    threshold: float | None = None
-    iterations: int = 3
-
-    def __post_init__(self) -> None:
-        self._check(isinstance(self.order, int) and 0 <= self.order <= 10,
-                    f"order {self.order!r} must be an integer 0..10")
-        self._check(self.k_sigma > 0, f"k_sigma {self.k_sigma!r} must be positive")
-        self._check(self.threshold is None or self.threshold > 0,
-                    f"threshold {self.threshold!r} m must be positive or None")
-        self._check(isinstance(self.iterations, int) and 1 <= self.iterations <= 20,
-                    f"iterations {self.iterations!r} must be an integer 1..20")
+    order: Order = 1
+    k_sigma: Annotated[float, POSITIVE] = 3.0
+    threshold: Annotated[float, LENGTH] | None = None
+    iterations: Annotated[int, Range(1, 20)] = 3
 
     def background_mask(self, z: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """The background pixels the last fit used (True = background)."""
@@ -225,11 +209,7 @@ class RowAlign(Step):
     """
 
     name: ClassVar[str] = "row_align"
-    method: Literal["median", "median_of_differences"] = "median_of_differences"
-
-    def __post_init__(self) -> None:
-        self._check(self.method in ("median", "median_of_differences"),
-                    f"method {self.method!r} must be 'median' or 'median_of_differences'")
+    method: RowAlignMethod = "median_of_differences"
 
     def apply(self, z: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """Return ``z`` with row offsets removed (metres); rows without usable pixels keep 0."""
@@ -267,10 +247,7 @@ class ScarRemoval(Step):
     """
 
     name: ClassVar[str] = "scar_removal"
-    k_sigma: float = 5.0
-
-    def __post_init__(self) -> None:
-        self._check(self.k_sigma > 0, f"k_sigma {self.k_sigma!r} must be positive")
+    k_sigma: Annotated[float, POSITIVE] = 5.0
 
     def apply(self, z: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """Return ``z`` with scar pixels replaced (metres); ``mask`` is not used."""
@@ -299,11 +276,7 @@ class ZeroReference(Step):
     """
 
     name: ClassVar[str] = "zero_reference"
-    method: Literal["median", "minimum"] = "median"
-
-    def __post_init__(self) -> None:
-        self._check(self.method in ("median", "minimum"),
-                    f"method {self.method!r} must be 'median' or 'minimum'")
+    method: ZeroReferenceMethod = "median"
 
     def apply(self, z: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """Return ``z`` minus the reference height (metres)."""

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from labflow.robust import robust_sigma
+from labflow.validate import check_pitch
 
 
 def centroid(image: np.ndarray) -> tuple[float, float]:
@@ -173,8 +174,7 @@ def extract_psf(image: np.ndarray, pitch_m: float, size: int = 64, channels: tup
                          tuple(f"C{i}" for i in range(stack.shape[0])) if stack.shape[0] > 1 else ("L",))
     if len(names) != stack.shape[0]:
         raise InputError(f"{len(names)} channel names {names} for {stack.shape[0]} channels")
-    if not (np.isfinite(pitch_m) and pitch_m > 0):
-        raise InputError(f"sensor pitch {pitch_m} m must be a positive length (e.g. --pitch 3.45um)")
+    check_pitch(pitch_m, "sensor pitch", "e.g. --pitch 3.45um")
     h, w = stack.shape[1:]
     if not 8 <= size <= min(h, w):
         raise InputError(f"PSF crop of {size} px must be between 8 and the capture's {min(h, w)} px")

@@ -6,6 +6,7 @@ from typing import Annotated
 
 import typer
 
+from labflow.choices import HologramMethod
 from labflow.cli.common import (
     DEFAULT_STORE,
     JsonOpt,
@@ -17,6 +18,7 @@ from labflow.cli.common import (
     progress_bar,
     record_summary,
 )
+from labflow.validate import choices_text
 
 design_app = typer.Typer(no_args_is_help=True, help="Designs: holograms optimised through a litho model.")
 app.add_typer(design_app, name="design")
@@ -27,7 +29,8 @@ def design_hologram(
     target: Annotated[str, typer.Option(help="Target image (PNG/TIFF of gray levels, .npy) or record.")],
     litho: Annotated[str, typer.Option(help="litho_model record to design through; omit: conventional.")
                      ] = "",
-    method: Annotated[str, typer.Option(help="adam (B.2 loss through the litho model) or gs.")] = "adam",
+    method: Annotated[str, typer.Option(
+        help=f"{choices_text(HologramMethod)} (adam: the B.2 loss through the litho model).")] = "adam",
     steps: Annotated[int, typer.Option(help="Adam steps.")] = 500,
     design_pitch: Annotated[str, typer.Option(help="Writer pitch of the design, e.g. 2um.")] = "2um",
     wavelength: Annotated[str, typer.Option(help="Design wavelength, e.g. 633nm.")] = "633nm",

@@ -11,6 +11,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from labflow.choices import ExportFormat
 from labflow.cli.common import (
     DEFAULT_STORE,
     JsonOpt,
@@ -21,6 +22,7 @@ from labflow.cli.common import (
     progress_bar,
     record_summary,
 )
+from labflow.validate import choices_text
 
 handoff_app = typer.Typer(no_args_is_help=True, help="Fabrication handoff: GDS/OASIS/bitmap packages.")
 app.add_typer(handoff_app, name="handoff")
@@ -30,7 +32,7 @@ app.add_typer(handoff_app, name="handoff")
 def export(layout: Annotated[str, typer.Argument(help="layout record to hand off.")],
            out: Annotated[Path, typer.Option("-o", "--out", help="Package folder to write.")],
            format_: Annotated[Optional[list[str]], typer.Option(
-               "--format", help="gds, oasis, tiff, png or bmp. Repeatable; default gds.")] = None,
+               "--format", help=f"{choices_text(ExportFormat)}. Repeatable; default gds.")] = None,
            zip_: Annotated[bool, typer.Option("--zip", help="Also write FOLDER.zip.")] = False,
            tile_mm: Annotated[float, typer.Option(help="GDS cell size in mm; 0 = one flat cell.")] = 1.0,
            layer_map: Annotated[Optional[list[str]], typer.Option(

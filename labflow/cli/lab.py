@@ -4,10 +4,21 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any, Optional
+from typing import Annotated, Any, Optional, get_args
 
 import typer
 
+from labflow.choices import (
+    Augment,
+    LevelStepName,
+    LithoModelName,
+    MaterialModel,
+    Motion,
+    Polarity,
+    RowAlignMethod,
+    TrainLoss,
+    ZeroReferenceMethod,
+)
 from labflow.cli.common import (
     DEFAULT_STORE,
     JsonOpt,
@@ -16,6 +27,7 @@ from labflow.cli.common import (
     app,
     run_and_print,
 )
+from labflow.validate import choices_text
 
 afm_app = typer.Typer(no_args_is_help=True, help="AFM scans: ingest vendor files, level them.")
 layout_app = typer.Typer(no_args_is_help=True, help="Layouts for the writer.")
@@ -29,10 +41,11 @@ app.add_typer(litho_app, name="litho")
 app.add_typer(calibrate_app, name="calibrate")
 
 
-@litho_app.command("train")
+@litho_app.command("train", epilog=f"Choices for --set: loss = {choices_text(TrainLoss)}; "
+                                   f"augment = {choices_text(Augment)}.")
 def litho_train(dataset: Annotated[str, typer.Option(help="dataset record of aligned pairs.")],
                 model: Annotated[str, typer.Option(
-                    help="neural (Table S1), physical, nearest or conventional.")] = "neural",
+                    help=f"{choices_text(LithoModelName)} (neural: Table S1).")] = "neural",
                 set_: SetOpt = None, store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
     """Train a litho model on a pair data set (split by scan) into a litho_model record.
 
@@ -62,7 +75,7 @@ def calibrate_contrast(scan: Annotated[str, typer.Option(help="Step-wedge scan r
 @calibrate_app.command("material")
 def calibrate_material(csv: Annotated[Path, typer.Argument(help="CSV: wavelength_nm (or _um, _m), n.")],
                        name: Annotated[str, typer.Option(help="Material (record) name.")],
-                       model: Annotated[str, typer.Option(help="cauchy or sellmeier.")] = "cauchy",
+                       model: Annotated[str, typer.Option(help=f"{choices_text(MaterialModel)}.")] = "cauchy",
                        terms: Annotated[int, typer.Option(min=1, help="Number of terms.")] = 3,
                        store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
     """Fit a measured refractive index table; recipes then take material = "calibration:NAME".
@@ -140,9 +153,10 @@ def afm_ingest(files: Annotated[list[Path], typer.Argument(help=(
 @afm_app.command("level")
 def afm_level(scan: Annotated[str, typer.Argument(help="afm_scan record.")],
               step: Annotated[Optional[list[str]], typer.Option(
-                  "--step", help="A levelling step, in order: plane, polynomial:order=2, "
-                  "masked_polynomial:order=2, row_align:method=median, scar_removal, "
-                  "zero_reference:method=minimum. Repeatable.")] = None,
+                  "--step", help=f"A levelling step, in order: {choices_text(LevelStepName)}; NAME:KEY=VALUE "
+                  f"sets its parameters, e.g. polynomial:order=2, row_align:method="
+                  f"{'|'.join(get_args(RowAlignMethod))}, zero_reference:method="
+                  f"{'|'.join(get_args(ZeroReferenceMethod))}. Repeatable.")] = None,
               store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
     """Level a scan into a new version of it; the steps go into its provenance.
 
@@ -157,7 +171,7 @@ def afm_level(scan: Annotated[str, typer.Argument(help="afm_scan record.")],
 @afm_app.command("register")
 def afm_register(scan: Annotated[str, typer.Argument(help="afm_scan record (heights).")],
                  layout: Annotated[str, typer.Option(help="layout record the scan imaged.")],
-                 motion: Annotated[str, typer.Option(help="affine or homography.")] = "homography",
+                 motion: Annotated[str, typer.Option(help=f"{choices_text(Motion)}.")] = "homography",
                  drift: Annotated[bool, typer.Option(help="Correct slow drift line by line.")] = False,
                  upsample: Annotated[int, typer.Option(
                      min=1, help="Store the scan on a grid this many times finer than the layout's.")] = 1,
@@ -192,7 +206,8 @@ def layout_import(file: Annotated[Path, typer.Argument(help="Bitmap/TIFF of gray
                       help="Height (or depth) of one gray level, e.g. 100nm.")] = None,
                   levels: Annotated[int, typer.Option(min=0, help="Gray levels; 0 = from the image type.")] = 0,
                   polarity: Annotated[str, typer.Option(
-                      help="depth (to write in the master) or height (of the part).")] = "depth",
+                      help=f"{choices_text(Polarity)}: depth to write in the master, height of the part."
+                  )] = "depth",
                   name: Annotated[str, typer.Option(help="Record name; default the file stem.")] = "",
                   layer_map: Annotated[Optional[list[str]], typer.Option(
                       "--layer-map",

@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass
 
 from labflow.errors import InputError
+from labflow.validate import check_pitch
 
 DBU_M = 1e-9  # GDS database unit, metres
 USER_UNIT_M = 1e-6  # GDS user unit, metres
@@ -30,9 +31,10 @@ def pitch_nm(pitch_m: float, where: str = "pitch") -> int:
     InputError
         When the pitch is not positive or not a whole number of nm (to 1e-6 nm).
     """
+    check_pitch(pitch_m, where)
     nm = pitch_m * 1e9
     whole = round(nm)
-    if not (pitch_m > 0 and whole >= 1 and math.isclose(nm, whole, rel_tol=0, abs_tol=1e-6)):
+    if not (whole >= 1 and math.isclose(nm, whole, rel_tol=0, abs_tol=1e-6)):
         raise InputError(f"{where} {pitch_m!r} m is {nm:.6g} nm, not a whole number of nm; GDS "
                          f"coordinates are integers of 1 nm, so give the layout a pitch such as "
                          f"{max(whole, 1)} nm")

@@ -21,17 +21,17 @@ import zipfile
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Any, get_args
 
 import numpy as np
 
+from labflow.choices import ExportFormat
 from labflow.errors import InputError
 from labflow.handoff.grid import DBU_M, USER_UNIT_M, Grid
 from labflow.handoff.layers import layer_tables
 from labflow.handoff.rects import check_gray, tiled_rectangles
 
-Format = Literal["gds", "oasis", "tiff", "png", "bmp"]
-FORMATS: tuple[str, ...] = get_args(Format)
+FORMATS: tuple[str, ...] = get_args(ExportFormat)
 SUFFIX = {"gds": ".gds", "oasis": ".oas", "tiff": ".tif", "png": ".png", "bmp": ".bmp"}
 MANIFEST = "manifest.json"
 PREVIEW = "preview.png"

@@ -11,5 +11,6 @@ heavy by itself.
 - :mod:`~labflow.litho.physical` — Gaussian blur + monotone curve, fitted by Adam
 - :mod:`~labflow.litho.registry` — models by name
 - :mod:`~labflow.litho.train` — training on (layout, AFM) pairs
+- :mod:`~labflow.litho.train_config` — its options (:class:`TrainConfig`), free of torch
 - :mod:`~labflow.litho.tiled` — tiled inference and checkpointed gradients
 """

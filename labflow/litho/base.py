@@ -5,14 +5,16 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Collection
 from numbers import Real
-from typing import Any
+from typing import Any, Literal, get_args
 
 import torch
 import torch.nn.functional as F
 
 from labflow.errors import InputError
 
-UPSAMPLE_RATIOS = (1, 2, 4, 8, 10)
+Ratio = Literal[1, 2, 4, 8, 10]
+"""Upsample ratios r from the litho-input grid to the simulation grid (input pitch / r)."""
+UPSAMPLE_RATIOS: tuple[int, ...] = get_args(Ratio)
 
 
 def check_int(what: str, value: Any, allowed: Collection[int] | None = None, minimum: int = 1) -> int:

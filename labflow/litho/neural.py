@@ -7,12 +7,13 @@ the physical model of Xu et al. 2025 (:mod:`labflow.litho.physical`) and the neu
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
 import torch
 from torch import nn
 
-from labflow.litho.base import UPSAMPLE_RATIOS, LithoModel, check_int, upsample_nearest
+from labflow.litho.base import UPSAMPLE_RATIOS, LithoModel, Ratio, check_int, upsample_nearest
+from labflow.validate import Length, Range
 
 
 class Conventional(LithoModel):
@@ -48,7 +49,7 @@ class NearestUpsample(LithoModel):
 
     name = "nearest"
 
-    def __init__(self, r: int = 8, factor: int = 1) -> None:
+    def __init__(self, r: Ratio = 8, factor: int = 1) -> None:
         super().__init__()
         self.r = check_int("upsample ratio r", r, UPSAMPLE_RATIOS)
         self.factor = check_int("design-to-input pitch factor", factor)
@@ -101,10 +102,10 @@ class NeuralLitho(LithoModel):
         self,
         f0: int = 100,
         fi: int = 100,
-        n_blocks: int = 2,
-        r: int = 8,
+        n_blocks: Annotated[int, Range(0)] = 2,
+        r: Ratio = 8,
         factor: int = 1,
-        height_scale: float = 1e-6,
+        height_scale: Length = 1e-6,
     ) -> None:
         super().__init__()
         self.f0 = check_int("initial features f0", f0)

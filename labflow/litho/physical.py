@@ -12,14 +12,15 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from numbers import Real
-from typing import Any, Literal, get_args
+from typing import Annotated, Any, Literal, get_args
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from labflow.errors import InputError
-from labflow.litho.base import UPSAMPLE_RATIOS, LithoModel, check_int, upsample_nearest
+from labflow.litho.base import UPSAMPLE_RATIOS, LithoModel, Ratio, check_int, upsample_nearest
+from labflow.validate import POSITIVE, Length, Pitch, Range, check_pitch
 
 Order = Literal["blur_then_curve", "curve_then_blur"]
 
@@ -103,8 +104,9 @@ class GaussianBlur(nn.Module):
     def __init__(self, sigma: float | tuple[float, float], pitch: float, truncate: float = 4.0) -> None:
         super().__init__()
         sy, sx = (sigma, sigma) if isinstance(sigma, Real) else sigma
-        if min(sy, sx) <= 0 or pitch <= 0:
-            raise InputError(f"blur σ and pitch must be > 0 m; got σ = ({sy}, {sx}) m, pitch = {pitch} m")
+        check_pitch(pitch, "blur pitch")
+        if not min(sy, sx) > 0:
+            raise InputError(f"blur σ must be > 0 m; got σ = ({sy}, {sx}) m")
         self.pitch, self.truncate = float(pitch), float(truncate)
         self.log_sigma = nn.Parameter(torch.tensor([math.log(sy / pitch), math.log(sx / pitch)]))
 
@@ -162,15 +164,15 @@ class PhysicalLitho(LithoModel):
 
     def __init__(
         self,
-        sigma: float | tuple[float, float] = 1e-6,
-        pitch: float = 1e-6,
-        r: int = 8,
+        sigma: Length | tuple[Length, Length] = 1e-6,
+        pitch: Pitch = 1e-6,
+        r: Ratio = 8,
         factor: int = 1,
         order: Order = "blur_then_curve",
-        n_knots: int = 16,
-        x_max: float = 1e-6,
-        y_max: float | None = None,
-        truncate: float = 4.0,
+        n_knots: Annotated[int, Range(2)] = 16,
+        x_max: Length = 1e-6,
+        y_max: Length | None = None,
+        truncate: Annotated[float, POSITIVE] = 4.0,
     ) -> None:
         super().__init__()
         if order not in get_args(Order):

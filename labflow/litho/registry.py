@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import difflib
-import inspect
 from typing import Any
 
 from labflow.errors import InputError
 from labflow.litho.base import LithoModel
 from labflow.litho.neural import Conventional, NearestUpsample, NeuralLitho
 from labflow.litho.physical import PhysicalLitho
+from labflow.validate import check_options
 
 MODELS: dict[str, type[LithoModel]] = {
     cls.name: cls for cls in (Conventional, NearestUpsample, PhysicalLitho, NeuralLitho)
@@ -29,7 +29,8 @@ def build_model(name: str, **options: Any) -> LithoModel:
     name : str
         One of :func:`model_names`.
     **options
-        Constructor arguments of that model (see its class).
+        Constructor arguments of that model (see its class), checked against its type hints by
+        :func:`labflow.validate.check_options`.
 
     Returns
     -------
@@ -40,11 +41,4 @@ def build_model(name: str, **options: Any) -> LithoModel:
         hint = f"did you mean {', '.join(repr(c) for c in close)}? " if close else ""
         raise InputError(f"unknown litho model {name!r}; {hint}known: {', '.join(model_names())}")
     cls = MODELS[name]
-    accepted = list(inspect.signature(cls).parameters)
-    unknown = sorted(set(options) - set(accepted))
-    if unknown:
-        raise InputError(
-            f"litho model {name!r} has no option {', '.join(unknown)}; "
-            f"its options: {', '.join(accepted) or 'none'}"
-        )
-    return cls(**options)
+    return cls(**check_options(f"litho model {name!r}", cls.__init__, options))

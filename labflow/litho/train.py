@@ -6,7 +6,7 @@ import copy
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any, Literal, get_args
+from typing import Any
 
 import numpy as np
 import torch
@@ -15,93 +15,13 @@ import torch.nn.functional as F
 from labflow.errors import InputError
 from labflow.litho.base import LithoModel
 from labflow.litho.registry import build_model
+from labflow.litho.train_config import TrainConfig
 
 Pair = tuple[str, np.ndarray, np.ndarray]
 """(scan id, layout heights (H, W) in metres, AFM heights (s·H, s·W) in metres)."""
 
-Augment = Literal["none", "flips", "dihedral"]
-AUGMENTS: tuple[str, ...] = get_args(Augment)
-
 Progress = Callable[[int, float, float], None]
 """Called after each epoch with (epoch, training loss, validation loss)."""
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """How to train.
-
-    Attributes
-    ----------
-    crop : int
-        Side of the random layout crops, input pixels (AFM crops are ``scale`` times larger).
-    batch : int
-        Crops per Adam step.
-    steps_per_epoch : int
-        Adam steps between validations.
-    max_epochs : int
-        Upper bound on epochs.
-    patience : int
-        Stop after this many epochs without a lower validation loss.
-    lr : float
-        Adam learning rate.
-    loss : {"mse", "huber"}
-        Training and validation loss.
-    huber_delta : float
-        Huber transition, metres.
-    augment : {"none", "flips", "dihedral"}
-        Random symmetry applied to each (layout, AFM) crop pair: none; a mirror in x and/or y
-        (keeps the writer's axes, so an axis-aligned anisotropy survives); or any of the 8
-        rotations and mirrors of the square (also swaps x and y: only for an isotropic process).
-    piston_free : bool
-        Remove each crop's (and each validation tile's) mean residual before the loss, so only
-        the shape is fitted; after training, the one constant offset that best fits the training
-        tiles is added to the model. For AFM heights without an absolute zero (each scan levelled
-        and offset on its own), where the per-scan offset is noise the model cannot predict.
-    val_fraction : float
-        Fraction of the scans (not crops) held out for validation: early stopping picks the epoch
-        on them, so their error is biased low.
-    test_fraction : float
-        Fraction of the scans held out as a test set that neither trains the model nor picks its
-        epoch; the errors to report. 0 (the default here) holds out none; the ``litho.train``
-        recipe holds out 0.2.
-    seed : int
-        Seeds the model initialisation, the split and the crops.
-    unit : float
-        Residuals are divided by this (metres) before the loss.
-    """
-
-    crop: int = 64
-    batch: int = 8
-    steps_per_epoch: int = 50
-    max_epochs: int = 40
-    patience: int = 5
-    lr: float = 1e-3
-    loss: Literal["mse", "huber"] = "mse"
-    huber_delta: float = 50e-9
-    augment: Augment = "none"
-    piston_free: bool = False
-    val_fraction: float = 0.2
-    test_fraction: float = 0.0
-    seed: int = 0
-    unit: float = 1e-6
-
-    def __post_init__(self) -> None:
-        if self.loss not in ("mse", "huber"):
-            raise InputError(f"training loss must be 'mse' or 'huber'; got {self.loss!r}")
-        if self.augment not in AUGMENTS:
-            raise InputError(f"training augment must be one of {', '.join(AUGMENTS)}; got {self.augment!r}")
-        sizes = {k: getattr(self, k) for k in ("crop", "batch", "steps_per_epoch", "max_epochs", "patience")}
-        if (
-            min(sizes.values()) < 1
-            or not 0 < self.val_fraction < 1
-            or not 0 <= self.test_fraction < 1 - self.val_fraction
-            or min(self.lr, self.unit, self.huber_delta) <= 0
-        ):
-            raise InputError(
-                f"training config needs {', '.join(sizes)} >= 1 (got {sizes}), 0 < val_fraction < 1 "
-                f"(got {self.val_fraction}), 0 <= test_fraction < 1 - val_fraction (got "
-                f"{self.test_fraction}) and lr, unit, huber_delta > 0"
-            )
 
 
 @dataclass
@@ -281,7 +201,7 @@ def _mean_loss(model: LithoModel, pairs: Sequence[Pair], cfg: TrainConfig) -> fl
 def train(
     pairs: Sequence[Pair],
     model: dict[str, Any] | LithoModel,
-    config: TrainConfig = TrainConfig(),
+    config: TrainConfig | None = None,
     progress: Progress | None = None,
 ) -> TrainResult:
     """Train a litho model on (scan id, layout, AFM) pairs, early-stopping and testing on held-out scans.
@@ -293,8 +213,8 @@ def train(
     model : dict or LithoModel
         A registry config (built after seeding, so the initialisation is reproducible) or a model
         to train in place.
-    config : TrainConfig
-        Crops, optimiser, loss, early stopping and seed.
+    config : TrainConfig, optional
+        Crops, optimiser, loss, early stopping and seed; ``TrainConfig()`` if omitted.
     progress : callable, optional
         ``progress(epoch, train_loss, val_loss)`` after each epoch.
 
@@ -303,6 +223,7 @@ def train(
     TrainResult
         Deterministic on CPU for a given seed.
     """
+    config = config or TrainConfig()
     torch.manual_seed(config.seed)
     net = build_model(**model) if isinstance(model, dict) else model
     _check_pairs(pairs, net.scale, config.crop)

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from labflow.errors import InputError, SamplingError
+from labflow.validate import check_pitch
 
 ArrayT = TypeVar("ArrayT", np.ndarray, torch.Tensor)
 
@@ -48,8 +49,9 @@ class Grid:
         origin = tuple(float(o) for o in self.origin)
         if len(shape) != 2 or min(shape) < 1:
             raise InputError(f"grid shape must be two positive integers (ny, nx), got {self.shape}")
-        if len(pitch) != 2 or not all(math.isfinite(p) and p > 0 for p in pitch):
-            raise InputError(f"grid pitch must be two positive lengths (dy, dx) in metres, got {self.pitch}")
+        if len(pitch) != 2:
+            raise InputError(f"grid pitch must be two lengths (dy, dx) in metres, got {self.pitch}")
+        check_pitch(pitch, "grid pitch")
         if len(origin) != 2 or not all(math.isfinite(o) for o in origin):
             raise InputError(f"grid origin must be two finite lengths (y, x) in metres, got {self.origin}")
         object.__setattr__(self, "shape", shape)

@@ -14,12 +14,18 @@ from labflow.store import Array
 class Params:
     """Parameters. Each step is ``name`` or ``name:key=value,key=value`` (values read as TOML).
 
-    Steps: plane, polynomial:order=N, masked_polynomial:order=N, row_align:method=median|
-    median_of_differences, scar_removal, zero_reference:method=median|minimum.
+    Steps: :data:`labflow.choices.LevelStepName`, each with the parameters of its class in
+    :mod:`labflow.afm.level`; all are checked when the parameters are, before any work.
     """
 
     scan: str
     steps: tuple[str, ...] = ("row_align", "plane", "zero_reference")
+
+    def __post_init__(self) -> None:
+        from labflow.afm.level import Step
+
+        for text in self.steps:
+            Step.from_dict(parse_step(text))
 
 
 def parse_step(text: str) -> dict[str, Any]:

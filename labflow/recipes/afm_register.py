@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
+from labflow.choices import Motion
 from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
 from labflow.store import Array
@@ -22,7 +22,7 @@ class Params:
 
     scan: str
     layout: str
-    motion: Literal["affine", "homography"] = "homography"
+    motion: Motion = "homography"
     drift: bool = False
     max_scale_error: float = 0.08
     min_ncc: float = 0.5

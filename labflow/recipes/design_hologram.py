@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
+from labflow.choices import HologramMethod
 from labflow.errors import InputError, NotFoundError
 from labflow.recipes.material_calibration import resolve_material
 from labflow.recipes.runner import RunContext
@@ -40,7 +41,7 @@ class Params:
 
     target: str
     litho: str = ""
-    method: Literal["adam", "gs"] = "adam"
+    method: HologramMethod = "adam"
     name: str = ""
     design_pitch_m: float = 2e-6
     simulation_pitch_m: float = 0.0

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
+from labflow.choices import ExportFormat
 from labflow.recipes.runner import RunContext
 from labflow.store import Record, Store
-
-Format = Literal["gds", "oasis", "tiff", "png", "bmp"]
 
 
 @dataclass(frozen=True)
@@ -22,7 +21,7 @@ class Params:
 
     layout: str
     out: str
-    formats: tuple[Format, ...] = ("gds",)
+    formats: tuple[ExportFormat, ...] = ("gds",)
     tile_mm: float = 1.0
     zip: bool = False
     force: bool = False

@@ -5,8 +5,8 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
+from labflow.choices import Polarity
 from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
 from labflow.store import Array
@@ -26,7 +26,7 @@ class Params:
     pitch_m: float
     level_height_m: float = 0.0
     levels: int = 0
-    polarity: Literal["depth", "height"] = "depth"
+    polarity: Polarity = "depth"
     name: str = ""
     layer_map: tuple[str, ...] = ()
     snap: bool = False
@@ -62,8 +62,6 @@ def run(ctx: RunContext, p: Params) -> None:
     path = Path(p.file)
     if not path.is_file():
         raise InputError(f"layout image {path} does not exist")
-    if p.pitch_m <= 0:
-        raise InputError(f"layout.import: pitch_m = {p.pitch_m} must be positive metres")
     extra = {}
     if path.suffix.lower() in VECTOR_SUFFIXES:
         from labflow.handoff.import_vector import rasterise_vector_file

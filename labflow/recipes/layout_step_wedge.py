@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
 from labflow.store import Array
 
@@ -36,8 +35,6 @@ def run(ctx: RunContext, p: Params) -> None:
     """
     from labflow.litho.step_wedge import patch_table, step_wedge
 
-    if p.pitch_m <= 0:
-        raise InputError(f"layout.step-wedge: pitch_m = {p.pitch_m} m; give the writer's pixel pitch > 0")
     wedge = step_wedge((p.rows, p.cols), p.patch_px, p.gap_px, n_levels=p.levels)
     grays = wedge.grays
     pitch = (p.pitch_m, p.pitch_m)

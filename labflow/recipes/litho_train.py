@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar
 
+from labflow.choices import LithoModelName
 from labflow.errors import InputError, article
+from labflow.litho.train_config import TrainConfig
 from labflow.recipes.runner import RunContext
 from labflow.store import Array, Record
+from labflow.validate import Range
 
 if TYPE_CHECKING:
     import numpy as np
@@ -18,39 +21,32 @@ FIXED = ("nearest", "conventional")
 """Models without weights: evaluated on the same held-out scans, not trained."""
 
 
-@dataclass(frozen=True)
-class Params:
-    """Parameters. ``f0``, ``fi``, ``n_blocks``: the neural model of Table S1 (paper defaults).
+RECIPE_TEST_FRACTION = 0.2
+"""The one default this recipe changes from :class:`TrainConfig` (which holds out no test scans):
+a recipe run records unbiased ``test_*`` metrics unless ``test_fraction = 0`` is asked for."""
 
-    ``sigma_m``: starting blur σ of the physical model, metres. ``crop`` is the side of the random
-    training crops in input pixels; ``val_fraction`` is the share of *scans* held out for early
-    stopping and ``test_fraction`` the share held out from both training and early stopping: the
-    ``test_*`` metrics are the ones to report, the ``val_*`` ones are biased by the epoch choice.
-    ``augment``: random mirrors of the crops ("flips", keeps the writer's axes) or all 8 square
-    symmetries ("dihedral"). ``piston_free``: fit the shape only, ignoring each crop's mean residual,
-    then refit one offset over the training scans; for AFM heights without an absolute zero.
-    ``nearest`` and ``conventional`` have no weights and are only evaluated.
+
+@dataclass(frozen=True, kw_only=True)
+class Params(TrainConfig):
+    """Parameters: :class:`~labflow.litho.train_config.TrainConfig`'s, with its defaults except
+    ``test_fraction`` (:data:`RECIPE_TEST_FRACTION`), and the dataset and model.
+
+    ``f0``, ``fi``, ``n_blocks``: the neural model of Table S1 (paper defaults). ``sigma_m``:
+    starting blur σ of the physical model, metres. ``val_fraction`` is the share of *scans* held
+    out for early stopping and ``test_fraction`` the share held out from both training and early
+    stopping: the ``test_*`` metrics are the ones to report, the ``val_*`` ones are biased by the
+    epoch choice. ``nearest`` and ``conventional`` have no weights and are only evaluated.
     """
 
+    owner: ClassVar[str] = "recipe 'litho.train'"
     dataset: str
-    model: Literal["neural", "physical", "nearest", "conventional"] = "neural"
+    model: LithoModelName = "neural"
     name: str = ""
     f0: int = 100
     fi: int = 100
     n_blocks: int = 2
     sigma_m: float = 1e-6
-    crop: int = 64
-    batch: int = 8
-    steps_per_epoch: int = 40
-    max_epochs: int = 25
-    patience: int = 5
-    lr: float = 2e-3
-    loss: Literal["mse", "huber"] = "mse"
-    augment: Literal["none", "flips", "dihedral"] = "none"
-    piston_free: bool = False
-    seed: int = 0
-    val_fraction: float = 0.2
-    test_fraction: float = 0.2
+    test_fraction: Annotated[float, Range(0, 1, hi_open=True)] = RECIPE_TEST_FRACTION
 
 
 def upsample_ratio(input_pitch: list[float], output_pitch: list[float], where: str) -> int:
@@ -124,7 +120,7 @@ def run(ctx: RunContext, p: Params) -> None:
     import numpy as np
 
     from labflow.litho.registry import build_model
-    from labflow.litho.train import TrainConfig, TrainResult, evaluate, piston_free_rmse, split_by_scan, train
+    from labflow.litho.train import TrainResult, evaluate, piston_free_rmse, split_by_scan, train
 
     ds = ctx.input(p.dataset, "dataset")
     pin, pout = ds.metadata["input_pitch_m"], ds.metadata["output_pitch_m"]
@@ -141,7 +137,7 @@ def run(ctx: RunContext, p: Params) -> None:
     if any("scan" not in m for m in meta):
         raise InputError(f"{ds.ref}: every entry of 'pairs' needs a 'scan' id (the split is by scan)")
     pairs = [(str(m["scan"]), x, y) for m, x, y in zip(meta, inputs, targets)]
-    config = TrainConfig(**{f.name: getattr(p, f.name) for f in fields(TrainConfig) if hasattr(p, f.name)})
+    config = TrainConfig(**{f.name: getattr(p, f.name) for f in fields(TrainConfig)})
     model_config = _model_config(p, r, pin, inputs, targets)
 
     def progress(epoch: int, train_loss: float, val_loss: float) -> None:

@@ -9,8 +9,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
+from labflow.choices import MaterialModel
 from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
 from labflow.store import Array, Record
@@ -22,7 +22,7 @@ class Params:
 
     file: str
     name: str
-    model: Literal["cauchy", "sellmeier"] = "cauchy"
+    model: MaterialModel = "cauchy"
     terms: int = 3
 
 

@@ -1,82 +1,34 @@
 """Recipe parameters: a frozen dataclass per recipe, filled strictly from a TOML table.
 
 Precedence is stated once: the dataclass defaults, then the recipe file, then ``--set`` flags on
-the command line. Unknown keys are refused with the close matches; values are checked against the
-field's type, and a ``Literal`` field lists its allowed values in the message.
+the command line. Everything is checked before anything runs, by :mod:`labflow.validate` (the one
+validation idiom of labflow: its docstring states the type and range rules). Unknown keys are
+refused with the close match and the allowed keys; a ``Literal`` field lists its allowed values.
+A recipe whose ``Params`` has a ``memory_bytes()`` method is also refused when that estimate of its
+peak memory exceeds the machine's physical memory (the message says how much it would need).
 
-Ranges are checked here too, before anything runs, by rules stated once:
+A new recipe follows the idiom in its ``Params``:
 
-- every float is finite (TOML's ``inf`` and ``nan`` are refused);
-- a length (a float field, or items of a tuple field, named ``*_m``) is positive; where the
-  field's default is 0, zero is allowed too (it means "not set": the recipe picks the value);
-- an integer is at least 1, or at least 0 where the field's default is 0;
-- a recipe whose ``Params`` has a ``memory_bytes()`` method is refused when that estimate of its
-  peak memory exceeds the machine's physical memory (the message says how much it would need).
+- units in the field names (``distance_m``, ``crop_px``): a float ``*_m`` is a positive length, a
+  ``*pitch_m`` a pitch in [1 pm, 1 m], and a default of 0 lets 0 mean "not set";
+- a choice is a ``Literal`` defined once in :mod:`labflow.choices`, used by the library, the
+  recipe and the CLI help (``choices_text``);
+- any other range as ``Annotated[float, Range(...)]`` (``labflow.validate.POSITIVE``, ``FRACTION``);
+- rules across fields in ``__post_init__``, after ``check_fields(self, ...)`` where the class is
+  also built directly in Python (``litho.train``'s ``Params`` derives from ``TrainConfig`` so).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import difflib
-import math
 import os
-import types
-import typing
 from collections.abc import Mapping
-from typing import Any, Literal, TypeVar, get_args, get_origin
+from typing import Any, TypeVar
 
 from labflow.errors import InputError
+from labflow.validate import fill
 
 P = TypeVar("P")
-
-
-def _coerce(recipe: str, key: str, value: Any, hint: Any, default: Any = dataclasses.MISSING) -> Any:
-    where = f"recipe '{recipe}' parameter '{key}'"
-    origin, args = get_origin(hint), get_args(hint)
-    if origin is Literal:
-        if value not in args:
-            raise InputError(f"{where} is {value!r}; allowed: {', '.join(map(repr, args))}")
-        return value
-    if origin in (typing.Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for arg in (a for a in args if a is not type(None)):
-            try:
-                return _coerce(recipe, key, value, arg, default)
-            except InputError as e:
-                errors.append(str(e))
-        raise InputError(errors[0])
-    if origin in (list, tuple):
-        if not isinstance(value, list | tuple):
-            raise InputError(f"{where} must be a list; got {value!r}")
-        item = args[0] if args else Any
-        return tuple(_coerce(recipe, f"{key}[{i}]", v, item) for i, v in enumerate(value))
-    if hint is Any:
-        return value
-    if hint is float and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
-    if not isinstance(value, hint) or (hint is int and isinstance(value, bool)):
-        raise InputError(f"{where} must be {hint.__name__}; got {value!r} ({type(value).__name__})")
-    _check_range(where, key, value, default)
-    return value
-
-
-def _check_range(where: str, key: str, value: Any, default: Any) -> None:
-    """The range rules of the module docstring, for one float or int value."""
-    zero_ok = default == 0 and not isinstance(default, bool)
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            raise InputError(f"{where} is {value!r}; it must be finite")
-        if key.split("[")[0].endswith("_m") and (value < 0 or (value == 0 and not zero_ok)):
-            rule = "zero (not set) or positive" if zero_ok else "positive"
-            raise InputError(f"{where} is {value!r} m; a length must be {rule}")
-    elif isinstance(value, int) and not isinstance(value, bool):
-        floor = 0 if zero_ok else 1
-        if isinstance(default, int) and not isinstance(default, bool) and default < 0:
-            return
-        if value < floor:
-            raise InputError(f"{where} is {value}; it must be at least {floor}")
 
 
 def check_memory(recipe: str, params: Any) -> None:
@@ -110,22 +62,8 @@ def build_params(recipe: str, cls: type[P], *layers: Mapping[str, Any]) -> P:
     layers
         Mappings of parameter values: the recipe file's table, then command-line overrides.
     """
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    hints = typing.get_type_hints(cls)
-    values: dict[str, Any] = {}
-    for layer in layers:
-        for key, value in layer.items():
-            if key not in fields:
-                close = difflib.get_close_matches(key, fields, n=1)
-                hint = f"did you mean '{close[0]}'?" if close else f"known: {', '.join(fields)}"
-                raise InputError(f"recipe '{recipe}' has no parameter '{key}'; {hint}")
-            values[key] = _coerce(recipe, key, value, hints[key], fields[key].default)
-    missing = [n for n, f in fields.items() if n not in values and f.default is dataclasses.MISSING
-               and f.default_factory is dataclasses.MISSING]
-    if missing:
-        raise InputError(f"recipe '{recipe}' needs parameter(s) {', '.join(missing)}; "
-                         f"add them under [params] in the recipe file or with --set KEY=VALUE")
-    params = cls(**values)
+    params = fill(f"recipe '{recipe}'", cls, *layers,
+                  ask="; add them under [params] in the recipe file or with --set KEY=VALUE")
     check_memory(recipe, params)
     return params
 

@@ -172,10 +172,12 @@ def test_every_registered_step_round_trips():
 
 @pytest.mark.parametrize("spec, message", [
     ({"name": "plan"}, "did you mean 'plane'"),
-    ({"name": "polynomial", "degree": 2}, r"no parameter\(s\) \['degree'\]"),
-    ({"name": "polynomial", "order": 11}, "order 11 must be an integer 0..10"),
-    ({"name": "row_align", "method": "mean"}, "method 'mean'"),
-    ({"name": "masked_polynomial", "threshold": -1.0}, "threshold -1.0 m must be positive"),
+    ({"name": "polynomial", "degree": 2}, "'polynomial' has no parameter 'degree'; allowed: order"),
+    ({"name": "polynomial", "order": 11}, r"'order' is 11; it must be in \[0, 10\]"),
+    ({"name": "polynomial", "order": 2.5}, "'order' must be int; got 2.5"),
+    ({"name": "row_align", "method": "mean"}, "'mean'; allowed: 'median', 'median_of_differences'"),
+    ({"name": "masked_polynomial", "threshold": -1.0}, "'threshold' is -1.0 m; a length must be positive"),
+    ({"name": "scar_removal", "k_sigma": "x"}, "'k_sigma' must be float; got 'x'"),
 ])
 def test_bad_step_dicts_are_refused(spec, message):
     with pytest.raises(InputError, match=message):

@@ -108,8 +108,13 @@ def test_early_stopping_keeps_the_best_epoch():
 @pytest.mark.parametrize(
     "make, words",
     [
-        (lambda: TrainConfig(loss="l1"), "'mse' or 'huber'"),
-        (lambda: TrainConfig(crop=0), "crop"),
+        (lambda: TrainConfig(loss="l1"), "'loss' is 'l1'; allowed: 'mse', 'huber'"),
+        (lambda: TrainConfig(crop=0), "'crop' is 0; it must be at least 1"),
+        (lambda: TrainConfig(lr=0.0), "'lr' is 0.0; it must be positive"),
+        (lambda: TrainConfig(lr="fast"), "'lr' must be float; got 'fast'"),
+        (lambda: TrainConfig(val_fraction=1.0), r"'val_fraction' is 1.0; it must be in \(0, 1\)"),
+        (lambda: TrainConfig(val_fraction=0.5, test_fraction=0.5),
+         r"val_fraction 0.5 \+ test_fraction 0.5 must be < 1"),
         (
             lambda: train(_synthetic_pairs(2, 1), {"name": "neural", "r": 2}, TrainConfig(crop=8)),
             "AFM = 2× layout",
@@ -198,7 +203,7 @@ def test_augment_moves_layout_and_afm_together(augment, images):
         np.testing.assert_array_equal(y, np.kron(x, np.ones((2, 2))))  # the AFM (2× grid) follows
         seen.add(np.ascontiguousarray(x).tobytes())
     assert len(seen) == images
-    with pytest.raises(InputError, match="augment must be one of none, flips, dihedral"):
+    with pytest.raises(InputError, match="'augment' is 'rotate'; allowed: 'none', 'flips', 'dihedral'"):
         TrainConfig(augment="rotate")
 
 

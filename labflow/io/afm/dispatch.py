@@ -38,6 +38,7 @@ from labflow.io.afm import (
     wsxm,
 )
 from labflow.io.afm.model import AfmChannel, AfmFile, si_unit
+from labflow.validate import check_pitch
 
 TEXT_SUFFIXES = {".txt", ".asc", ".csv", ".dat", ".xyz"}
 NANOSCOPE_SUFFIXES = {".di", ".spm"}
@@ -183,8 +184,7 @@ def _select(channels: list[AfmChannel], channel: str | int | None,
 
 
 def _with_pitch(ch: AfmChannel, pitch: tuple[float, float] | None, name: str) -> AfmChannel:
-    if pitch is not None and not (len(pitch) == 2 and all(math.isfinite(p) and p > 0
-                                                          for p in pitch)):
+    if pitch is not None and len(check_pitch(pitch, f"pitch for {name}")) != 2:
         raise InputError(f"pitch {pitch!r} for {name} must be (dy, dx), two positive lengths in "
                          f"metres")
     if ch.pitch is None:

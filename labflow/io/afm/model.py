@@ -16,6 +16,7 @@ from typing import Literal
 import numpy as np
 
 from labflow.errors import InputError
+from labflow.validate import check_pitch
 
 Direction = Literal["trace", "retrace", "unknown"]
 PitchConvention = Literal["size/N", "size/(N-1)"]
@@ -173,6 +174,5 @@ def check_grid(data: np.ndarray, pitch: tuple[float, float] | None, where: str) 
     """
     if data.ndim != 2 or min(data.shape) < 1:
         raise InputError(f"{where}: image of shape {data.shape} is empty; the file is damaged")
-    if pitch is not None and not all(np.isfinite(p) and p > 0 for p in pitch):
-        raise InputError(f"{where}: pixel pitch {pitch} m is not positive and finite; the "
-                         f"scan size in the header is damaged")
+    if pitch is not None:
+        check_pitch(pitch, f"{where}: pixel pitch", "the scan size in the header is damaged")
