@@ -127,7 +127,7 @@ def check_pitch(pitch: float | Sequence[float], where: str = "pitch", hint: str 
     InputError
         Naming ``where``, the value in metres and the range.
     """
-    values = (pitch,) if isinstance(pitch, numbers.Real) else tuple(pitch)
+    values = (pitch,) if isinstance(pitch, numbers.Real) else tuple(typing.cast("Sequence[float]", pitch))
     tail = f"; {hint}" if hint else ""
     if not values or any(isinstance(v, bool) or not isinstance(v, numbers.Real) for v in values):
         raise InputError(f"{where} {pitch!r} must be one or two numbers (metres){tail}")

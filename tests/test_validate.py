@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import math
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
@@ -12,6 +15,8 @@ import pytest
 from labflow.errors import InputError
 from labflow.validate import FRACTION, PITCH, Range, check_fields, check_options, check_pitch, coerce, fill
 
+_R2 = np.add.outer(*(2 * [(np.arange(32) - 16.0) ** 2]))
+SPOT = np.exp(-_R2 / 4) + 1e-3 * np.random.default_rng(0).random((32, 32))  # a point source's PSF
 PITCH_RULE = "must be finite|a pitch must be positive, from 1 pm to 1 m"
 BAD_PITCHES = [0.0, -1.0, math.inf, math.nan, float("1e400"), 2.0, 1e-13, -0.0]
 
@@ -138,13 +143,23 @@ def _sites():
     def recipe(name, key, base=None):
         return lambda v: build_params(name, load_recipe(name).Params, base or {}, {key: v})
 
+    def manifest(v):
+        from labflow.handoff.verify import _load_manifest
+
+        with tempfile.TemporaryDirectory() as folder:
+            (Path(folder) / "manifest.json").write_text(json.dumps({
+                "format": "labflow-handoff", "layout": {"dtype": "uint16", "sha256": "0" * 64},
+                "pitch_m": [1e-6, v], "size_px": [4, 4], "levels": 1024, "files": [], "level_table": []}))
+            _load_manifest(Path(folder))
+
     return {
         "optics Grid": lambda v: Grid((4, 4), (v, v)),
         "AFM file header": lambda v: check_grid(np.zeros((2, 2)), (1e-7, v), "scan.gsf XReal"),
         "AFM pitch from the caller":
             lambda v: read_afm_bytes(b"1 2\n3 4\n", "m.txt", pitch=(v, v), z_unit="m"),
         "handoff grid": pitch_nm,
-        "sensor pitch": lambda v: extract_psf(np.ones((16, 16)), v, size=8),
+        "handoff manifest": manifest,
+        "sensor pitch": lambda v: extract_psf(SPOT, v, size=8),
         "litho blur": lambda v: GaussianBlur(1e-6, v),
         "litho model option": lambda v: build_model("physical", pitch=v),
         "recipe layout.step-wedge": recipe("layout.step-wedge", "pitch_m"),
@@ -162,3 +177,8 @@ def test_every_pitch_goes_through_the_one_check(site, value):
     with pytest.raises(InputError, match=PITCH_RULE) as info:
         call(arg)
     assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("site", sorted(_sites()))
+def test_every_pitch_site_takes_a_physical_pitch(site):
+    _sites()[site]([1e-6, 1e-6] if site == "recipe afm.ingest" else 1e-6)  # so the refusals are the pitch's

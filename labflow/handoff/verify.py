@@ -24,6 +24,7 @@ from labflow.errors import InputError
 from labflow.handoff.grid import MAX_EXTENT_M, Grid
 from labflow.handoff.package import MANIFEST, MAX_CELLS_AND_REFS, LayoutSource, sha256_file
 from labflow.handoff.raster import Polygons, crossing_edges, doubled_vertices, rasterise
+from labflow.validate import check_pitch
 
 MAX_VERTICES = 8190
 MAX_PIXELS = 1 << 36  # a manifest claiming more pixels than a 2 m layout at 10 nm is not trusted
@@ -266,13 +267,13 @@ def _load_manifest(folder: Path) -> dict[str, Any]:
     size, pitch, lay = manifest["size_px"], manifest["pitch_m"], manifest["layout"]
     ok = (isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and v >= 1 for v in size)
           and isinstance(pitch, list) and len(pitch) == 2
-          and all(isinstance(v, (int, float)) and v > 0 for v in pitch)
           and isinstance(lay, dict) and isinstance(lay.get("dtype"), str)
           and isinstance(lay.get("sha256"), str)
           and isinstance(manifest["files"], list) and isinstance(manifest["level_table"], list))
     if not ok or size[0] * size[1] > MAX_PIXELS:
         raise InputError(f"{folder / MANIFEST} has malformed or implausible size_px {size!r}, pitch_m "
                          f"{pitch!r} or layout, files or level table entries; the package is damaged")
+    check_pitch(pitch, f"{folder / MANIFEST} pitch_m", "the package is damaged")
     try:
         np.dtype(lay["dtype"])
         for row in manifest["level_table"]:

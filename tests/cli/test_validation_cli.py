@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 from typer.testing import CliRunner
 
@@ -89,3 +91,23 @@ def test_a_bad_level_step_leaves_the_stored_scan_alone(store, shared_data):
     line = _refused(store, "afm", "level", scan.ref, "--step", "row_align", "--step", "row_align:method=mean")
     assert "'method' is 'mean'; allowed: 'median', 'median_of_differences'" in line
     assert store.get(scan.ref).id == scan.id
+
+
+@pytest.mark.parametrize("pitch", ["0um", "-1um", "2m", "1e400m"])
+@pytest.mark.parametrize("command", [
+    ("layout", "import", "x.tif", "--pitch", "{}"),
+    ("dataset", "build", "afm_scan:x", "--input-pitch", "{}", "--output-pitch", "250nm"),
+    ("design", "hologram", "--target", "x.png", "--design-pitch", "{}"),
+    ("capture", "ingest", "x.dng", "--pitch", "{}"),
+])
+def test_every_pitch_option_is_refused_the_same_way(store, command, pitch):
+    line = _refused(store, *(a.format(pitch) for a in command))
+    assert any(w in line for w in ("positive, from 1 pm to 1 m", "must be a finite length",
+                                   "needs the sensor pixel pitch")), line
+
+
+@pytest.mark.parametrize("value", ["0", "-1e-6", "nan", "inf", "1e400", "true"])
+def test_a_recipe_file_pitch_is_refused_the_same_way(store, value):
+    root = Path(__file__).resolve().parents[2]
+    line = _refused(store, "run", root / "recipes" / "step_wedge.toml", "--set", f"pitch_m={value}")
+    assert "parameter 'pitch_m'" in line
