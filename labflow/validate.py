@@ -18,17 +18,19 @@ Numbers without a ``Range`` follow rules stated once here:
   "not set": the caller picks the value); a pitch (named ``*pitch_m``) is a :data:`PITCH`;
 - an integer is at least 1, or at least 0 where the default is 0 (any where the default is < 0).
 
-Three entry points, one coercer: :func:`fill` builds a dataclass from mappings (a recipe file, then
+Entry points, one coercer: :func:`fill` builds a dataclass from mappings (a recipe file, then
 ``--set`` flags), refusing unknown keys with the allowed ones; :func:`check_fields`, called from a
 dataclass's ``__post_init__``, checks an object built directly in Python; :func:`check_options`
-checks keyword arguments against a callable's signature (the litho models' constructors). Every
-refusal is an :class:`~labflow.errors.InputError` of one line naming the owner, the key and the rule.
+checks keyword arguments against a callable's signature, and :func:`checked` makes a constructor
+do so (the litho models). Every refusal is an :class:`~labflow.errors.InputError` of one line
+naming the owner, the key and the rule.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import inspect
 import math
 import numbers
@@ -41,6 +43,7 @@ from typing import Annotated, Any, Literal, TypeVar, get_args, get_origin
 from labflow.errors import InputError
 
 T = TypeVar("T")
+F = TypeVar("F", bound=Callable[..., Any])
 
 
 @dataclass(frozen=True)
@@ -139,6 +142,10 @@ def check_pitch(pitch: float | Sequence[float], where: str = "pitch", hint: str 
     return tuple(float(v) for v in values)
 
 
+class _WrongType(InputError):
+    """A value of another type than the hint's (in a union, another member may still take it)."""
+
+
 def _rule(key: str) -> Range | None:
     """The range a float field gets from its name (the module docstring's rules)."""
     name = key.split("[")[0]
@@ -186,16 +193,17 @@ def coerce(where: str, value: Any, hint: Any, key: str = "", default: Any = data
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
             return None
-        errors = []
+        errors: list[InputError] = []
         for arg in (a for a in args if a is not type(None)):
             try:
                 return coerce(where, value, arg, key, default, limit)
             except InputError as e:
-                errors.append(str(e))
-        raise InputError(errors[0])
+                errors.append(e)
+        # the value's own type's complaint (a range) over another type's "must be ..."
+        raise next((e for e in errors if not isinstance(e, _WrongType)), errors[0])
     if origin in (list, tuple, Sequence):
         if not isinstance(value, list | tuple):
-            raise InputError(f"{where} must be a list; got {value!r}")
+            raise _WrongType(f"{where} must be a list; got {value!r}")
         fixed = origin is tuple and args and args[-1] is not Ellipsis
         if fixed and len(value) != len(args):
             raise InputError(f"{where} must be a list of {len(args)}; got {len(value)} ({value!r})")
@@ -208,7 +216,7 @@ def coerce(where: str, value: Any, hint: Any, key: str = "", default: Any = data
         value = int(value) if hint is int and isinstance(value, numbers.Integral) else (
             float(value) if hint is float else value)  # numpy scalars become Python numbers
     if not isinstance(value, hint) or (hint in (int, float) and isinstance(value, bool)):
-        raise InputError(f"{where} must be {hint.__name__}; got {value!r} ({type(value).__name__})")
+        raise _WrongType(f"{where} must be {hint.__name__}; got {value!r} ({type(value).__name__})")
     if isinstance(value, float):
         (limit or _rule(key) or Range()).check(where, value, limit is None and _zero_ok(default))
     elif isinstance(value, int) and not isinstance(value, bool):
@@ -298,6 +306,27 @@ def check_options(owner: str, fn: Callable[..., Any], options: Mapping[str, Any]
         out[key] = coerce(f"{owner} {noun} '{key}'", value, hints.get(key, Any), key,
                           dataclasses.MISSING if default is inspect.Parameter.empty else default)
     return out
+
+
+def checked(owner: Callable[[Any], str], noun: str = "option") -> Callable[[F], F]:
+    """Decorate an ``__init__`` so that the arguments given are checked by :func:`check_options`.
+
+    ``owner(self)`` names the object in messages: ``@checked(lambda m: f"litho model {m.name!r}")``.
+    Defaults are not checked (they are the code's own); the method receives the converted values.
+    """
+    def wrap(init: F) -> F:
+        names = [n for n in inspect.signature(init).parameters][1:]
+
+        @functools.wraps(init)
+        def inner(self: Any, *args: Any, **kwargs: Any) -> Any:
+            if len(args) > len(names):
+                raise TypeError(f"{init.__qualname__} takes {len(names)} arguments; got {len(args)}")
+            given = dict(zip(names, args)) | kwargs
+            return init(self, **check_options(owner(self), init, given, noun))
+
+        return typing.cast(F, inner)
+
+    return wrap
 
 
 def choices_text(choice: Any, last: str = "or") -> str:

@@ -3,32 +3,20 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Collection
-from numbers import Real
 from typing import Any, Literal, get_args
 
 import torch
 import torch.nn.functional as F
 
 from labflow.errors import InputError
+from labflow.validate import checked
 
 Ratio = Literal[1, 2, 4, 8, 10]
 """Upsample ratios r from the litho-input grid to the simulation grid (input pitch / r)."""
 UPSAMPLE_RATIOS: tuple[int, ...] = get_args(Ratio)
 
-
-def check_int(what: str, value: Any, allowed: Collection[int] | None = None, minimum: int = 1) -> int:
-    """Return ``value`` as an int, refusing non-integers, values below ``minimum`` or not in ``allowed``."""
-    if (
-        not isinstance(value, Real)
-        or isinstance(value, bool)
-        or int(value) != value
-        or value < minimum
-        or (allowed and value not in allowed)
-    ):
-        choices = f"one of {sorted(allowed)}" if allowed else f"an integer >= {minimum}"
-        raise InputError(f"{what} must be {choices}; got {value!r}")
-    return int(value)
+model_options = checked(lambda model: f"litho model {model.name!r}")
+"""Decorator of a model's ``__init__``: its arguments are checked against its type hints."""
 
 
 def upsample_nearest(x: torch.Tensor, factor: int) -> torch.Tensor:
@@ -52,6 +40,10 @@ class LithoModel(torch.nn.Module, ABC):
 
     name: str = ""
     scale: int = 1
+
+    @model_options
+    def __init__(self) -> None:
+        super().__init__()
 
     def forward(self, layout_heights: torch.Tensor) -> torch.Tensor:
         """Predict fabricated heights.

@@ -12,7 +12,7 @@ from typing import Annotated, Any
 import torch
 from torch import nn
 
-from labflow.litho.base import UPSAMPLE_RATIOS, LithoModel, Ratio, check_int, upsample_nearest
+from labflow.litho.base import LithoModel, Ratio, model_options, upsample_nearest
 from labflow.validate import Length, Range
 
 
@@ -49,10 +49,10 @@ class NearestUpsample(LithoModel):
 
     name = "nearest"
 
+    @model_options
     def __init__(self, r: Ratio = 8, factor: int = 1) -> None:
         super().__init__()
-        self.r = check_int("upsample ratio r", r, UPSAMPLE_RATIOS)
-        self.factor = check_int("design-to-input pitch factor", factor)
+        self.r, self.factor = r, factor
         self.scale = self.r * self.factor
 
     def predict(self, x: torch.Tensor) -> torch.Tensor:
@@ -98,6 +98,7 @@ class NeuralLitho(LithoModel):
 
     name = "neural"
 
+    @model_options
     def __init__(
         self,
         f0: int = 100,
@@ -108,12 +109,8 @@ class NeuralLitho(LithoModel):
         height_scale: Length = 1e-6,
     ) -> None:
         super().__init__()
-        self.f0 = check_int("initial features f0", f0)
-        self.fi = check_int("block features fi", fi)
-        self.n_blocks = check_int("residual blocks n_blocks", n_blocks, minimum=0)
-        self.r = check_int("upsample ratio r", r, UPSAMPLE_RATIOS)
-        self.factor = check_int("design-to-input pitch factor", factor)
-        self.height_scale = float(height_scale)
+        self.f0, self.fi, self.n_blocks, self.r, self.factor = f0, fi, n_blocks, r, factor
+        self.height_scale = height_scale
         self.scale = self.r * self.factor
         self.head = nn.Conv2d(1, f0, 3, padding=1)
         widths = [f0] + [fi] * n_blocks

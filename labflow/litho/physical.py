@@ -11,16 +11,15 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from numbers import Real
-from typing import Annotated, Any, Literal, get_args
+from typing import Annotated, Any, Literal
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from labflow.errors import InputError
-from labflow.litho.base import UPSAMPLE_RATIOS, LithoModel, Ratio, check_int, upsample_nearest
-from labflow.validate import POSITIVE, Length, Pitch, Range, check_pitch
+from labflow.litho.base import LithoModel, Ratio, model_options, upsample_nearest
+from labflow.validate import POSITIVE, Length, Pitch, Range, checked
 
 Order = Literal["blur_then_curve", "curve_then_blur"]
 
@@ -46,16 +45,17 @@ class MonotoneCurve(nn.Module):
         ``y = x · y_max / x_max``.
     """
 
+    @checked(lambda curve: "monotone curve")
     def __init__(
         self,
-        n_knots: int = 16,
-        x_max: float = 1e-6,
-        y_max: float | None = None,
-        values: Sequence[float] | None = None,
+        n_knots: Annotated[int, Range(2)] = 16,
+        x_max: Annotated[float, POSITIVE] = 1e-6,
+        y_max: Length | None = None,
+        values: Sequence[float] | torch.Tensor | None = None,
     ) -> None:
         super().__init__()
-        self.n_knots = check_int("curve knots n_knots", n_knots, minimum=2)
-        self.x_max, self.y_max = float(x_max), float(x_max if y_max is None else y_max)
+        self.n_knots = n_knots
+        self.x_max, self.y_max = x_max, x_max if y_max is None else y_max
         self.offset = nn.Parameter(torch.zeros(1))
         self.raw_steps = nn.Parameter(torch.zeros(n_knots - 1))
         self.set_values(torch.linspace(0, self.y_max, n_knots) if values is None else values)
@@ -101,13 +101,12 @@ class GaussianBlur(nn.Module):
     normalised to sum to one, so flat regions keep their height.
     """
 
-    def __init__(self, sigma: float | tuple[float, float], pitch: float, truncate: float = 4.0) -> None:
+    @checked(lambda blur: "Gaussian blur")
+    def __init__(self, sigma: Length | tuple[Length, Length], pitch: Pitch,
+                 truncate: Annotated[float, POSITIVE] = 4.0) -> None:
         super().__init__()
-        sy, sx = (sigma, sigma) if isinstance(sigma, Real) else sigma
-        check_pitch(pitch, "blur pitch")
-        if not min(sy, sx) > 0:
-            raise InputError(f"blur σ must be > 0 m; got σ = ({sy}, {sx}) m")
-        self.pitch, self.truncate = float(pitch), float(truncate)
+        sy, sx = (sigma, sigma) if isinstance(sigma, float) else sigma
+        self.pitch, self.truncate = pitch, truncate
         self.log_sigma = nn.Parameter(torch.tensor([math.log(sy / pitch), math.log(sx / pitch)]))
 
     @property
@@ -162,6 +161,7 @@ class PhysicalLitho(LithoModel):
 
     name = "physical"
 
+    @model_options
     def __init__(
         self,
         sigma: Length | tuple[Length, Length] = 1e-6,
@@ -170,15 +170,12 @@ class PhysicalLitho(LithoModel):
         factor: int = 1,
         order: Order = "blur_then_curve",
         n_knots: Annotated[int, Range(2)] = 16,
-        x_max: Length = 1e-6,
+        x_max: Annotated[float, POSITIVE] = 1e-6,
         y_max: Length | None = None,
         truncate: Annotated[float, POSITIVE] = 4.0,
     ) -> None:
         super().__init__()
-        if order not in get_args(Order):
-            raise InputError(f"physical litho order must be one of {get_args(Order)}; got {order!r}")
-        self.r = check_int("upsample ratio r", r, UPSAMPLE_RATIOS)
-        self.factor = check_int("design-to-input pitch factor", factor)
+        self.r, self.factor = r, factor
         self.scale = self.r * self.factor
         self.pitch, self.order = float(pitch), order
         self.blur = GaussianBlur(sigma, self.pitch / self.scale, truncate)

@@ -9,7 +9,6 @@ from labflow.errors import InputError
 from labflow.litho.base import LithoModel
 from labflow.litho.neural import Conventional, NearestUpsample, NeuralLitho
 from labflow.litho.physical import PhysicalLitho
-from labflow.validate import check_options
 
 MODELS: dict[str, type[LithoModel]] = {
     cls.name: cls for cls in (Conventional, NearestUpsample, PhysicalLitho, NeuralLitho)
@@ -29,8 +28,8 @@ def build_model(name: str, **options: Any) -> LithoModel:
     name : str
         One of :func:`model_names`.
     **options
-        Constructor arguments of that model (see its class), checked against its type hints by
-        :func:`labflow.validate.check_options`.
+        Constructor arguments of that model (see its class), checked against its type hints
+        (:func:`labflow.validate.checked`).
 
     Returns
     -------
@@ -40,5 +39,4 @@ def build_model(name: str, **options: Any) -> LithoModel:
         close = difflib.get_close_matches(name, MODELS, n=3)
         hint = f"did you mean {', '.join(repr(c) for c in close)}? " if close else ""
         raise InputError(f"unknown litho model {name!r}; {hint}known: {', '.join(model_names())}")
-    cls = MODELS[name]
-    return cls(**check_options(f"litho model {name!r}", cls.__init__, options))
+    return MODELS[name](**options)

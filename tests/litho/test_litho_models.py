@@ -7,7 +7,8 @@ import torch
 
 from labflow.errors import InputError
 from labflow.litho.base import upsample_nearest
-from labflow.litho.neural import NeuralLitho
+from labflow.litho.neural import Conventional, NeuralLitho
+from labflow.litho.physical import GaussianBlur, MonotoneCurve
 from labflow.litho.registry import build_model, model_names
 
 # Small instances of every registered model; the test below fails when a new entry is missing here.
@@ -112,6 +113,12 @@ def test_unequal_feature_widths_build_and_run():
         (lambda: build_model("physical", pitch=float("nan")), "option 'pitch' is nan; it must be finite"),
         (lambda: build_model("physical", pitch=2.0), "'pitch' is 2.0 m; a pitch must be positive, from 1 pm"),
         (lambda: build_model("conventional", r=2), "'conventional' has no option 'r'; allowed: none"),
+        # built directly, a model checks its arguments the same way
+        (lambda: Conventional(r=2), "'conventional' has no option 'r'; allowed: none"),
+        (lambda: NeuralLitho(4, 0), "litho model 'neural' option 'fi' is 0; it must be at least 1"),
+        (lambda: NeuralLitho(r=8.5), "litho model 'neural' option 'r' is 8.5; allowed: 1, 2, 4, 8, 10"),
+        (lambda: MonotoneCurve(1), "monotone curve option 'n_knots' is 1; it must be >= 2"),
+        (lambda: GaussianBlur((1e-6, 0.0), 1e-6), r"Gaussian blur option 'sigma'\[1\] is 0.0 m; a length"),
         (lambda: build_model("physical", order="sideways"), "blur_then_curve"),
         (lambda: build_model("conventional")(torch.zeros(1, 3, 4, 4)), r"\(B, 1, H, W\)"),
     ],
