@@ -42,8 +42,6 @@ def run(ctx: RunContext, p: Params) -> None:
         raise InputError(f"output pitch {p.output_pitch_m:g} m is coarser than the input pitch "
                          f"{p.input_pitch_m:g} m; the litho model predicts at the input pitch / r")
     stride = p.stride_px or p.crop_px
-    if p.crop_px < 1 or stride < 1:
-        raise InputError(f"dataset.build: crop_px = {p.crop_px} and stride_px = {stride} must be >= 1")
     inputs, targets, pairs = [], [], []
     for ref in p.scans:
         scan = ctx.input(ref, "afm_scan")

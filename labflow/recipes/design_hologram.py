@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from labflow.choices import HologramMethod
 from labflow.errors import InputError, NotFoundError
 from labflow.recipes.material_calibration import resolve_material
 from labflow.recipes.runner import RunContext
 from labflow.store import Array, Record
+from labflow.validate import POSITIVE, Range
 
 if TYPE_CHECKING:
     import numpy as np
@@ -55,13 +56,13 @@ class Params:
     levels: int = 1024
     level_height_m: float = 0.0
     calibration: str = ""
-    steps: int = 500
-    lr: float = 0.02
-    beta: float = 0.1
-    eps: float = 1e-8
+    steps: Annotated[int, Range(0)] = 500
+    lr: Annotated[float, POSITIVE] = 0.02
+    beta: Annotated[float, POSITIVE] = 0.1
+    eps: Annotated[float, Range(0)] = 1e-8
     init: Literal["random", "gs"] = "random"
     gs_iterations: int = 100
-    checkpoint_every: int = 50
+    checkpoint_every: Annotated[int, Range(0)] = 50
     resume: str = ""
     seed: int = 0
     tile_px: int = 256
@@ -230,12 +231,6 @@ def run(ctx: RunContext, p: Params) -> None:
     from labflow.optics.thin_element import height_from_phase
     from labflow.recipes.params import as_config
 
-    if p.steps < 0 or p.checkpoint_every < 0 or p.design_px < 0 or p.gs_iterations < 1:
-        raise InputError(f"design.hologram: steps ({p.steps}), checkpoint_every ({p.checkpoint_every}) and "
-                         f"design_px ({p.design_px}) must be >= 0, gs_iterations ({p.gs_iterations}) >= 1")
-    if not (p.lr > 0 and p.beta > 0 and p.eps >= 0 and p.distance_m > 0 and p.wavelength_m > 0):
-        raise InputError(f"design.hologram: lr ({p.lr}), beta ({p.beta}), distance_m ({p.distance_m}) and "
-                         f"wavelength_m ({p.wavelength_m}) must be > 0, eps ({p.eps}) >= 0")
     if p.device == "cuda" and not torch.cuda.is_available():
         raise InputError("design.hologram: device = 'cuda' but torch sees no CUDA device; use 'auto' or "
                          "'cpu'")

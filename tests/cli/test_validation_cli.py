@@ -28,6 +28,7 @@ def store(tmp_path):
 
 
 TRAIN = ("litho", "train", "--dataset", "dataset:pairs")
+HOLOGRAM = ("design", "hologram", "--target", "x.png")
 
 
 @pytest.mark.parametrize("args, words", [
@@ -50,6 +51,10 @@ TRAIN = ("litho", "train", "--dataset", "dataset:pairs")
      ["'model' is 'nueral'; allowed: 'neural', 'physical', 'nearest', 'conventional'"]),
     (("afm", "register", "afm_scan:x", "--layout", "layout:y", "--motion", "rigid"),
      ["'motion' is 'rigid'; allowed: 'affine', 'homography'"]),
+    ((*HOLOGRAM, "--steps", "-1"), ["parameter 'steps' is -1; it must be >= 0"]),
+    ((*HOLOGRAM, "--set", "lr=0"), ["parameter 'lr' is 0.0; it must be positive"]),
+    ((*HOLOGRAM, "--set", "eps=-1e-9"), ["'eps' is -1e-09; it must be >= 0"]),
+    ((*HOLOGRAM, "--wavelength", "0nm"), ["'wavelength_m' is 0.0 m; a length must be positive"]),
     # levelling steps are checked with the parameters, before the scan is looked up
     (("afm", "level", "afm_scan:x", "--step", "polynomial:degree=2"),
      ["levelling step 'polynomial' has no parameter 'degree'; allowed: order"]),
