@@ -34,3 +34,7 @@ Polarity = Literal["depth", "height"]
 """Whether layout values are depth removed from the master or height of the part."""
 ExportFormat = Literal["gds", "oasis", "tiff", "png", "bmp"]
 """Files of a fabrication handoff package."""
+CaptureReference = Literal["dark", "white"]
+"""Calibration frames a capture can be stored as instead of a PSF."""
+CaptureRole = Literal["psf", CaptureReference]
+"""What a captured frame is: a point source's PSF, or a reference."""

@@ -39,6 +39,7 @@ def test_the_library_implements_exactly_the_listed_choices():
     ("design.hologram", "method", choices.HologramMethod),
     ("layout.import", "polarity", choices.Polarity),
     ("handoff.export", "formats", tuple[choices.ExportFormat, ...]),
+    ("capture.ingest", "role", choices.CaptureRole),
 ])
 def test_recipes_type_their_choices_with_the_one_list(recipe, field, choice):
     from labflow.recipes.registry import load_recipe
@@ -66,9 +67,14 @@ def _help(path: str, option: str) -> str:
     ("design hologram", "--method", choices.HologramMethod),
     ("layout import", "--polarity", choices.Polarity),
     ("handoff export", "--format", choices.ExportFormat),
+    ("capture ingest", "--as", choices.CaptureReference),
 ])
 def test_cli_help_lists_the_same_choices(path, option, choice):
     assert choices_text(choice) in _help(path, option)
+
+
+def test_a_capture_role_is_the_psf_or_a_reference():
+    assert get_args(choices.CaptureRole) == ("psf", *get_args(choices.CaptureReference))
 
 
 def test_cli_help_lists_the_training_and_levelling_sub_choices():

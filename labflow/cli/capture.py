@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Optional, get_args
 
 import typer
 
+from labflow.choices import CaptureReference
 from labflow.cli.common import DEFAULT_STORE, JsonOpt, StoreOpt, app, print_json, run_and_print
+from labflow.validate import choices_text
 
 capture_app = typer.Typer(no_args_is_help=True, help="Camera captures: RAW ingestion, MTF.")
 app.add_typer(capture_app, name="capture")
@@ -18,7 +20,8 @@ def capture_ingest(files: Annotated[list[Path], typer.Argument(
                        help="RAW files (DNG CR2 NEF ARW ...); several are averaged as repeated frames.")],
                    name: Annotated[str, typer.Option(help="Record name; default the first file stem.")] = "",
                    as_: Annotated[Optional[str], typer.Option(
-                       "--as", help="Store a reference instead of a PSF capture: dark or white.")] = None,
+                       "--as", help=f"Store a reference instead of a PSF capture: "
+                                    f"{choices_text(CaptureReference)}.")] = None,
                    pitch: Annotated[Optional[str], typer.Option(
                        help="Sensor pixel pitch for a PSF capture, e.g. 3.45um.")] = None,
                    store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
@@ -30,8 +33,9 @@ def capture_ingest(files: Annotated[list[Path], typer.Argument(
     from labflow.errors import InputError
     from labflow.units import parse_length
 
-    if as_ not in (None, "dark", "white"):
-        raise InputError(f"--as {as_!r}: use dark or white (or leave it out for a PSF capture)")
+    if as_ is not None and as_ not in get_args(CaptureReference):
+        raise InputError(f"--as {as_!r}: use {choices_text(CaptureReference)} "
+                         f"(or leave it out for a PSF capture)")
     params = {"files": [str(f) for f in files], "name": name, "role": as_ or "psf",
               "pitch_m": parse_length(pitch, "--pitch") if pitch else 0.0}
     run_and_print(store, "capture.ingest", params, as_json=as_json)

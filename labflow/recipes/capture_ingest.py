@@ -9,8 +9,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
+from labflow.choices import CaptureRole
 from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
 from labflow.store import Array, Record
@@ -22,7 +22,7 @@ class Params:
 
     files: tuple[str, ...]
     name: str = ""
-    role: Literal["psf", "dark", "white"] = "psf"
+    role: CaptureRole = "psf"
     pitch_m: float = 0.0
 
 
