@@ -212,9 +212,11 @@ def coerce(where: str, value: Any, hint: Any, key: str = "", default: Any = data
                      for i, (v, h) in enumerate(zip(value, items)))
     if hint is Any:
         return value
-    if hint in (int, float) and isinstance(value, numbers.Real) and not isinstance(value, bool):
-        value = int(value) if hint is int and isinstance(value, numbers.Integral) else (
-            float(value) if hint is float else value)  # numpy scalars become Python numbers
+    if not isinstance(value, bool):  # numpy scalars become Python numbers; an int may be a float
+        if hint is int and isinstance(value, numbers.Integral):
+            value = int(value)
+        elif hint is float and isinstance(value, numbers.Real):
+            value = float(value)
     if not isinstance(value, hint) or (hint in (int, float) and isinstance(value, bool)):
         raise _WrongType(f"{where} must be {hint.__name__}; got {value!r} ({type(value).__name__})")
     if isinstance(value, float):

@@ -133,6 +133,7 @@ def _sites():
     from labflow.capture.psf import extract_psf
     from labflow.handoff.grid import pitch_nm
     from labflow.io.afm.dispatch import read_afm_bytes
+    from labflow.io.afm.gsf_writer import write_gsf
     from labflow.io.afm.model import check_grid
     from labflow.litho.physical import GaussianBlur
     from labflow.litho.registry import build_model
@@ -142,6 +143,10 @@ def _sites():
 
     def recipe(name, key, base=None):
         return lambda v: build_params(name, load_recipe(name).Params, base or {}, {key: v})
+
+    def gsf(v):
+        with tempfile.TemporaryDirectory() as folder:
+            write_gsf(Path(folder) / "z.gsf", np.zeros((2, 2)), v)
 
     def manifest(v):
         from labflow.handoff.verify import _load_manifest
@@ -158,6 +163,7 @@ def _sites():
         "AFM pitch from the caller":
             lambda v: read_afm_bytes(b"1 2\n3 4\n", "m.txt", pitch=(v, v), z_unit="m"),
         "handoff grid": pitch_nm,
+        "GSF writer": gsf,
         "handoff manifest": manifest,
         "sensor pitch": lambda v: extract_psf(SPOT, v, size=8),
         "litho blur": lambda v: GaussianBlur(1e-6, v),

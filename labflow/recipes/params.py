@@ -15,7 +15,8 @@ A new recipe follows the idiom in its ``Params``:
   recipe and the CLI help (``choices_text``);
 - any other range as ``Annotated[float, Range(...)]`` (``labflow.validate.POSITIVE``, ``FRACTION``);
 - rules across fields in ``__post_init__``, after ``check_fields(self, ...)`` where the class is
-  also built directly in Python (``litho.train``'s ``Params`` derives from ``TrainConfig`` so).
+  also built directly in Python (``litho.train``'s ``Params`` derives from ``TrainConfig`` so);
+- no range checks by hand in ``run``: ``run`` checks only what needs the inputs (records, files).
 """
 
 from __future__ import annotations

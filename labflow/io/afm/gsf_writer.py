@@ -10,6 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
+from labflow.errors import InputError
+from labflow.validate import check_pitch
+
 
 def write_gsf(path: Path | str, height_m: np.ndarray, pitch_m: float, title: str = "Height") -> Path:
     """Write ``height_m`` (metres, 2-D) on a square ``pitch_m`` (metres) to ``path``; return the path.
@@ -17,8 +20,9 @@ def write_gsf(path: Path | str, height_m: np.ndarray, pitch_m: float, title: str
     Values are stored as little-endian float32 (7 significant digits: 1e-13 m at 1 um).
     """
     z = np.asarray(height_m)
-    if z.ndim != 2 or not (pitch_m > 0):
-        raise ValueError(f"write_gsf needs a 2-D height map and a positive pitch; got {z.shape}, {pitch_m}")
+    if z.ndim != 2:
+        raise InputError(f"write_gsf needs a 2-D height map; got shape {z.shape}")
+    check_pitch(pitch_m, "write_gsf pitch")
     ny, nx = z.shape
     header = (f"Gwyddion Simple Field 1.0\nXRes = {nx}\nYRes = {ny}\nXReal = {nx * pitch_m!r}\n"
               f"YReal = {ny * pitch_m!r}\nXYUnits = m\nZUnits = m\nTitle = {title}\n").encode()
