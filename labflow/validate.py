@@ -3,13 +3,14 @@
 Parameters are the fields of a frozen dataclass (or the keyword arguments of a constructor), and
 their type hints say what a value may be:
 
-- ``float``, ``int``, ``bool``, ``str``: that type (an integer is accepted for a float, numpy
-  scalars for Python numbers, never a bool for a number);
+- ``float``, ``int``, ``bool``, ``str``: that type (any number for a float, any whole number
+  such as 8.0 for an int, numpy scalars for Python numbers; never a bool for a number);
 - a ``Literal`` (from :mod:`labflow.choices`): one of its values, and the message lists them;
 - ``tuple[X, ...]`` (any length) or ``tuple[X, Y]`` (that length), from a list or a tuple;
 - ``X | None``: ``None`` or an ``X``;
 - ``Annotated[X, Range(...)]``: an ``X`` within that range (:data:`POSITIVE`, :data:`FRACTION`,
-  :data:`PITCH` ...).
+  :data:`PITCH` ...); ``Annotated[int, OneOf(values)]``: one of those values, where a ``Literal``
+  would make callers' plain ``int`` variables a type error.
 
 Numbers without a ``Range`` follow rules stated once here:
 
@@ -92,6 +93,13 @@ class Range:
             unit = f" {self.unit}" if self.unit else ""
             rule = f"zero (not set) or {self.describe()}" if zero_ok else self.describe()
             raise InputError(f"{where} is {value!r}{unit}; {self.what or 'it'} must be {rule}")
+
+
+@dataclass(frozen=True)
+class OneOf:
+    """Allowed values of a field typed by its base type: ``Annotated[int, OneOf((1, 2, 4))]``."""
+
+    values: tuple[Any, ...]
 
 
 POSITIVE = Range(0, lo_open=True, text="positive")
@@ -184,7 +192,11 @@ def coerce(where: str, value: Any, hint: Any, key: str = "", default: Any = data
     origin, args = get_origin(hint), get_args(hint)
     if origin is Annotated:
         ranges = [m for m in hint.__metadata__ if isinstance(m, Range)]
-        return coerce(where, value, args[0], key, default, ranges[0] if ranges else limit)
+        out = coerce(where, value, args[0], key, default, ranges[0] if ranges else limit)
+        for allowed in (m.values for m in hint.__metadata__ if isinstance(m, OneOf)):
+            if out not in allowed:
+                raise InputError(f"{where} is {value!r}; allowed: {', '.join(map(repr, allowed))}")
+        return out
     if origin is Literal:
         matches = [a for a in args if a == value and isinstance(a, bool) == isinstance(value, bool)]
         if not matches:
@@ -212,10 +224,12 @@ def coerce(where: str, value: Any, hint: Any, key: str = "", default: Any = data
                      for i, (v, h) in enumerate(zip(value, items)))
     if hint is Any:
         return value
-    if not isinstance(value, bool):  # numpy scalars become Python numbers; an int may be a float
+    if isinstance(value, numbers.Real) and not isinstance(value, bool):  # numpy scalars too
         if hint is int and isinstance(value, numbers.Integral):
             value = int(value)
-        elif hint is float and isinstance(value, numbers.Real):
+        elif hint is int and float(value).is_integer():  # a whole float (8.0); not inf or NaN
+            value = int(float(value))
+        elif hint is float:
             value = float(value)
     if not isinstance(value, hint) or (hint in (int, float) and isinstance(value, bool)):
         raise _WrongType(f"{where} must be {hint.__name__}; got {value!r} ({type(value).__name__})")

@@ -13,7 +13,17 @@ import numpy as np
 import pytest
 
 from labflow.errors import InputError
-from labflow.validate import FRACTION, PITCH, Range, check_fields, check_options, check_pitch, coerce, fill
+from labflow.validate import (
+    FRACTION,
+    PITCH,
+    OneOf,
+    Range,
+    check_fields,
+    check_options,
+    check_pitch,
+    coerce,
+    fill,
+)
 
 _R2 = np.add.outer(*(2 * [(np.arange(32) - 16.0) ** 2]))
 SPOT = np.exp(-_R2 / 4) + 1e-3 * np.random.default_rng(0).random((32, 32))  # a point source's PSF
@@ -35,6 +45,7 @@ class Example:
     shape: tuple[int, int] = (1, 1)
     lengths_m: tuple[float, ...] = ()
     limit: Annotated[float, Range(0, 10)] | None = None
+    side: Annotated[int, OneOf((16, 32))] = 16
 
     def __post_init__(self) -> None:
         check_fields(self, "example")
@@ -45,10 +56,11 @@ def _fill(**values):
 
 
 def test_defaults_and_conversions():
-    p = _fill(distance_m=1, ratio=4.0, shape=[2, 3], lengths_m=[1, 2e-6], limit=3)
+    p = _fill(distance_m=1, ratio=4.0, shape=[2, 3], lengths_m=[1, 2e-6], limit=3, side=32.0, size_px=8.0)
     assert p.distance_m == 1.0 and isinstance(p.distance_m, float)
     assert p.ratio == 4 and type(p.ratio) is int  # 4.0 matches the literal 4, stored as 4
     assert p.shape == (2, 3) and p.lengths_m == (1.0, 2e-6) and p.limit == 3.0
+    assert type(p.side) is int and type(p.size_px) is int  # whole floats become ints
     assert _fill(window_m=0.0, offset=0).window_m == 0.0  # a default of 0 lets 0 mean "not set"
     q = Example("x", size_px=np.int64(3), distance_m=np.float32(0.5))  # numpy scalars, from code
     assert type(q.size_px) is int and type(q.distance_m) is float and q.distance_m == 0.5
@@ -75,6 +87,7 @@ def test_defaults_and_conversions():
     ({"shape": 4}, "parameter 'shape' must be a list; got 4"),
     ({"lengths_m": [1e-6, -1e-6]}, r"parameter 'lengths_m'\[1\] is -1e-06 m; a length must be positive"),
     ({"limit": 11}, r"parameter 'limit' is 11.0; it must be in \[0, 10\]"),
+    ({"side": 24}, "parameter 'side' is 24; allowed: 16, 32"),
 ])
 def test_each_refusal_is_one_line_naming_the_key_and_the_rule(values, message):
     with pytest.raises(InputError, match=message) as info:

@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any, Literal, get_args
+from typing import Annotated, Any
 
 import torch
 import torch.nn.functional as F
 
 from labflow.errors import InputError
-from labflow.validate import checked
+from labflow.validate import OneOf, checked
 
-Ratio = Literal[1, 2, 4, 8, 10]
+UPSAMPLE_RATIOS: tuple[int, ...] = (1, 2, 4, 8, 10)
 """Upsample ratios r from the litho-input grid to the simulation grid (input pitch / r)."""
-UPSAMPLE_RATIOS: tuple[int, ...] = get_args(Ratio)
+Ratio = Annotated[int, OneOf(UPSAMPLE_RATIOS)]
 
 model_options = checked(lambda model: f"litho model {model.name!r}")
 """Decorator of a model's ``__init__``: its arguments are checked against its type hints."""

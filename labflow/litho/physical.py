@@ -190,7 +190,7 @@ class PhysicalLitho(LithoModel):
     def shift_heights(self, offset: float) -> None:
         """Add ``offset`` metres to every output through the curve's offset (the blur keeps constants)."""
         with torch.no_grad():
-            self.curve.offset += offset / self.curve.y_max
+            self.curve.offset.add_(offset / self.curve.y_max)
 
     @property
     def receptive_field(self) -> int:

@@ -116,7 +116,7 @@ def test_unequal_feature_widths_build_and_run():
         # built directly, a model checks its arguments the same way
         (lambda: Conventional(r=2), "'conventional' has no option 'r'; allowed: none"),
         (lambda: NeuralLitho(4, 0), "litho model 'neural' option 'fi' is 0; it must be at least 1"),
-        (lambda: NeuralLitho(r=8.5), "litho model 'neural' option 'r' is 8.5; allowed: 1, 2, 4, 8, 10"),
+        (lambda: NeuralLitho(r=8.5), "litho model 'neural' option 'r' must be int; got 8.5"),
         (lambda: MonotoneCurve(1), "monotone curve option 'n_knots' is 1; it must be >= 2"),
         (lambda: GaussianBlur((1e-6, 0.0), 1e-6), r"Gaussian blur option 'sigma'\[1\] is 0.0 m; a length"),
         (lambda: build_model("physical", order="sideways"), "blur_then_curve"),
