@@ -3,26 +3,21 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Collection, Sequence
-from typing import Any
+from collections.abc import Sequence
+from typing import Annotated, Any
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 
 from labflow.errors import InputError
+from labflow.validate import OneOf, checked
 
-UPSAMPLE_RATIOS = (1, 2, 4, 8, 10)
+UPSAMPLE_RATIOS: tuple[int, ...] = (1, 2, 4, 8, 10)
+"""Upsample ratios r from the litho-input grid to the simulation grid (input pitch / r)."""
+Ratio = Annotated[int, OneOf(UPSAMPLE_RATIOS)]
 
-
-def check_int(what: str, value: Any, allowed: Collection[int] | None = None, minimum: int = 1) -> int:
-    """Return ``value`` as an int, refusing non-integers, values below ``minimum`` or not in ``allowed``."""
-    whole = (isinstance(value, (int, np.integer)) and not isinstance(value, bool)) or (
-        isinstance(value, (float, np.floating)) and float(value).is_integer())  # not inf or NaN
-    if not whole or value < minimum or (allowed and value not in allowed):
-        choices = f"one of {sorted(allowed)}" if allowed else f"an integer >= {minimum}"
-        raise InputError(f"{what} must be {choices}; got {value!r}")
-    return int(value)
+model_options = checked(lambda model: f"litho model {model.name!r}")
+"""Decorator of a model's ``__init__``: its arguments are checked against its type hints."""
 
 
 def upsample_ratio(input_pitch: Sequence[float], output_pitch: Sequence[float],
@@ -71,6 +66,10 @@ class LithoModel(torch.nn.Module, ABC):
 
     name: str = ""
     scale: int = 1
+
+    @model_options
+    def __init__(self) -> None:
+        super().__init__()
 
     def forward(self, layout_heights: torch.Tensor) -> torch.Tensor:
         """Predict fabricated heights.

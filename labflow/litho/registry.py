@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import difflib
-import inspect
 from typing import Any
 
 from labflow.errors import InputError
@@ -29,7 +28,8 @@ def build_model(name: str, **options: Any) -> LithoModel:
     name : str
         One of :func:`model_names`.
     **options
-        Constructor arguments of that model (see its class).
+        Constructor arguments of that model (see its class), checked against its type hints
+        (:func:`labflow.validate.checked`).
 
     Returns
     -------
@@ -39,12 +39,4 @@ def build_model(name: str, **options: Any) -> LithoModel:
         close = difflib.get_close_matches(name, MODELS, n=3)
         hint = f"did you mean {', '.join(repr(c) for c in close)}? " if close else ""
         raise InputError(f"unknown litho model {name!r}; {hint}known: {', '.join(model_names())}")
-    cls = MODELS[name]
-    accepted = list(inspect.signature(cls).parameters)
-    unknown = sorted(set(options) - set(accepted))
-    if unknown:
-        raise InputError(
-            f"litho model {name!r} has no option {', '.join(unknown)}; "
-            f"its options: {', '.join(accepted) or 'none'}"
-        )
-    return cls(**options)
+    return MODELS[name](**options)

@@ -7,7 +7,8 @@ import torch
 
 from labflow.errors import InputError
 from labflow.litho.base import upsample_nearest
-from labflow.litho.neural import NeuralLitho
+from labflow.litho.neural import Conventional, NeuralLitho
+from labflow.litho.physical import GaussianBlur, MonotoneCurve
 from labflow.litho.registry import build_model, model_names
 
 # Small instances of every registered model; the test below fails when a new entry is missing here.
@@ -103,9 +104,21 @@ def test_unequal_feature_widths_build_and_run():
     "call, words",
     [
         (lambda: build_model("nueral"), "did you mean 'neural'"),
-        (lambda: build_model("neural", features=8), "no option features"),
-        (lambda: build_model("neural", r=3), r"one of \[1, 2, 4, 8, 10\]; got 3"),
-        (lambda: build_model("nearest", factor=1.5), "integer >= 1; got 1.5"),
+        (lambda: build_model("neural", features=8), "'neural' has no option 'features'; allowed: f0, fi,"),
+        (lambda: build_model("neural", r=3), "option 'r' is 3; allowed: 1, 2, 4, 8, 10"),
+        (lambda: build_model("nearest", factor=1.5), "option 'factor' must be int; got 1.5"),
+        (lambda: build_model("nearest", factor=0), "option 'factor' is 0; it must be at least 1"),
+        (lambda: build_model("neural", n_blocks=-1), r"option 'n_blocks' is -1; it must be >= 0"),
+        (lambda: build_model("physical", sigma=-1e-6), "'sigma' is -1e-06 m; a length must be positive"),
+        (lambda: build_model("physical", pitch=float("nan")), "option 'pitch' is nan; it must be finite"),
+        (lambda: build_model("physical", pitch=2.0), "'pitch' is 2.0 m; a pitch must be positive, from 1 pm"),
+        (lambda: build_model("conventional", r=2), "'conventional' has no option 'r'; allowed: none"),
+        # built directly, a model checks its arguments the same way
+        (lambda: Conventional(r=2), "'conventional' has no option 'r'; allowed: none"),
+        (lambda: NeuralLitho(4, 0), "litho model 'neural' option 'fi' is 0; it must be at least 1"),
+        (lambda: NeuralLitho(r=8.5), "litho model 'neural' option 'r' must be int; got 8.5"),
+        (lambda: MonotoneCurve(1), "monotone curve option 'n_knots' is 1; it must be >= 2"),
+        (lambda: GaussianBlur((1e-6, 0.0), 1e-6), r"Gaussian blur option 'sigma'\[1\] is 0.0 m; a length"),
         (lambda: build_model("physical", order="sideways"), "blur_then_curve"),
         (lambda: build_model("conventional")(torch.zeros(1, 3, 4, 4)), r"\(B, 1, H, W\)"),
     ],
