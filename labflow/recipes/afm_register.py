@@ -41,6 +41,9 @@ def run(ctx: RunContext, p: Params) -> None:
         raise InputError(f"{scan.ref} holds {scan.metadata['channel']} "
                          f"({scan.metadata.get('quantity', 'height')}) in {scan.metadata['z_unit']}; "
                          f"register a height channel (m)")
+    info = layout.arrays["gray"]
+    if info.pitch is None:
+        raise InputError(f"{layout.ref}: its gray array has no pitch; re-import the layout with --pitch")
     gray = layout.read("gray").astype(np.float64)
     z = scan.read("height")
     result = register(z, gray, tuple(scan.metadata["pitch_m"]), tuple(layout.metadata["pitch_m"]),
@@ -48,7 +51,6 @@ def run(ctx: RunContext, p: Params) -> None:
                       min_ncc=p.min_ncc)
     if not result:
         raise InputError(f"registering {scan.ref} to {layout.ref} failed: {result.message}")
-    info = layout.arrays["gray"]
     on = sample_on_layout(z, result, gray.shape, info.pitch, info.origin, p.upsample)
     ctx.progress("registered", 1.0)
     registration = {

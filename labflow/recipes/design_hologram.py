@@ -196,7 +196,7 @@ def run(ctx: RunContext, p: Params) -> None:
     forward = DesignForward(stage, p.design_pitch_m, material, p.wavelength_m, p.distance_m, levels=levels,
                             simulation_pitch=p.simulation_pitch_m or None, polarity=p.optic,
                             propagation=p.propagation, tile=p.tile_px)
-    shape = (p.design_px, p.design_px) if p.design_px else tuple(target.shape)
+    shape = (p.design_px, p.design_px) if p.design_px else (target.shape[0], target.shape[1])
     out_shape = forward.output_grid(shape).shape
     if target.shape[0] > out_shape[0] or target.shape[1] > out_shape[1]:
         raise InputError(f"target {tgt.name} is {tuple(target.shape)} px, larger than the {out_shape} far "

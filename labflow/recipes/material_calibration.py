@@ -38,7 +38,7 @@ def run(ctx: RunContext, p: Params) -> None:
         raise InputError(f"index CSV {path} does not exist")
     wavelength, n = parse_index_csv(path.read_text())
     fit = (fit_cauchy if p.model == "cauchy" else fit_sellmeier)(wavelength, n, p.terms, name=p.name)
-    if not fit:
+    if not fit or fit.model is None:
         raise InputError(f"{p.model} fit of {path.name} failed: {fit.message}")
     model = fit.model
     params = material_to_dict(model) | {"valid_range": [float(wavelength.min()), float(wavelength.max())]}
