@@ -69,10 +69,7 @@ PLUMBING_CALLS = {
 MATHS_METHODS = {"mean", "sum", "std", "var", "median", "cumsum", "cumprod", "prod", "dot", "matmul", "round",
                  "clip", "clamp", "reshape", "diff", "abs", "square", "sqrt", "exp", "log", "angle", "conj",
                  "norm", "percentile", "quantile", "argsort", "sort", "bincount", "fft", "interp"}
-NOT_YET_THIN = {
-    # rewritten by the streaming change (its field, written depth and tiling move into the library there)
-    "simulate_psf",
-}
+NOT_YET_THIN: set[str] = set()  # recipe modules excused from the rule while they are moved (none now)
 
 
 def _dotted(node: ast.AST) -> str:

@@ -67,7 +67,7 @@ def cross_evaluate(designs: Mapping[str, torch.Tensor], evaluators: Mapping[str,
         for forward in evaluators.values():
             row = []
             for heights in designs.values():
-                intensity = forward.intensity(heights, tuple(target.shape))
+                intensity = forward.intensity(heights, (target.shape[-2], target.shape[-1]))
                 row.append(psnr(intensity, target.to(intensity.dtype).expand_as(intensity)).mean().item())
             table.append(row)
     return CrossTable(list(evaluators), list(designs), table)

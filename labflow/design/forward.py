@@ -260,7 +260,8 @@ class DesignForward:
 
     def simulation_grid(self, design_shape: tuple[int, int]) -> Grid:
         """The centred simulation grid of a design of ``design_shape`` pixels."""
-        return Grid.centered(tuple(n * self.ratio for n in design_shape), self.simulation_pitch)
+        return Grid.centered((design_shape[0] * self.ratio, design_shape[1] * self.ratio),
+                             self.simulation_pitch)
 
     def output_grid(self, design_shape: tuple[int, int]) -> Grid:
         """Grid of the intensity: λz/(N d)-pitched far field, or the simulation grid for ``"asm"``.
@@ -308,7 +309,7 @@ class DesignForward:
         the relief's transmission is formed in float64 and cast to complex64 (complex128 for a
         float64 relief).
         """
-        grid = Grid.centered(tuple(relief.shape), self.simulation_pitch)
+        grid = Grid.centered((relief.shape[-2], relief.shape[-1]), self.simulation_pitch)
         dtype = torch.complex128 if relief.dtype == torch.float64 else torch.complex64
         t = transmission(relief, self.wavelengths.to(relief.device), self.material, dtype=dtype)
         lam = self.wavelengths.to(relief.device)
@@ -340,8 +341,8 @@ class DesignForward:
         """
         relief = self.fabricate(heights)
         u = self.field(relief)
-        grid_in = Grid.centered(tuple(relief.shape), self.simulation_pitch)
-        grid_out = self.output_grid(tuple(heights.shape))
+        grid_in = Grid.centered((relief.shape[-2], relief.shape[-1]), self.simulation_pitch)
+        grid_out = self.output_grid((heights.shape[-2], heights.shape[-1]))
         h, w = grid_out.shape if window is None else window
         if h > grid_out.shape[0] or w > grid_out.shape[1] or min(h, w) < 1:
             raise InputError(f"output window {(h, w)} does not fit the {grid_out.shape} output grid of a "

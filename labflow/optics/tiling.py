@@ -115,7 +115,7 @@ def tiles(shape: tuple[int, int], tile: tuple[int, int] | int, halo: tuple[int, 
                 core.append(slice(start, stop))
                 read.append(slice(lo, hi))
                 pad.append((0, 0) if inside else (h - (start - lo), h - (hi - stop)))
-            result.append(Tile((row, col), tuple(core), tuple(read), tuple(pad)))
+            result.append(Tile((row, col), (core[0], core[1]), (read[0], read[1]), (pad[0], pad[1])))
     return result
 
 
@@ -173,24 +173,20 @@ def tile_map(
         raise InputError(f"scale must be a positive integer, got {scale}")
     out_shape = (source.shape[0] * scale, source.shape[1] * scale)
     if out is not None and tuple(out.shape) != out_shape:
-        raise InputError(f"output has shape {tuple(out.shape)} but source {tuple(source.shape)} x scale {scale} "
-                         f"needs {out_shape}")
+        raise InputError(f"output has shape {tuple(out.shape)} but source {tuple(source.shape)} x scale "
+                         f"{scale} needs {out_shape}")
     halo = _pair(halo, "halo", minimum=0)
     in_flight = max_in_flight or (1 if executor is None else 4)
     run = functools.partial(_run_tile, func, scale)
-    holder = {"out": out}
-
-    def write(tile_: Tile, result: np.ndarray) -> None:
-        if holder["out"] is None:
-            holder["out"] = np.zeros(out_shape, dtype=result.dtype)
-        ys, xs = tile_.core
-        holder["out"][ys.start * scale:ys.stop * scale, xs.start * scale:xs.stop * scale] = result
-
-    grid = tiles(source.shape, tile, halo, inside=boundary == "inside")  # type: ignore[arg-type]
+    grid = tiles(source.shape, tile, halo, inside=boundary == "inside")
     jobs = ((t, _read_block(source, t, boundary)) for t in grid)
+    target: Any = out  # made on the first result when not given: its dtype is the function's
     for tile_, result in _execute(run, jobs, executor, in_flight):
-        write(tile_, result)
-    return holder["out"]
+        if target is None:
+            target = np.zeros(out_shape, dtype=result.dtype)
+        ys, xs = tile_.core
+        target[ys.start * scale:ys.stop * scale, xs.start * scale:xs.stop * scale] = result
+    return target
 
 
 def _run_tile(func: Callable, scale: int, block: np.ndarray, tile_: Tile) -> np.ndarray:
@@ -297,7 +293,7 @@ def _map_batch(executor: Any, run: Callable, batch: list) -> Iterator[tuple[Tile
 
 
 def _pair(value: tuple[int, int] | int, name: str, minimum: int) -> tuple[int, int]:
-    pair = (value, value) if np.isscalar(value) else tuple(value)
+    pair: tuple[Any, ...] = (value, value) if np.isscalar(value) else tuple(value)  # type: ignore[arg-type]
     if len(pair) != 2 or any(int(v) != v or v < minimum for v in pair):
         raise InputError(f"{name} must be one or two integers >= {minimum}, got {value!r}")
     return (int(pair[0]), int(pair[1]))

@@ -73,7 +73,7 @@ def run(ctx: RunContext, p: Params) -> None:
 
     if len(p.pitch_m) not in (0, 2):
         raise InputError(f"afm.ingest: pitch_m = {list(p.pitch_m)} must be empty or [dy, dx] in metres")
-    pitch = tuple(p.pitch_m) or None
+    pitch = (p.pitch_m[0], p.pitch_m[1]) if p.pitch_m else None
     wanted = None if p.channel in ("", "all") else p.channel
     read = []
     for i, name in enumerate(p.files):

@@ -84,8 +84,9 @@ class Target:
         """
         if self.record is not None:
             return self.record
-        rec = ctx.store.put("target", self.name, {"description": f"target image {self.source['filename']}",
-                                                  "source": self.source},
+        source = self.source or {}
+        rec = ctx.store.put("target", self.name, {"description": f"target image {source.get('filename')}",
+                                                  "source": source},
                             {"intensity": Array(self.intensity, "1")})
         return ctx.input(rec.id)
 

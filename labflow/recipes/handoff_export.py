@@ -83,8 +83,10 @@ def layout_source(store: Store, rec: Record):
     lineage = {"design": [a.id for a in ancestors if a.kind == "design"],
                "calibration": [a.id for a in ancestors if a.kind == "calibration"],
                "ancestors": [a.id for a in ancestors]}
-    return LayoutSource(tuple(info.shape), tuple(rec.metadata["pitch_m"]), int(rec.metadata["levels"]),
-                        info.dtype, info.sha256, lambda tile: rec.tiles("gray", tile),
+    dy, dx = rec.metadata["pitch_m"]
+    tiles: Any = lambda tile: rec.tiles("gray", tile)  # noqa: E731  ((rows, cols) slices of a 2-D array)
+    return LayoutSource((info.shape[0], info.shape[1]), (dy, dx), int(rec.metadata["levels"]),
+                        info.dtype, info.sha256, tiles,
                         {"id": rec.id, "ref": rec.ref, "lineage": lineage,
                          "polarity": rec.metadata.get("polarity"), "writer": rec.metadata.get("writer")})
 

@@ -110,7 +110,8 @@ def run_recipe(store: Store, name: str, *layers: Mapping[str, Any],
     module = load_recipe(name)
     params = build_params(name, module.Params, *layers)
     store._require_writable(f"run recipe {name}")
-    ctx = RunContext(store, progress or (lambda message, fraction: None), staged=[])
+    staged: list[RecordWriter] = []
+    ctx = RunContext(store, progress or (lambda message, fraction: None), staged=staged)
     started, t0 = now_utc(), time.perf_counter()
     try:
         with PeakMemory() as memory:
@@ -122,12 +123,12 @@ def run_recipe(store: Store, name: str, *layers: Mapping[str, Any],
                 "wall_time_s": wall, "peak_memory_bytes": memory.peak_bytes,
                 "extra": {"pid": os.getpid(), "peak_memory_scope": memory.scope,
                           "memory_at_start_bytes": memory.start_bytes}}
-        ctx.staged.append(store.writer("run", name, meta, parents=ctx.inputs))
+        staged.append(store.writer("run", name, meta, parents=ctx.inputs))
     except BaseException:
-        for writer in ctx.staged:
+        for writer in staged:
             writer.abort()
         raise
-    *outputs, run = store.commit_all(ctx.staged)
+    *outputs, run = store.commit_all(staged)
     by_id = {r.id: r for r in outputs}
     return RunResult(run, [by_id[r] for r in ctx.outputs])
 

@@ -8,13 +8,10 @@ spectrum is held in memory when it fits in half of that, else in a scratch file 
 
 from __future__ import annotations
 
-import math
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
-from labflow.errors import InputError, StoreError
+from labflow.errors import InputError
 from labflow.recipes.inputs import depth_source, resolve_material
 from labflow.recipes.runner import RunContext
 
@@ -41,9 +38,15 @@ def run(ctx: RunContext, p: Params) -> None:
     import numpy as np
     import torch
 
-    from labflow.litho.written import written_depth as depth_of
-    from labflow.optics import Grid, padded_shape, transmission
-    from labflow.optics.streaming import angular_spectrum_streamed, strip_shape, strip_size
+    from labflow.litho.written import written_depth
+    from labflow.optics import Grid, padded_shape
+    from labflow.optics.psf_stream import (
+        normalised_strips,
+        propagate_strips,
+        scratch_arrays,
+        transmission_strips,
+    )
+    from labflow.optics.streaming import strip_shape, strip_size
 
     layout = ctx.input(p.layout, "layout")
     if not p.wavelengths_m or min(p.wavelengths_m) <= 0:
@@ -66,39 +69,24 @@ def run(ctx: RunContext, p: Params) -> None:
     rows = strip_size(px, len(lam), p.working_memory_bytes)  # field strips as the pass-3 strips: same chunks
     if curve is not None:
         curve.require_in_range((b for _, b in layout.tiles("gray", (rows, nx))), where)
-
-    def strips() -> Any:
-        """The replica's transmission by row strips (its height is the master's depth)."""
-        for (ys, _), gray in layout.tiles("gray", (rows, nx)):
-            u = transmission(torch.as_tensor(depth_of(gray, step, curve)), lam, material)
-            if p.aperture_diameter_m:
-                r2 = grid.y[ys, None] ** 2 + grid.x[None, :] ** 2
-                u = u * torch.as_tensor(r2 <= (p.aperture_diameter_m / 2) ** 2)
-            yield ys, u
-
+    strips = transmission_strips(((ys, gray) for (ys, _), gray in layout.tiles("gray", (rows, nx))),
+                                 lambda gray: written_depth(gray, step, curve), grid, lam, material,
+                                 p.aperture_diameter_m)
     shape = (len(lam), ny, nx)
     chunk = tuple(min(n, 64) for n in strip_shape(grid, len(lam), 2.0, p.working_memory_bytes))
-    with _scratch(ctx, (len(lam), ny, px), shape, p.working_memory_bytes, chunk) as (spectrum, raw):
-        sums = np.zeros(len(lam))
-
-        def sink(ys: slice, u: torch.Tensor) -> None:
-            block = u.abs().square().numpy()
-            sums[:] += block.sum(axis=(-2, -1), dtype=np.float64)
-            raw[:, ys, :] = block
-
-        angular_spectrum_streamed(strips(), sink, spectrum, grid, lam, p.distance_m,
-                                  strip_bytes=p.working_memory_bytes)
+    with scratch_arrays(ctx.store.scratch_path, (len(lam), ny, px), shape, p.working_memory_bytes,
+                        chunk) as (spectrum, raw):
+        sums = propagate_strips(strips, spectrum, raw, grid, lam, p.distance_m, p.working_memory_bytes)
         ctx.progress("propagated", 1.0)
-        if not np.all(sums > 0):
+        if not all(s > 0 for s in sums):
             raise InputError(f"simulate.psf: no light reaches the {ny} x {nx} px window at "
                              f"{list(p.wavelengths_m)} m (aperture {p.aperture_diameter_m} m); "
                              f"open the aperture or check the layout")
 
         def fill(writer: Any) -> None:
             out = writer.create_array("intensity", shape, np.float32, "1", pitch=pitch, origin=info.origin)
-            for y0 in range(0, ny, rows):
-                ys = slice(y0, min(y0 + rows, ny))
-                out[:, ys, :] = raw[:, ys, :] / sums[:, None, None].astype(np.float32)
+            for ys, block in normalised_strips(raw, sums, rows):
+                out[:, ys, :] = block
 
         ctx.put("simulation", p.name or layout.name, {
             "method": "band-limited angular spectrum, 2x padding (Matsushima & Shimobaba 2009)",
@@ -106,34 +94,3 @@ def run(ctx: RunContext, p: Params) -> None:
             "pitch_m": list(pitch), "material": p.material,
             "extra": {"normalisation": "each wavelength's intensity sums to 1 over the window"}},
             parents=[layout.id], fill=fill)
-
-
-@contextmanager
-def _scratch(ctx: RunContext, spectrum_shape: tuple[int, int, int], intensity_shape: tuple[int, int, int],
-             budget: int, chunk: tuple[int, ...]) -> Iterator[tuple[Any, Any]]:
-    """The padded spectrum (complex64) and raw intensity (float32) arrays of a run: in memory when both
-    fit in half of ``budget`` bytes, else datasets (spectrum chunked ``(1, *chunk)``) of a scratch file
-    in the store's ``tmp/``."""
-    import numpy as np
-
-    if 8 * math.prod(spectrum_shape) + 4 * math.prod(intensity_shape) <= budget // 2:
-        yield np.zeros(spectrum_shape, np.complex64), np.zeros(intensity_shape, np.float32)
-        return
-    import shutil
-
-    import h5py
-
-    path = ctx.store.scratch_path()
-    need = 8 * math.prod(spectrum_shape) + 4 * math.prod(intensity_shape)
-    free = shutil.disk_usage(path.parent).free
-    if need + need // 100 + (1 << 20) > free:  # HDF5 cannot recover from a full disk mid-write
-        raise StoreError(f"simulate.psf needs {need / 1e9:.3g} GB of scratch in {path.parent} for a "
-                         f"{intensity_shape[1]} x {intensity_shape[2]} px layout at {intensity_shape[0]} "
-                         f"wavelength(s); {free / 1e9:.3g} GB are free; free space and retry")
-    try:
-        with h5py.File(path, "w") as f:
-            yield (f.create_dataset("spectrum", spectrum_shape, np.complex64, chunks=(1, *chunk)),
-                   f.create_dataset("intensity", intensity_shape, np.float32,
-                                    chunks=(1, chunk[0], min(intensity_shape[2], 1024))))
-    finally:
-        path.unlink(missing_ok=True)

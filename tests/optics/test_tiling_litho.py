@@ -1,4 +1,5 @@
-"""The one tiler (``labflow.optics.tiling``) under litho models: tiled equals untiled, values and gradients."""
+"""The one tiler (``labflow.optics.tiling``) under litho models: tiled equals untiled, values and
+gradients."""
 
 from __future__ import annotations
 

@@ -17,6 +17,7 @@ import hashlib
 import math
 import zlib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -55,7 +56,7 @@ _NOT_CONTROL = bytes(b for b in range(256) if not (b < 32 and b not in (9, 10, 1
 _TIFF_MAGIC = (b"II*\x00", b"MM\x00*")
 
 
-def _json_safe(value: object) -> object:
+def _json_safe(value: Any) -> Any:
     """``value`` as str/int/float/bool/list/dict only; non-finite floats become strings."""
     if isinstance(value, dict):
         return {str(k): _json_safe(v) for k, v in value.items()}
