@@ -19,7 +19,7 @@ import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal, get_args
+from typing import Any, Literal, get_args
 
 import numpy as np
 import torch
@@ -301,6 +301,36 @@ class DesignForward:
         else:
             depth = model(x)
         return relief_height(depth[0, 0], self.polarity)
+
+    def fabricated_depth_array(self, heights: np.ndarray, out: Any = None, tile: int | None = None,
+                               executor: Any = None) -> Any:
+        """The master's written depth of a large design, tile by tile, without gradients.
+
+        For evaluating designs too large for one process: the litho model runs on tiles of the
+        writer's layout (:meth:`LithoModel.predict_array`), in this thread or on ``executor``
+        (a ``concurrent.futures`` executor or a ``dask.distributed.Client``), and equals the
+        depth under :meth:`fabricate`. The relief is this depth for the replica and ``max − depth``
+        for the master (:func:`~labflow.optics.thin_element.relief_height`).
+
+        Parameters
+        ----------
+        heights : numpy.ndarray
+            (H, W) design heights, metres, on the design grid.
+        out : array_like, optional
+            Writable (ratio·H, ratio·W) destination, e.g. a chunked h5py dataset; float32 if omitted.
+        tile : int, optional
+            Core tile side in litho-input pixels (default: the forward model's tile).
+        executor : optional
+            Where the tiles run, as for :func:`labflow.optics.tiling.tile_map`.
+        """
+        if np.ndim(heights) != 2:
+            raise InputError(f"design heights must be a 2-D (H, W) map; got shape {np.shape(heights)}")
+        with torch.no_grad():
+            x = torch.as_tensor(np.asarray(heights), dtype=torch.float32)
+            x = x if self.levels is None else quantise(x, self.levels.to(x.dtype))
+        layout = np.repeat(np.repeat(x.numpy(), self.factor, axis=0), self.factor, axis=1)
+        model = self.litho.model.to(dtype=torch.float32)
+        return model.predict_array(layout, out, tile or self.tile, executor)
 
     def field(self, relief: torch.Tensor) -> torch.Tensor:
         """Complex field (W, ny, nx) in the output plane of a relief on the simulation grid.
