@@ -40,13 +40,9 @@ def run(ctx: RunContext, p: Params) -> None:
 
     from labflow.litho.written import written_depth
     from labflow.optics import Grid, padded_shape
-    from labflow.optics.psf_stream import (
-        normalised_strips,
-        propagate_strips,
-        scratch_arrays,
-        transmission_strips,
-    )
+    from labflow.optics.psf_stream import normalised_strips, propagate_strips, transmission_strips
     from labflow.optics.streaming import strip_shape, strip_size
+    from labflow.store.scratch import scratch_arrays
 
     layout = ctx.input(p.layout, "layout")
     if not p.wavelengths_m or min(p.wavelengths_m) <= 0:
