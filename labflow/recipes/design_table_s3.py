@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
-from labflow.errors import InputError
+from labflow.recipes.cross_tables import put_model, put_table, target_of
 from labflow.recipes.runner import RunContext
-from labflow.store import Array
 
 
 @dataclass(frozen=True)
@@ -54,32 +52,14 @@ class Params:
     seed: int = 0
 
 
-def _target(ctx: RunContext, ref: str, n: int) -> tuple[Any, str]:
-    import numpy as np
-
-    from labflow.design.tables import frame_target
-
-    if ref:
-        rec = ctx.input(ref, "target")
-        image = rec.read("intensity")
-        if image.ndim != 2:
-            raise InputError(f"{rec.ref} has {image.ndim} axes; a hologram target is one 2-D image")
-        return image.astype(np.float32), rec.id
-    image = frame_target(n).numpy()
-    return image, ctx.put("target", f"frame-{n}", {"description": f"built-in frame target, {n}×{n} px"},
-                          {"intensity": Array(image, "1")}, parents=[])
-
-
 def run(ctx: RunContext, p: Params) -> None:
     """Table S3: neural models at each r; designs scored at their own r, the standard r and by the truth."""
-    import numpy as np
     import torch
 
     from labflow.design.tables import PAPER_S3, Designing, Setup, Training, table_s3
     from labflow.litho.train import TrainConfig
     from labflow.optics import get_material
     from labflow.recipes.params import as_config
-    from labflow.report.cross_table import cross_table_page
     from labflow.synthetic import true_litho
 
     setup = Setup(p.design_pitch_m, p.simulation_pitch_m, p.r, get_material(p.material), p.wavelength_m,
@@ -88,7 +68,7 @@ def run(ctx: RunContext, p: Params) -> None:
                         TrainConfig(crop=p.crop, batch=p.batch, steps_per_epoch=p.steps_per_epoch,
                                     max_epochs=p.max_epochs, patience=p.patience, lr=p.train_lr,
                                     val_fraction=p.val_fraction, seed=p.seed), seed=p.seed)
-    target, target_id = _target(ctx, p.target, p.target_px)
+    target, target_id = target_of(ctx, p.target, p.target_px)
     designing = Designing(p.design_px or target.shape[0], p.steps, p.lr, p.beta, p.seed)
 
     def truth(q: int):
@@ -97,18 +77,8 @@ def run(ctx: RunContext, p: Params) -> None:
     result = table_s3(setup, truth, torch.as_tensor(target), p.ratios, p.standard_r, training, designing,
                       progress=ctx.progress)
     process = {"process": "labflow.synthetic.true_litho", **truth(p.standard_r).config}
-    models = {}
-    for name, m in result.models.items():
-        arrays = {f"w.{k}": Array(v.detach().cpu().numpy().astype(np.float32), "1")
-                  for k, v in m.model.state_dict().items()}
-        models[name] = ctx.put("litho_model", f"{p.name}-{name}"[:128], {
-            "model": "neural", "config": {"model": m.model.config, "training": m.training},
-            "input_pitch_m": [m.input_pitch] * 2, "output_pitch_m": [m.output_pitch] * 2,
-            "upsample_ratio": m.model.scale, "metrics": m.metrics,
-            "extra": {"trained_on": "synthetic true process", "truth": process}}, arrays, parents=[])
-    t = result.table
-    designs = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in result.designs.items()}
-    seen = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in result.intensities.items()}
+    models = {name: put_model(ctx, f"{p.name}-{name}", "neural", m, process)
+              for name, m in result.models.items()}
     title = "Table S3: PSNR (dB) of designs made at each r (column) at their own r, the standard r, the truth"
     notes = [f"Columns: the r of the neural model a design was made through. Rows: evaluated by that "
              f"model ('same'), by the r = {p.standard_r} model ('{p.standard_r}x', the paper's standard), "
@@ -117,16 +87,5 @@ def run(ctx: RunContext, p: Params) -> None:
              f"{setup.input_pitch:.3g} m, design pitch {p.design_pitch_m:.3g} m, {designing.design_px} px "
              f"designs, {p.steps} Adam steps.",
              f"The supplement's Table S3 (r = 2, 4, 8, 10), dB: same {PAPER_S3[0]}, 10× {PAPER_S3[1]}."]
-    page = cross_table_page(title, t.rows, t.columns, t.psnr_db, notes, designs, seen)
-    pitch = (setup.design_pitch, setup.design_pitch)
-    ctx.put("cross_evaluation", p.name[:128], {
-        "description": title, "table": "table_s3", "rows": t.rows, "columns": t.columns, "psnr_db": t.psnr_db,
-        "pitch_m": list(pitch), "simulation_pitch_m": setup.simulation_pitch,
-        "wavelengths_m": [setup.wavelength], "material": setup.material.name, "models": models,
-        "truth": process, "settings": as_config(p)}, {
-        "psnr_db": Array(np.asarray(t.psnr_db, np.float64), "dB"),
-        "height": Array(np.stack([designs[c] for c in t.columns]), "m", pitch=pitch),
-        "intensity_true": Array(np.stack([seen[c] for c in t.columns]), "1"),
-        "target": Array(np.asarray(target, np.float32), "1"),
-        "html": Array(np.frombuffer(page.encode("utf-8"), np.uint8), "1")},
-        parents=[target_id, *models.values()])
+    put_table(ctx, p.name, "table_s3", result, setup, target, [target_id, *models.values()], models, process,
+              as_config(p), notes, title)

@@ -1,0 +1,73 @@
+"""Record plumbing shared by the Table S2 and S3 recipes: their target, trained models and table record."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from labflow.errors import InputError
+from labflow.recipes.runner import RunContext
+from labflow.store import Array
+
+if TYPE_CHECKING:
+    from labflow.design.tables import Setup, TableResult, Trained
+
+
+def put_model(ctx: RunContext, name: str, kind: str, m: Trained, truth: dict[str, Any]) -> str:
+    """A new ``litho_model`` record of a model trained here (weights ``w.<name>``); its id."""
+    import numpy as np
+
+    if "record" in m.training:
+        return m.training["record"]
+    arrays = {f"w.{k}": Array(v.detach().cpu().numpy().astype(np.float32), "1")
+              for k, v in m.model.state_dict().items()}
+    return ctx.put("litho_model", name[:128], {
+        "model": kind, "config": {"model": m.model.config, "training": m.training},
+        "input_pitch_m": [m.input_pitch] * 2, "output_pitch_m": [m.output_pitch] * 2,
+        "upsample_ratio": m.model.scale, "metrics": m.metrics,
+        "extra": {"trained_on": "synthetic true process", "truth": truth}}, arrays, parents=[])
+
+
+def target_of(ctx: RunContext, ref: str, n: int) -> tuple[Any, str]:
+    """The target intensity and its record id: the ``target`` record ``ref``, or a new built-in frame."""
+    import numpy as np
+
+    from labflow.design.tables import frame_target
+
+    if ref:
+        rec = ctx.input(ref, "target")
+        image = rec.read("intensity")
+        if image.ndim != 2:
+            raise InputError(f"{rec.ref} has {image.ndim} axes; a hologram target is one 2-D image")
+        return image.astype(np.float32), rec.id
+    image = frame_target(n).numpy()
+    return image, ctx.put("target", f"frame-{n}", {"description": f"built-in frame target, {n}×{n} px"},
+                          {"intensity": Array(image, "1")}, parents=[])
+
+
+def put_table(ctx: RunContext, name: str, table: str, result: TableResult, setup: Setup, target: Any,
+              parents: list[str], models: dict[str, str], truth: dict[str, Any], settings: dict[str, Any],
+              notes: list[str], title: str = "") -> None:
+    """The ``cross_evaluation`` record: matrix, designs, reconstructions under the truth, HTML page.
+
+    ``title`` defaults to "Table S<n>: PSNR (dB) of each design (column) under each model (row)".
+    """
+    import numpy as np
+
+    from labflow.report.cross_table import cross_table_page
+
+    t = result.table
+    designs = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in result.designs.items()}
+    seen = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in result.intensities.items()}
+    title = title or f"Table {table[-2:].upper()}: PSNR (dB) of each design (column) under each model (row)"
+    page = cross_table_page(title, t.rows, t.columns, t.psnr_db, notes, designs, seen)
+    pitch = (setup.design_pitch, setup.design_pitch)
+    ctx.put("cross_evaluation", name[:128], {
+        "description": title, "table": table, "rows": t.rows, "columns": t.columns, "psnr_db": t.psnr_db,
+        "pitch_m": list(pitch), "simulation_pitch_m": setup.simulation_pitch,
+        "wavelengths_m": [setup.wavelength], "material": setup.material.name, "models": models,
+        "truth": truth, "settings": settings}, {
+        "psnr_db": Array(np.asarray(t.psnr_db, np.float64), "dB"),
+        "height": Array(np.stack([designs[c] for c in t.columns]), "m", pitch=pitch),
+        "intensity_true": Array(np.stack([seen[c] for c in t.columns]), "1"),
+        "target": Array(np.asarray(target, np.float32), "1"),
+        "html": Array(np.frombuffer(page.encode("utf-8"), np.uint8), "1")}, parents=parents)
