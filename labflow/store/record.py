@@ -107,11 +107,17 @@ class Record:
                                  f"'{name}' from {self.path}: {reason(e)}; run `labflow verify`") from e
 
     def read(self, name: str) -> np.ndarray:
-        """Array ``name`` read whole into memory (units: ``self.arrays[name].units``)."""
+        """Array ``name`` read whole into memory (units: ``self.arrays[name].units``).
+
+        Arrays of the default codec are decoded chunk by chunk in parallel threads
+        (:mod:`labflow.store.parallel_read`); anything else through h5py's filter pipeline.
+        """
+        from labflow.store.parallel_read import read_parallel
+
         info = self._info(name)
         out = np.empty(info.shape, dtype=np.dtype(info.dtype))
         with self.open(name) as ds:
-            if out.size:
+            if out.size and not read_parallel(self.path, ds, out):
                 ds.read_direct(out)
         return out
 
