@@ -11,8 +11,10 @@ order that alternates between repeats so that slow drifts of a shared machine ca
   (plus the same ``fsync``), and ``Store.put`` (finite check, sha256, fsync, rename, catalog);
 - ``write:h5py:none`` and ``write:h5py:lzf``: uncompressed and lzf files, for the read baseline and
   the compression-ratio target;
-- ``read:h5py:<codec>`` / ``read:store:<codec>``: the whole array back into memory. Reads come from
-  the page cache (the file was just written), so they measure decompression, not the disk.
+- ``read:h5py:<codec>`` / ``read:store:<codec>``: the whole array back into memory, through h5py's
+  filter pipeline and through ``Record.read`` (which decodes the default codec in threads,
+  :mod:`labflow.store.parallel_read`). Reads come from the page cache (the file was just written),
+  so they measure decompression, not the disk.
 
 ``--interleaved-reads N`` reruns only the read rows of the default codec: the files are written
 once and read once untimed (so all three are in the page cache alike), then read N times each in
