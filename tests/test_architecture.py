@@ -56,7 +56,7 @@ def test_every_dataset_writer_sets_units():
 # ------------------------------------------------------------------------------ thin recipes
 
 RECIPES = PKG / "recipes"
-RECIPE_INFRASTRUCTURE = {"__init__", "cross_tables", "inputs", "params", "registry", "runner"}
+RECIPE_INFRASTRUCTURE = {"__init__", "checkpoints", "cross_tables", "inputs", "params", "registry", "runner"}
 """Modules of ``labflow/recipes`` that are not recipes: what every recipe may import."""
 NUMERICAL_IMPORTS = ("cv2", "scipy", "matplotlib", "PIL", "skimage", "tifffile", "torch.nn", "torch.fft",
                      "numpy.fft", "numpy.linalg")

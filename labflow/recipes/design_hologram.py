@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from labflow.choices import HologramMethod
 from labflow.errors import InputError, NotFoundError
+from labflow.recipes.checkpoints import checkpoint_name, load_checkpoint, save_checkpoint
 from labflow.recipes.inputs import litho_stage, resolve_material
 from labflow.recipes.runner import RunContext
 from labflow.store import Array, Record
@@ -128,46 +129,6 @@ def level_table(ctx: RunContext, p: Params, max_height: float) -> torch.Tensor:
     return writable_levels(max_height, n_levels=p.levels, level_height=p.level_height_m)
 
 
-def _checkpoint_record(ctx: RunContext, p: Params, base: str, meta: dict[str, Any], config: dict[str, Any],
-                       ckpt, pitch: tuple[float, float]) -> Record:
-    import numpy as np
-
-    arrays = {"height": Array(ckpt.heights.numpy().astype(np.float32), "m", pitch=pitch),
-              "adam_exp_avg": Array(ckpt.exp_avg.numpy().astype(np.float32), "1"),
-              "adam_exp_avg_sq": Array(ckpt.exp_avg_sq.numpy().astype(np.float32), "1"),
-              "loss": Array(np.asarray(ckpt.losses, np.float64), "1"),
-              "psnr_db": Array(np.asarray(ckpt.psnr_db, np.float64), "dB")}
-    # stored at once, outside the run's all-or-nothing outputs, so that a design stopped by a
-    # non-finite loss, a crash or Ctrl-C resumes from its last checkpoint
-    return ctx.store.put("design", f"{base[:117]}.checkpoint",
-                         meta | {"checkpoint": {"step": ckpt.step, "steps": p.steps, "config": config}},
-                         arrays, parents=list(ctx.inputs))
-
-
-def _resume(ctx: RunContext, p: Params, base: str, config: dict[str, Any]):
-    import torch
-
-    from labflow.design.hologram import Checkpoint
-
-    ref = f"design:{base[:117]}.checkpoint@latest" if p.resume == "latest" else p.resume
-    rec = ctx.input(ref, "design")
-    saved = rec.metadata.get("checkpoint")
-    if not saved:
-        raise InputError(f"{rec.ref} is a finished design, not a checkpoint; resume from a '.checkpoint' "
-                         f"record")
-    differ = sorted(k for k in set(saved["config"]) | set(config) if saved["config"].get(k) != config.get(k))
-    if differ:
-        raise InputError(f"{rec.ref} was made with other settings ({', '.join(differ)}: "
-                         + "; ".join(f"{k} {saved['config'].get(k)!r} vs now {config.get(k)!r}"
-                                     for k in differ)
-                         + "); resume with the same parameters")
-    if saved["step"] > p.steps:
-        raise InputError(f"{rec.ref} is at step {saved['step']}, beyond steps = {p.steps}")
-    read = lambda name: torch.as_tensor(rec.read(name))  # noqa: E731
-    return Checkpoint(saved["step"], read("height").float(), read("adam_exp_avg"), read("adam_exp_avg_sq"),
-                      read("loss").tolist(), read("psnr_db").tolist())
-
-
 def run(ctx: RunContext, p: Params) -> None:
     """Design a hologram DOE: Adam through the litho model (B.2 loss, checkpoints), or Gerchberg–Saxton."""
     import hashlib
@@ -227,7 +188,7 @@ def run(ctx: RunContext, p: Params) -> None:
     else:
         config = {k: v for k, v in as_config(p).items() if k not in RESUME_FREE} | {
             "target_sha256": digest, "litho": ctx.store.resolve(p.litho) if p.litho else "conventional"}
-        start = _resume(ctx, p, base, config) if p.resume else (
+        start = load_checkpoint(ctx, p.resume, base, p.steps, config) if p.resume else (
             gs_start() if p.init == "gs" else random_heights(shape, max_height, p.seed).to(device))
         tgt.store(ctx)
 
@@ -236,14 +197,14 @@ def run(ctx: RunContext, p: Params) -> None:
                          step / max(p.steps, 1))
 
         def save(ckpt) -> None:
-            _checkpoint_record(ctx, p, base, meta, config, ckpt, pitch)
+            save_checkpoint(ctx, base, meta, p.steps, config, ckpt, pitch)
 
         try:
             result = design_hologram(forward, target, start, steps=p.steps, lr=p.lr, beta=p.beta, eps=p.eps,
                                      max_height=max_height, checkpoint_every=p.checkpoint_every,
                                      on_checkpoint=save, progress=progress)
         except LossNotFinite as e:
-            kept = (f"design:{base[:117]}.checkpoint@latest (step {e.checkpoint.step}) is kept"
+            kept = (f"design:{checkpoint_name(base)}@latest (step {e.checkpoint.step}) is kept"
                     if e.checkpoint else "no checkpoint was stored")
             raise InputError(f"design.hologram stopped: the loss is not finite at step {e.step}; {kept}; "
                              f"resume with --set resume=latest and a smaller lr") from None

@@ -12,10 +12,11 @@ from its last good step (the conventional design, run after it, is made again in
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, Literal
 
 from labflow.errors import InputError
+from labflow.recipes.checkpoints import load_checkpoint, save_checkpoint
 from labflow.recipes.params import as_config
 from labflow.recipes.runner import RunContext
 from labflow.store import Array
@@ -215,16 +216,12 @@ def run(ctx: RunContext, p: Params) -> None:
             return fresnel
         return random_heights(aware.design_shape, max_height, p.seed).to(device)
 
-    resume = _resume(ctx, p, base, config, device) if p.resume else None
+    resume = load_checkpoint(ctx, p.resume, base, p.steps, config) if p.resume else None
+    if resume is not None:
+        resume = replace(resume, heights=resume.heights.to(device))
 
     def save(ckpt: Checkpoint) -> None:
-        arrays = {"height": Array(ckpt.heights.numpy().astype(np.float32), "m", pitch=pitch),
-                  "adam_exp_avg": Array(ckpt.exp_avg.numpy().astype(np.float32), "1"),
-                  "adam_exp_avg_sq": Array(ckpt.exp_avg_sq.numpy().astype(np.float32), "1"),
-                  "loss": Array(np.asarray(ckpt.losses, np.float64), "1")}
-        ctx.store.put("design", f"{base}.checkpoint",
-                      meta | {"checkpoint": {"step": ckpt.step, "steps": p.steps, "config": config}},
-                      arrays, parents=list(ctx.inputs))
+        save_checkpoint(ctx, base, meta, p.steps, config, ckpt, pitch)
 
     def progress(label: str, share: float, offset: float):
         def report(step: int, loss: float) -> None:
@@ -289,26 +286,3 @@ def run(ctx: RunContext, p: Params) -> None:
             "metrics": {"designs": evaluated, "ee_radius_m": ee_radius}, "warnings": notes},
             {"html": Array(np.frombuffer(page.html().encode("utf-8"), np.uint8), "1")},
             parents + [design_id])
-
-
-def _resume(ctx: RunContext, p: Params, base: str, config: dict[str, Any], device):
-    import torch
-
-    from labflow.design.hologram import Checkpoint
-
-    rec = ctx.input(f"design:{base}.checkpoint@latest" if p.resume == "latest" else p.resume, "design")
-    saved = rec.metadata.get("checkpoint")
-    if not saved:
-        raise InputError(f"{rec.ref} is a finished design, not a checkpoint; resume from a '.checkpoint' "
-                         f"record")
-    differ = sorted(k for k in set(saved["config"]) | set(config) if saved["config"].get(k) != config.get(k))
-    if differ:
-        raise InputError(f"{rec.ref} was made with other settings ("
-                         + "; ".join(f"{k} {saved['config'].get(k)!r} vs now {config.get(k)!r}"
-                                     for k in differ)
-                         + "); resume with the same parameters")
-    if saved["step"] > p.steps:
-        raise InputError(f"{rec.ref} is at step {saved['step']}, beyond steps = {p.steps}")
-    read = lambda name: torch.as_tensor(rec.read(name))  # noqa: E731
-    return Checkpoint(saved["step"], read("height").float().to(device), read("adam_exp_avg"),
-                      read("adam_exp_avg_sq"), read("loss").tolist())

@@ -1,0 +1,72 @@
+"""Checkpoint records of the Adam designs (``design.hologram``, ``design.imaging``): store and resume.
+
+A checkpoint is a ``design`` record named ``<name>.checkpoint`` holding the heights, Adam's two
+moments and the loss history so far (and PSNR where the design tracks it), with the step and the
+settings it was made with under ``metadata["checkpoint"]``. It is stored at once, outside the run's
+all-or-nothing outputs, so that a design stopped by a non-finite loss, a crash or Ctrl-C resumes
+from its last checkpoint; a resume must use the same settings except those a design lists as free.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from labflow.errors import InputError
+from labflow.recipes.runner import RunContext
+from labflow.store import Array, Record
+
+if TYPE_CHECKING:
+    from labflow.design.hologram import Checkpoint
+
+
+def checkpoint_name(base: str) -> str:
+    """The record name of a design's checkpoints (a design name is cut to fit the name limit)."""
+    return f"{base[:117]}.checkpoint"
+
+
+def save_checkpoint(ctx: RunContext, base: str, meta: dict[str, Any], steps: int, config: dict[str, Any],
+                    ckpt: Checkpoint, pitch: tuple[float, float]) -> Record:
+    """Store ``ckpt`` of the design ``base`` (``steps`` in all, made with ``config``) at once."""
+    import numpy as np
+
+    arrays = {"height": Array(ckpt.heights.numpy().astype(np.float32), "m", pitch=pitch),
+              "adam_exp_avg": Array(ckpt.exp_avg.numpy().astype(np.float32), "1"),
+              "adam_exp_avg_sq": Array(ckpt.exp_avg_sq.numpy().astype(np.float32), "1"),
+              "loss": Array(np.asarray(ckpt.losses, np.float64), "1")}
+    if ckpt.psnr_db:
+        arrays["psnr_db"] = Array(np.asarray(ckpt.psnr_db, np.float64), "dB")
+    return ctx.store.put("design", checkpoint_name(base),
+                         meta | {"checkpoint": {"step": ckpt.step, "steps": steps, "config": config}},
+                         arrays, parents=list(ctx.inputs))
+
+
+def load_checkpoint(ctx: RunContext, resume: str, base: str, steps: int,
+                    config: dict[str, Any]) -> Checkpoint:
+    """The checkpoint ``resume`` names (``"latest"``: the newest of ``base``), checked against ``config``.
+
+    Raises
+    ------
+    InputError
+        If the record is a finished design, was made with other settings, or is past ``steps``.
+    """
+    import torch
+
+    from labflow.design.hologram import Checkpoint
+
+    rec = ctx.input(f"design:{checkpoint_name(base)}@latest" if resume == "latest" else resume, "design")
+    saved = rec.metadata.get("checkpoint")
+    if not saved:
+        raise InputError(f"{rec.ref} is a finished design, not a checkpoint; resume from a '.checkpoint' "
+                         f"record")
+    differ = sorted(k for k in set(saved["config"]) | set(config) if saved["config"].get(k) != config.get(k))
+    if differ:
+        raise InputError(f"{rec.ref} was made with other settings ({', '.join(differ)}: "
+                         + "; ".join(f"{k} {saved['config'].get(k)!r} vs now {config.get(k)!r}"
+                                     for k in differ)
+                         + "); resume with the same parameters")
+    if saved["step"] > steps:
+        raise InputError(f"{rec.ref} is at step {saved['step']}, beyond steps = {steps}")
+    read = lambda name: torch.as_tensor(rec.read(name))  # noqa: E731
+    psnr = read("psnr_db").tolist() if "psnr_db" in rec.arrays else []
+    return Checkpoint(saved["step"], read("height").float(), read("adam_exp_avg"), read("adam_exp_avg_sq"),
+                      read("loss").tolist(), psnr)
