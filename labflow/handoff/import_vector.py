@@ -6,13 +6,11 @@ collapses to no area writes nothing.
 
 from __future__ import annotations
 
-import json
-import signal
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
+from labflow.child_process import ask_child
 from labflow.errors import InputError
 
 READER = [sys.executable, "-m", "labflow.handoff.vector_reader"]
@@ -36,24 +34,10 @@ def rasterise_vector_file(path: Path, pitch_m: float, levels: int, layer_map: tu
     path = Path(path)
     with tempfile.TemporaryDirectory(prefix="labflow-layout-") as tmp:
         out = Path(tmp) / "gray.npy"
-        request = json.dumps({"path": str(path.resolve()), "pitch_m": pitch_m, "levels": levels,
-                              "layer_map": list(layer_map), "snap": snap, "out": str(out)})
-        timeout = read_timeout_s(path.stat().st_size)
-        try:
-            done = subprocess.run(READER, input=request, capture_output=True, text=True,
-                                  errors="replace", check=False, timeout=timeout)
-        except subprocess.TimeoutExpired:
-            raise InputError(f"reading layout {path} did not finish in {timeout:.0f} s; the file is "
-                             f"damaged or not a layout") from None
-        try:
-            reply = json.loads(done.stdout)
-        except ValueError:
-            code = done.returncode
-            how = f"signal {signal.Signals(-code).name}" if code < 0 else f"exit code {code}"
-            raise InputError(f"reading layout {path} crashed gdstk ({how}); the file is damaged, "
-                             f"export it again") from None
-        if reply["status"] != "ok":
-            raise InputError(reply["message"])
+        request = {"path": str(path.resolve()), "pitch_m": pitch_m, "levels": levels,
+                   "layer_map": list(layer_map), "snap": snap, "out": str(out)}
+        reply = ask_child(READER, request, read_timeout_s(path.stat().st_size), f"layout {path}", "gdstk",
+                          "the file is damaged, export it again")
         return np.load(out, allow_pickle=False), reply["levels"], reply["extra"]
 
 

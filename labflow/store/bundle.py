@@ -27,7 +27,6 @@ import json
 import math
 import os
 import re
-import subprocess
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -36,6 +35,7 @@ from typing import Any
 import h5py
 
 from labflow import __version__
+from labflow.child_process import ask_child
 from labflow.errors import InputError, IntegrityError, LabflowError, StoreError, reason
 from labflow.store import audit, h5layout
 from labflow.store.hashing import row_bands
@@ -173,25 +173,12 @@ def _stage_in_child(store: Store, path: Path) -> list[tuple[dict[str, Any], Path
     whatever happened to it.
     """
     prefix = f"{os.getpid()}-bundle{os.urandom(4).hex()}-"
-    request = json.dumps({"root": str(store.root), "path": str(path.resolve()), "prefix": prefix,
-                          "schemas": [str(f) for f in store.schemas.folders]})
+    request = {"root": str(store.root), "path": str(path.resolve()), "prefix": prefix,
+               "schemas": [str(f) for f in store.schemas.folders]}
     staged: list[tuple[dict[str, Any], Path]] = []
     try:
-        timeout = read_timeout_s(path.stat().st_size)
-        try:
-            out = subprocess.run(READER, input=request, capture_output=True, text=True, check=False,
-                                 timeout=timeout)
-        except subprocess.TimeoutExpired:
-            raise InputError(f"reading bundle {path} did not finish in {timeout:.0f} s (the HDF5 library "
-                             f"hangs on some damaged files); the file is damaged; nothing was "
-                             f"imported") from None
-        try:
-            reply = json.loads(out.stdout)
-        except ValueError:
-            raise InputError(f"reading bundle {path} crashed the HDF5 library (exit code "
-                             f"{out.returncode}); the file is damaged; nothing was imported") from None
-        if reply["status"] != "ok":
-            raise InputError(reply["message"])
+        reply = ask_child(READER, request, read_timeout_s(path.stat().st_size), f"bundle {path}",
+                          "the HDF5 library", "the file is damaged; nothing was imported")
         staged = [(header, Path(tmp)) for header, tmp in reply["staged"]]
         return staged
     finally:
