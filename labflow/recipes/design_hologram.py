@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 from labflow.choices import HologramMethod
 from labflow.errors import InputError, NotFoundError
 from labflow.recipes.checkpoints import checkpoint_name, load_checkpoint, save_checkpoint
-from labflow.recipes.inputs import litho_stage, resolve_material
+from labflow.recipes.inputs import litho_stage, resolve_material, writer_levels
 from labflow.recipes.runner import RunContext
 from labflow.store import Array, Record
 from labflow.validate import POSITIVE, Range
@@ -118,17 +118,6 @@ def read_target(ctx: RunContext, target: str) -> Target:
     return Target(image, path.name.split(".")[0][:100], source=source)
 
 
-def level_table(ctx: RunContext, p: Params, max_height: float) -> torch.Tensor:
-    """Depths (m) the writer can write up to ``max_height``: from the contrast curve, else linear."""
-    from labflow.design.forward import writable_levels
-    from labflow.recipes.inputs import contrast_curve
-
-    if p.calibration:
-        curve, cal = contrast_curve(ctx, p.calibration)
-        return writable_levels(max_height, curve, curve_name=cal.ref)
-    return writable_levels(max_height, n_levels=p.levels, level_height=p.level_height_m)
-
-
 def run(ctx: RunContext, p: Params) -> None:
     """Design a hologram DOE: Adam through the litho model (B.2 loss, checkpoints), or Gerchberg–Saxton."""
     import hashlib
@@ -154,7 +143,7 @@ def run(ctx: RunContext, p: Params) -> None:
     stage = litho_stage(ctx, p.litho, p.design_pitch_m)
     material = resolve_material(ctx, p.material)
     max_height = p.max_height_m or wave_height(p.wavelength_m, material)
-    levels = level_table(ctx, p, max_height)
+    levels = writer_levels(ctx, p.calibration, max_height, p.levels, p.level_height_m)
     forward = DesignForward(stage, p.design_pitch_m, material, p.wavelength_m, p.distance_m, levels=levels,
                             simulation_pitch=p.simulation_pitch_m or None, polarity=p.optic,
                             propagation=p.propagation, tile=p.tile_px)

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from labflow.errors import InputError
 from labflow.recipes.checkpoints import load_checkpoint, save_checkpoint
+from labflow.recipes.inputs import litho_stage, resolve_material, writer_levels
 from labflow.recipes.params import as_config
 from labflow.recipes.runner import RunContext
 from labflow.store import Array
@@ -38,8 +39,10 @@ class Params:
     ``channel_weights`` (rows: channels, columns: those wavelengths, e.g. a camera's R, G, B
     responses) and ``channel_names`` the channels are weighted sums. ``material``: a preset name or
     a ``calibration`` record of a fitted dispersion. ``max_height_m``: 0 for one 2π height at the
-    longest wavelength. Levels: ``levels`` linear levels of ``level_height_m`` (0: ``max_height_m /
-    (levels − 1)``). ``target_sigma_px``: 0 for all the target PSF on the axis pixel, else a Gaussian.
+    longest wavelength. Levels: the invertible levels of ``calibration`` (a contrast-curve record),
+    else ``levels`` linear levels of ``level_height_m`` (0: ``max_height_m / (levels − 1)``); only
+    those up to ``max_height_m`` are used. ``target_sigma_px``: 0 for all the target PSF on the axis
+    pixel, else a Gaussian.
     ``ee_radius_m``: radius of the encircled energy reported, 0 for the Airy first zero
     ``1.22 λc f / D`` at the mid-band wavelength λc. ``init``: ``fresnel`` starts from the Fresnel
     baseline, ``random`` from uniform random heights. ``lr`` is in units of ``max_height_m`` per step.
@@ -64,6 +67,7 @@ class Params:
     max_height_m: float = 0.0
     levels: int = 1024
     level_height_m: float = 0.0
+    calibration: str = ""
     sensor_pitch_m: float = 5.36e-6
     sensor_px: int = 31
     target_sigma_px: float = 0.0
@@ -86,46 +90,6 @@ class Params:
         n = math.ceil(self.aperture_m / sim)
         count = len(self.wavelengths_m) or self.channels
         return n * n * (16 + 64 * count)
-
-
-def _material(ctx: RunContext, name: str):
-    """A preset material, or the Cauchy/Sellmeier model of a ``dispersion`` calibration record."""
-    import dataclasses
-
-    from labflow.optics.materials import Cauchy, Sellmeier, get_material
-
-    if ":" not in name and "@" not in name:
-        return get_material(name)
-    rec = ctx.input(name, "calibration")
-    if rec.metadata.get("calibration_type") != "dispersion":
-        raise InputError(f"{rec.ref} is a {rec.metadata.get('calibration_type')} calibration, not a material "
-                         f"dispersion")
-    params = dict(rec.metadata["params"])
-    cls = {"cauchy": Cauchy, "sellmeier": Sellmeier}[params.pop("model")]
-    fields = {f.name for f in dataclasses.fields(cls)}
-    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in params.items() if k in fields})
-
-
-def _litho(ctx: RunContext, ref: str, design_pitch: float) -> tuple[LithoStage, LithoStage]:
-    """The litho model of a record and the nearest-upsample model on its grids; none: conventional twice."""
-    import torch
-
-    from labflow.design.forward import LithoStage
-    from labflow.litho.neural import Conventional, NearestUpsample
-    from labflow.litho.registry import build_model
-
-    if not ref:
-        stage = LithoStage(Conventional(), design_pitch, design_pitch, "conventional")
-        return stage, stage
-    rec = ctx.input(ref, "litho_model")
-    pin, pout = rec.metadata["input_pitch_m"], rec.metadata["output_pitch_m"]
-    if pin[0] != pin[1] or pout[0] != pout[1]:
-        raise InputError(f"{rec.ref} has non-square pitches {pin} → {pout} m; design.imaging needs square "
-                         f"ones")
-    model = build_model(**rec.metadata["config"]["model"])
-    model.load_state_dict({k[2:]: torch.from_numpy(rec.read(k)) for k in rec.arrays if k.startswith("w.")})
-    stage = LithoStage(model.eval(), pin[0], pout[0], rec.ref)
-    return stage, LithoStage(NearestUpsample(r=stage.r), pin[0], pout[0], f"nearest r = {stage.r}")
 
 
 def _spectrum(p: Params):
@@ -152,9 +116,11 @@ def run(ctx: RunContext, p: Params) -> None:
     import numpy as np
     import torch
 
-    from labflow.design.forward import linear_levels
+    from labflow.design.forward import LithoStage
     from labflow.design.hologram import Checkpoint, LossNotFinite, random_heights
     from labflow.design.imaging import ImagingForward, Lens, design_imaging, psf_metrics, target_psf
+    from labflow.litho.neural import NearestUpsample
+    from labflow.optics.thin_element import wave_height
 
     if not (p.lr > 0 and p.eps >= 0):
         raise InputError(f"design.imaging: lr ({p.lr}) must be > 0 and eps ({p.eps}) >= 0")
@@ -163,22 +129,17 @@ def run(ctx: RunContext, p: Params) -> None:
     device = torch.device("cuda" if p.device == "cuda" or (p.device == "auto" and torch.cuda.is_available())
                           else "cpu")
     spectrum = _spectrum(p)
-    material = _material(ctx, p.material)
-    stage, nearest = _litho(ctx, p.litho, p.design_pitch_m)
+    material = resolve_material(ctx, p.material)
+    stage = litho_stage(ctx, p.litho, p.design_pitch_m)
+    nearest = LithoStage(NearestUpsample(r=stage.r), stage.input_pitch, stage.output_pitch,
+                         f"nearest r = {stage.r}") if p.litho else stage
     if p.simulation_pitch_m and not math.isclose(p.simulation_pitch_m, stage.output_pitch, rel_tol=1e-9):
         raise InputError(f"litho model {stage.label} outputs at {stage.output_pitch:.6g} m (r = {stage.r}); "
                          f"this design simulates at {p.simulation_pitch_m:.6g} m: train a model for that "
                          f"pitch or set simulation_pitch_m = {stage.output_pitch:.6g}")
     lens = Lens(p.focal_length_m, p.aperture_m, p.aperture_shape)
-    longest = max(spectrum.wavelengths)
-    two_pi = longest / (float(material.n(longest)) - 1)
-    max_height = p.max_height_m or two_pi
-    step = p.level_height_m or max_height / (p.levels - 1 if p.levels > 1 else 1)
-    levels = linear_levels(p.levels, step)
-    levels = levels[levels <= max_height * (1 + 1e-9)]
-    if len(levels) < 2:
-        raise InputError(f"{p.levels} levels of {step:.4g} m give fewer than 2 levels up to the "
-                         f"{max_height:.4g} m height range; raise max_height_m or use finer levels")
+    max_height = p.max_height_m or wave_height(max(spectrum.wavelengths), material)
+    levels = writer_levels(ctx, p.calibration, max_height, p.levels, p.level_height_m)
 
     def forward_for(litho: LithoStage) -> ImagingForward:
         return ImagingForward(litho, p.design_pitch_m, material, spectrum, lens, p.sensor_pitch_m,

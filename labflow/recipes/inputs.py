@@ -15,6 +15,7 @@ from labflow.store import Record
 
 if TYPE_CHECKING:
     import numpy as np
+    import torch
 
     from labflow.capture.raw import RawFrame
     from labflow.design.forward import LithoStage
@@ -51,6 +52,19 @@ def contrast_curve(ctx: RunContext, ref: str) -> tuple[ContrastCurve, Record]:
         raise InputError(f"{cal.ref} is a {cal.metadata['calibration_type']} calibration, not a "
                          f"contrast curve")
     return ContrastCurve.from_dict(cal.metadata["params"]), cal
+
+
+def writer_levels(ctx: RunContext, calibration: str, max_height: float, n_levels: int,
+                  level_height: float) -> torch.Tensor:
+    """Depths (m) the writer can write up to ``max_height``: the invertible levels of a
+    contrast-curve record ``calibration``, else ``n_levels`` linear levels of ``level_height``
+    (:func:`labflow.design.forward.writable_levels`)."""
+    from labflow.design.forward import writable_levels
+
+    if calibration:
+        curve, cal = contrast_curve(ctx, calibration)
+        return writable_levels(max_height, curve, curve_name=cal.ref)
+    return writable_levels(max_height, n_levels=n_levels, level_height=level_height)
 
 
 def depth_source(ctx: RunContext, layout: Record) -> tuple[float | None, ContrastCurve | None, str]:

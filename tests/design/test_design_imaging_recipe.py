@@ -143,3 +143,21 @@ def test_the_paper_recipe_file_is_complete_and_valid():
     assert (p.design_pitch_m, p.simulation_pitch_m, p.fresnel_wavelength_m) == (2e-6, 250e-9, 550e-9)
     assert (p.wavelength_min_m, p.wavelength_max_m, p.material, p.optic) == (450e-9, 650e-9, "OrmoComp",
                                                                              "replica")
+
+
+def test_through_a_measured_contrast_curve_every_height_is_a_level_it_writes(store, shared_data):
+    from labflow.design.forward import curve_levels
+    from labflow.litho.contrast_curve import fit_contrast_curve
+
+    gray, thickness_um = np.loadtxt(shared_data / "calibration" / "pymoe_calibration_128_levels.csv",
+                                    delimiter=",", unpack=True)
+    curve = fit_contrast_curve(gray, -thickness_um * 1e-6, n_levels=128)
+    cal = store.put("calibration", "dwl-curve", {"calibration_type": "contrast_curve",
+                                                 "params": curve.to_dict()})
+    design = run_recipe(store, "design.imaging", TINY | {"report": False, "calibration": cal.ref,
+                                                         "max_height_m": 1e-6}).outputs[-1]
+    written = curve_levels(curve).numpy()
+    written = written[written <= 1e-6 * (1 + 1e-9)].astype(np.float32)
+    heights = np.unique(design.read("height"))
+    assert np.isin(heights, written).all() and len(heights) > 2
+    assert cal.id in design.parents
