@@ -304,7 +304,7 @@ def main() -> None:
     summary = {
         "command": "python benchmarks/bench_store.py " + " ".join(sys.argv[1:]),
         "machine": {"platform": platform.platform(), "python": platform.python_version(),
-                    "cpus": os.cpu_count(), "blosc_threads": os.environ.get("BLOSC_NTHREADS", "2 (default)"),
+                    "cpus": os.cpu_count(), "blosc_threads": os.environ.get("BLOSC_NTHREADS", "1 (default)"),
                     "load_average_1min_before_and_after_each_repeat": load,
                     "shared": "other jobs used the same 2 cores and disk during the run; each repeat "
                               "runs every case once, in alternating order, and the ratios are taken "

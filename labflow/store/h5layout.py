@@ -24,8 +24,11 @@ import os
 from pathlib import Path
 from typing import Any
 
-# Blosc2 compresses each chunk with several threads; it reads the count from this variable.
-os.environ.setdefault("BLOSC_NTHREADS", str(min(4, os.cpu_count() or 1)))
+# Threads per Blosc2 chunk (read by the HDF5 filter and python-blosc2 alike). One: the HDF5 filter
+# makes a new Blosc2 context, and so new threads, for every 1 MiB chunk, which costs more than the
+# threads save (a 256 MiB write took 0.39-0.54 s with one thread, 0.72-0.81 s with two, on 2 cores);
+# whole-array reads run one thread per chunk instead (labflow.store.parallel_read).
+os.environ.setdefault("BLOSC_NTHREADS", "1")
 
 import h5py  # noqa: E402
 import hdf5plugin  # noqa: E402,F401  (registers the Blosc2 filter with HDF5 for every file opened here)

@@ -30,8 +30,10 @@ import blosc2
 import h5py
 import numpy as np
 
+from labflow.store import h5layout  # noqa: F401  (registers the filter, sets BLOSC_NTHREADS first)
 from labflow.store.fletcher32 import fletcher32_matches
 
+blosc2.set_releasegil(True)  # decompress2 lets go of the GIL: the threads decode in parallel
 BLOSC2_FILTER = 32026  # the HDF5 filter id registered for Blosc2
 MIN_BYTES = 8 << 20  # smaller arrays: h5py's own read is as quick
 
@@ -64,14 +66,18 @@ def _chunk_index(ds: h5py.Dataset) -> list[tuple[tuple[int, ...], int, int]] | N
 def _frame(body: memoryview, chunk: tuple[int, ...], itemsize: int) -> tuple[blosc2.SChunk, tuple[int, ...]]:
     """The Blosc2 super-chunk of one stored chunk and its block shape, checked against the dataset."""
     try:
-        schunk = blosc2.schunk_from_cframe(body)
-        if "b2nd" in schunk.meta:
-            nd = blosc2.ndarray_from_cframe(body)
-            if tuple(nd.shape) != chunk or tuple(nd.chunks) != chunk:
+        nd = blosc2.ndarray_from_cframe(body)
+    except RuntimeError:  # a frame without the n-dimensional layer: the chunk in C order
+        nd = None
+    try:
+        if nd is None:
+            schunk, blocks = blosc2.schunk_from_cframe(body), chunk
+            if "b2nd" in schunk.meta:
                 raise _Unexpected
+        elif tuple(nd.shape) == chunk and tuple(nd.chunks) == chunk:
             schunk, blocks = nd.schunk, tuple(nd.blocks)
         else:
-            blocks = chunk
+            raise _Unexpected
     except RuntimeError as e:
         raise _Unexpected from e
     grid = [math.ceil(c / b) for c, b in zip(chunk, blocks)]
@@ -105,8 +111,8 @@ class _Reader:
         schunk, blocks = _frame(view[:-4], self.chunk, self.out.itemsize)
         decoded = self._buffer("decoded", schunk.chunksize)
         try:
-            schunk.decompress_chunk(0, decoded)
-        except RuntimeError as e:
+            blosc2.decompress2(schunk.get_chunk(0), dst=decoded, nthreads=1)
+        except (RuntimeError, ValueError) as e:
             raise _Unexpected from e
         per_block = decoded.view(self.out.dtype).reshape(-1, *blocks)
         grid = [range(math.ceil(c / b)) for c, b in zip(self.chunk, blocks)]
