@@ -107,6 +107,15 @@ class Grid:
         numbers as a stored array's HDF5 ``x`` axis."""
         return self.origin[1] + self.pitch[1] * np.arange(self.shape[1])
 
+    def axes(self, rows: slice, cols: slice) -> tuple[np.ndarray, np.ndarray]:
+        """Sample coordinates ``(y, x)`` of a window of the grid, metres (float64).
+
+        The same numbers as ``grid.y[rows]`` and ``grid.x[cols]`` (``rows`` and ``cols`` are slices
+        with a start and a stop, step 1), made without the whole axes: for a tile of a large grid.
+        """
+        return (self.origin[0] + self.pitch[0] * np.arange(rows.start, rows.stop),
+                self.origin[1] + self.pitch[1] * np.arange(cols.start, cols.stop))
+
     def center(self) -> tuple[float, float]:
         """Position ``(y, x)`` of the middle of the grid's footprint, metres."""
         (y0, x0), (ny, nx), (dy, dx) = self.origin, self.shape, self.pitch

@@ -192,15 +192,19 @@ def transmission(
     return unit_phasor(phase_from_height(height, wavelength, material, n_ambient), dtype)
 
 
-def lens_phase(grid: Grid, wavelength: torch.Tensor | float, focal_length: float) -> torch.Tensor:
+def lens_phase(grid: Grid, wavelength: torch.Tensor | float, focal_length: float,
+               window: tuple[slice, slice] | None = None) -> torch.Tensor:
     """Paraxial phase ``-pi r^2 / (lambda f)`` of an ideal thin lens on ``grid`` (float64, radians).
 
     With labflow's ``exp(+i k z)`` propagation convention a positive ``focal_length`` (metres) focuses.
-    Returns shape ``grid.shape`` or ``(W, *grid.shape)`` for ``(W,)`` wavelengths (metres).
+    Returns shape ``grid.shape`` or ``(W, *grid.shape)`` for ``(W,)`` wavelengths (metres); with a
+    ``window`` of ``(rows, cols)`` slices, the phase of those samples only (the same numbers as
+    the whole grid's there: :meth:`Grid.axes`).
     """
     lam = _wavelengths(wavelength, torch.device("cpu"))
-    y = torch.as_tensor(grid.y, dtype=torch.float64)[:, None]
-    x = torch.as_tensor(grid.x, dtype=torch.float64)[None, :]
+    ys, xs = (grid.y, grid.x) if window is None else grid.axes(*window)
+    y = torch.as_tensor(ys, dtype=torch.float64)[:, None]
+    x = torch.as_tensor(xs, dtype=torch.float64)[None, :]
     r2 = y**2 + x**2
     return -math.pi * r2 / (lam.reshape(lam.shape + (1, 1)) * focal_length)
 

@@ -84,7 +84,15 @@ class Tile:
 
 def tiles(shape: tuple[int, int], tile: tuple[int, int] | int, halo: tuple[int, int] | int = 0,
           inside: bool = False) -> list[Tile]:
+    """The list of :func:`iter_tiles`' tiles (same parameters)."""
+    return list(iter_tiles(shape, tile, halo, inside))
+
+
+def iter_tiles(shape: tuple[int, int], tile: tuple[int, int] | int, halo: tuple[int, int] | int = 0,
+               inside: bool = False) -> Iterator[Tile]:
     """Cut an array of ``shape`` into row-major tiles of at most ``tile`` pixels with a ``halo``.
+
+    Tiles are made one at a time, so a tiling of any size costs no memory of its own.
 
     Parameters
     ----------
@@ -101,7 +109,11 @@ def tiles(shape: tuple[int, int], tile: tuple[int, int] | int, halo: tuple[int, 
     """
     tile = _pair(tile, "tile", minimum=1)
     halo = _pair(halo, "halo", minimum=0)
-    result = []
+    return _tiles(shape, tile, halo, inside)
+
+
+def _tiles(shape: tuple[int, int], tile: tuple[int, int], halo: tuple[int, int],
+           inside: bool) -> Iterator[Tile]:
     for row, y0 in enumerate(range(0, shape[0], tile[0])):
         for col, x0 in enumerate(range(0, shape[1], tile[1])):
             core, read, pad = [], [], []
@@ -115,8 +127,7 @@ def tiles(shape: tuple[int, int], tile: tuple[int, int] | int, halo: tuple[int, 
                 core.append(slice(start, stop))
                 read.append(slice(lo, hi))
                 pad.append((0, 0) if inside else (h - (start - lo), h - (hi - stop)))
-            result.append(Tile((row, col), (core[0], core[1]), (read[0], read[1]), (pad[0], pad[1])))
-    return result
+            yield Tile((row, col), (core[0], core[1]), (read[0], read[1]), (pad[0], pad[1]))
 
 
 def tile_map(
@@ -178,7 +189,7 @@ def tile_map(
     halo = _pair(halo, "halo", minimum=0)
     in_flight = max_in_flight or (1 if executor is None else 4)
     run = functools.partial(_run_tile, func, scale)
-    grid = tiles(source.shape, tile, halo, inside=boundary == "inside")
+    grid = iter_tiles(source.shape, tile, halo, inside=boundary == "inside")
     jobs = ((t, _read_block(source, t, boundary)) for t in grid)
     target: Any = out  # made on the first result when not given: its dtype is the function's
     for tile_, result in _execute(run, jobs, executor, in_flight):

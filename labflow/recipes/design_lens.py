@@ -1,13 +1,21 @@
-"""Recipe ``design.fresnel-lens``: a diffractive (Fresnel) lens height map for one design wavelength."""
+"""Recipe ``design.fresnel-lens``: a diffractive (Fresnel) lens height map for one design wavelength.
+
+The lens is computed and written tile by tile (:meth:`labflow.design.lens.FresnelLensSpec.tiles`), so
+memory stays about seven float64 planes of one ``TILE_PX`` tile whatever the lens's size; the record
+needs ``16 n²`` bytes of disk before compression (float64 height and phase), which the store checks
+before any work.
+"""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+from typing import Any
 
 from labflow.recipes.inputs import resolve_material
 from labflow.recipes.runner import RunContext
-from labflow.store import Array
+
+TILE_PX = 1024  # tile side, samples: ~60 MB of float64 planes in flight
+CHUNK_PX = 256  # HDF5 chunk side of height and phase (512 KiB float64): tiles cover whole chunks
 
 
 @dataclass(frozen=True)
@@ -23,25 +31,38 @@ class Params:
     window_m: float = 0.0  # side of the square design window; 0: the diameter
 
     def memory_bytes(self) -> int:
-        """Peak memory of the design, bytes: about six float64 planes of the n x n grid."""
-        n = math.ceil(max(self.window_m, self.diameter_m) / self.pitch_m)
-        return 48 * n * n
+        """Peak memory of the design, bytes: about seven float64 planes of one tile (of at most
+        ``TILE_PX`` x ``TILE_PX`` samples), whatever the lens's size."""
+        from labflow.design.lens import lens_side
+
+        n = min(TILE_PX, lens_side(self.pitch_m, self.diameter_m, self.window_m))
+        return 56 * n * n
 
 
 def run(ctx: RunContext, p: Params) -> None:
     """Design a Fresnel lens: wrapped paraxial lens phase turned into a relief height (2 pi deep)."""
-    from labflow.design.lens import fresnel_lens
+    import numpy as np
+
+    from labflow.design.lens import FresnelLensSpec
 
     material = resolve_material(ctx, p.material)
-    lens = fresnel_lens(p.pitch_m, p.diameter_m, p.design_wavelength_m, p.focal_length_m, material,
-                        window=p.window_m)
-    ctx.progress("designed", 1.0)
-    pitch, origin = lens.grid.pitch, lens.grid.origin
+    lens = FresnelLensSpec(p.pitch_m, p.diameter_m, p.design_wavelength_m, p.focal_length_m, material,
+                           window=p.window_m)
+    grid = lens.grid
+    lens.check_sampling()
+    chunks = (min(CHUNK_PX, lens.side),) * 2
+
+    def fill(writer: Any) -> None:
+        height, phase = (writer.create_array(name, grid.shape, np.float64, units, pitch=grid.pitch,
+                                             origin=grid.origin, chunks=chunks)
+                         for name, units in (("height", "m"), ("phase", "rad")))
+        for window, h, phi in lens.tiles(TILE_PX):
+            height[window], phase[window] = h.numpy(), phi.numpy()
+        ctx.progress("designed", 1.0)
+
     ctx.put("design", p.name, {
         "description": f"Fresnel lens f = {p.focal_length_m * 1e3:g} mm, D = {p.diameter_m * 1e3:g} mm",
         "method": "design.fresnel-lens", "material": material.name,
         "wavelengths_m": [p.design_wavelength_m], "pitch_m": [p.pitch_m, p.pitch_m],
         "polarity": "height",
-        "extra": {"focal_length_m": p.focal_length_m, "diameter_m": p.diameter_m}},
-        {"height": Array(lens.height.numpy(), "m", pitch=pitch, origin=origin),
-         "phase": Array(lens.phase.numpy(), "rad", pitch=pitch, origin=origin)})
+        "extra": {"focal_length_m": p.focal_length_m, "diameter_m": p.diameter_m}}, fill=fill)

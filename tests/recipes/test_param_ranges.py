@@ -34,15 +34,23 @@ def _nothing_stored(store):
     ("pitch_m=-1e-6", "pitch_m.* must be positive"),
     ("focal_length_m=0.0", "focal_length_m.* must be positive"),
     ("window_m=-1e-3", "window_m.* must be zero .* or positive"),
-    ("diameter_m=1", r"would need 4.8 PB of memory; this machine has"),
 ])
 def test_bad_design_parameters_exit_2_in_one_line(tmp_path, setting, message):
     store = Store.create(tmp_path / "s")
-    extra = ["--set", "pitch_m=1e-7"] if setting == "diameter_m=1" else []
-    result = _cli(store, "run", ROOT / "recipes" / "fresnel_lens.toml", "--set", setting, *extra)
+    result = _cli(store, "run", ROOT / "recipes" / "fresnel_lens.toml", "--set", setting)
     assert result.exit_code == 2, result.output
     assert result.output.strip().count("\n") == 0 and "Traceback" not in result.output
     assert re.search(message, result.output), result.output
+    _nothing_stored(store)
+
+
+def test_a_recipe_too_large_for_memory_exits_2_before_it_runs(tmp_path):
+    """design.imaging holds its whole grid: a 1 m aperture at 2 µm would need ~52 TB (a Fresnel lens
+    of any size is designed tile by tile: tests/recipes/test_design_lens_stream.py)."""
+    store = Store.create(tmp_path / "s")
+    result = _cli(store, "run", ROOT / "recipes" / "imaging_lens_small.toml", "--set", "aperture_m=1.0")
+    assert result.exit_code == 2 and result.output.strip().count("\n") == 0, result.output
+    assert re.search(r"would need [\d.]+ TB of memory; this machine has", result.output), result.output
     _nothing_stored(store)
 
 
