@@ -4,15 +4,20 @@ A layout holds integer gray levels 0..L-1. The depth a level writes into the res
 ``level × level_height`` for a writer with linear levels, or the measured contrast curve's
 ``forward(level)`` (:class:`~labflow.litho.contrast_curve.ContrastCurve`); that direction is
 :func:`labflow.litho.written.written_depth`. Here :func:`quantise_linear` and
-:func:`quantise_through` map a wanted depth to the nearest level and say the error left;
+:func:`quantise_through` map a wanted depth to the nearest level and say the error left; a map
+larger than memory is quantised the same way in two passes over its tiles: :func:`deepest`, then
+:func:`quantise_tiles` with the :class:`LevelMap` that :func:`linear_level_map` or
+:func:`curve_level_map` make of that depth (the in-memory functions use the same two, whole);
 :func:`level_table` describes every level of a curve; :func:`mean_per_level` averages a map (e.g.
 the design depth) over the pixels of each level. Depths are metres throughout.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -36,9 +41,93 @@ class Quantised:
     max_error: float
 
 
-def _quantised(gray: np.ndarray, error: np.ndarray, levels: int, level_height: float | None) -> Quantised:
-    return Quantised(np.asarray(gray).astype(np.uint16), levels, level_height,
-                     float(np.sqrt(np.mean(np.square(error)))), float(np.abs(error).max()))
+@dataclass(frozen=True)
+class LevelMap:
+    """Wanted depth → gray level, for one map: ``levels`` L and either linear levels of
+    ``level_height`` metres or a measured ``curve``. Made by :func:`linear_level_map` or
+    :func:`curve_level_map` from the map's deepest depth, which is all its range checks need; then
+    applied to the whole map or to each of its tiles alike."""
+
+    levels: int
+    level_height: float | None
+    curve: ContrastCurve | None = None
+
+    def __call__(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The uint16 levels of wanted depths (m) and the written − wanted error (m, float64)."""
+        if self.curve is not None:
+            gray, error = self.curve.inverse(depth)
+        elif self.level_height is not None:
+            gray = np.rint(np.asarray(depth, np.float64) / self.level_height)
+            error = gray * self.level_height - depth
+        else:
+            raise InputError("a level map needs a level height or a contrast curve; make it with "
+                             "linear_level_map or curve_level_map")
+        return gray.astype(np.uint16), error
+
+
+@dataclass
+class ErrorTally:
+    """Sum of squares, largest magnitude and count of errors added tile by tile (m)."""
+
+    squares: float = 0.0
+    largest: float = 0.0
+    count: int = 0
+
+    def add(self, error: np.ndarray) -> None:
+        """Add one tile's errors."""
+        if error.size:
+            self.squares += float(np.sum(np.square(error)))
+            self.largest = max(self.largest, float(np.abs(error).max()))
+            self.count += error.size
+
+    @property
+    def rms(self) -> float:
+        """RMS of all errors added, m (NaN for none)."""
+        return math.sqrt(self.squares / self.count) if self.count else math.nan
+
+
+def linear_level_map(top: float, levels: int, level_height: float = 0.0, where: str = "design") -> LevelMap:
+    """Linear levels for a map whose largest wanted depth is ``top`` (m); see :func:`quantise_linear`.
+
+    Raises
+    ------
+    InputError
+        For fewer than 2 levels, a flat map with no level height, or a map deeper than the top level.
+    """
+    if levels < 2:
+        raise InputError(f"layout.from-design: levels = {levels}; a writer needs at least 2")
+    top = float(top)
+    step = level_height or top / (levels - 1)
+    if step <= 0:
+        raise InputError(f"{where} is flat (max height {top} m); nothing to write")
+    need = np.rint(top / step)  # rint is monotonic: the deepest pixel's level is the map's largest
+    if need > levels - 1:
+        raise InputError(f"{where} needs {int(need) + 1} levels of {step:.4g} m; the writer has "
+                         f"{levels}: raise level_height_m or levels")
+    return LevelMap(levels, step)
+
+
+def curve_level_map(top: float, curve: ContrastCurve, where: str = "design",
+                    curve_name: str = "the contrast curve") -> LevelMap:
+    """The levels of a measured curve for a map whose largest wanted depth is ``top`` (m).
+
+    Raises
+    ------
+    InputError
+        If the map is deeper than the deepest invertible level writes.
+    """
+    reach = float(curve.forward(curve.invertible_levels[-1]))
+    if top > reach * (1 + 1e-6):
+        raise InputError(f"{where} needs {top * 1e6:.4f} µm of depth but {curve_name} reaches "
+                         f"{reach * 1e6:.4f} µm; scale the design or calibrate deeper")
+    return LevelMap(curve.n_levels, None, curve)
+
+
+def _quantised(depth: np.ndarray, level_map: LevelMap) -> Quantised:
+    gray, error = level_map(depth)
+    tally = ErrorTally()
+    tally.add(error)
+    return Quantised(gray, level_map.levels, level_map.level_height, tally.rms, tally.largest)
 
 
 def quantise_linear(depth: np.ndarray, levels: int, level_height: float = 0.0,
@@ -62,17 +151,7 @@ def quantise_linear(depth: np.ndarray, levels: int, level_height: float = 0.0,
     InputError
         For fewer than 2 levels, a flat map with no level height, or a map deeper than the top level.
     """
-    if levels < 2:
-        raise InputError(f"layout.from-design: levels = {levels}; a writer needs at least 2")
-    top = float(np.max(depth))
-    step = level_height or top / (levels - 1)
-    if step <= 0:
-        raise InputError(f"{where} is flat (max height {top} m); nothing to write")
-    gray = np.rint(np.asarray(depth, np.float64) / step)
-    if gray.max() > levels - 1:
-        raise InputError(f"{where} needs {int(gray.max()) + 1} levels of {step:.4g} m; the writer has "
-                         f"{levels}: raise level_height_m or levels")
-    return _quantised(gray, gray * step - depth, levels, step)
+    return _quantised(depth, linear_level_map(float(np.max(depth)), levels, level_height, where))
 
 
 def quantise_through(depth: np.ndarray, curve: ContrastCurve, where: str = "design",
@@ -84,12 +163,51 @@ def quantise_through(depth: np.ndarray, curve: ContrastCurve, where: str = "desi
     InputError
         If the map is deeper than the deepest invertible level writes.
     """
-    deepest = float(curve.forward(curve.invertible_levels[-1]))
-    if np.max(depth) > deepest * (1 + 1e-6):
-        raise InputError(f"{where} needs {np.max(depth) * 1e6:.4f} µm of depth but {curve_name} reaches "
-                         f"{deepest * 1e6:.4f} µm; scale the design or calibrate deeper")
-    gray, error = curve.inverse(depth)
-    return _quantised(gray, error, curve.n_levels, None)
+    return _quantised(depth, curve_level_map(float(np.max(depth)), curve, where, curve_name))
+
+
+@dataclass(frozen=True)
+class QuantisedTiles:
+    """What :func:`quantise_tiles` wrote: ``levels``, ``level_height`` (m, None through a curve),
+    and the ``rms_error`` and ``max_error`` (m) over the whole map, as :class:`Quantised` has them."""
+
+    levels: int
+    level_height: float | None
+    rms_error: float
+    max_error: float
+
+
+def deepest(tiles: Iterable[np.ndarray], where: str = "design") -> float:
+    """The largest wanted depth (m) over a map's tiles: the first pass of a streamed quantisation.
+
+    Raises
+    ------
+    InputError
+        If the tiles hold no sample.
+    """
+    top = -math.inf
+    for t in tiles:
+        if np.size(t):
+            top = max(top, float(np.max(t)))
+    if top == -math.inf:
+        raise InputError(f"{where} has no samples; nothing to write")
+    return top
+
+
+def quantise_tiles(level_map: LevelMap, tiles: Iterable[tuple[Any, np.ndarray]], out: Any) -> QuantisedTiles:
+    """Write the levels of each ``(index, depth)`` tile into ``out[index]`` and tally the error.
+
+    The second pass of a streamed quantisation (the first, :func:`deepest`, gives the figure that
+    :func:`linear_level_map` or :func:`curve_level_map` make ``level_map`` from): memory is one
+    tile's, and ``out`` (e.g. a record's :meth:`~labflow.store.writer.RecordWriter.create_array`
+    sink) receives the same levels the whole map would get, the errors the same to float rounding.
+    """
+    tally = ErrorTally()
+    for index, depth in tiles:
+        gray, error = level_map(depth)
+        out[index] = gray
+        tally.add(error)
+    return QuantisedTiles(level_map.levels, level_map.level_height, tally.rms, tally.largest)
 
 
 @dataclass(frozen=True)

@@ -1,11 +1,18 @@
-"""Recipe ``layout.from-design``: gray levels for the writer from a design's height map."""
+"""Recipe ``layout.from-design``: gray levels for the writer from a design's height map.
+
+The height is read, and the gray levels written, in tiles of ``TILE_PX`` x ``TILE_PX`` samples, in
+two passes (:func:`labflow.litho.levels.deepest`, then :func:`~labflow.litho.levels.quantise_tiles`):
+memory stays a few planes of one tile whatever the design's size.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from labflow.recipes.runner import RunContext
-from labflow.store import Array
+
+TILE_PX = 1024  # tile side, samples: ~40 MB of float64 depth, error and levels in flight
 
 
 @dataclass(frozen=True)
@@ -30,21 +37,29 @@ def run(ctx: RunContext, p: Params) -> None:
     The NIL replica's height ``h`` is moulded from the master's written depth ``d = h`` (see
     :class:`labflow.optics.Polarity`), so the layout holds the levels that write depth ``h``.
     """
-    from labflow.litho.levels import quantise_linear, quantise_through
+    import numpy as np
+
+    from labflow.litho.levels import curve_level_map, deepest, linear_level_map, quantise_tiles
     from labflow.recipes.inputs import contrast_curve
 
     design = ctx.input(p.design, "design")
-    height = design.read("height")
+    curve, cal = contrast_curve(ctx, p.calibration) if p.calibration else (None, None)
+    info = design.arrays["height"]
+    tiles = lambda: design.tiles("height", (TILE_PX, TILE_PX))  # noqa: E731  ((index, block) pairs)
+    top = deepest((block for _, block in tiles()), design.ref)
     meta = {"description": f"depth levels of {design.ref}", "pitch_m": design.metadata["pitch_m"],
             "polarity": "depth"}
-    if p.calibration:
-        curve, cal = contrast_curve(ctx, p.calibration)
-        q = quantise_through(height, curve, design.ref, cal.ref)
+    if curve is not None and cal is not None:
+        level_map = curve_level_map(top, curve, design.ref, cal.ref)
         meta["description"] += f" through {cal.ref}"
     else:
-        q = quantise_linear(height, p.levels, p.level_height_m, design.ref)
-        meta["level_height_m"] = q.level_height
-    info = design.arrays["height"]
-    meta.update(levels=q.levels, extra={"quantisation_rms_m": q.rms_error, "quantisation_max_m": q.max_error})
-    ctx.put("layout", p.name or design.name, meta,
-            {"gray": Array(q.gray, "1", pitch=info.pitch, origin=info.origin)})
+        level_map = linear_level_map(top, p.levels, p.level_height_m, design.ref)
+        meta["level_height_m"] = level_map.level_height
+    meta["levels"] = level_map.levels
+
+    def fill(writer: Any) -> dict[str, Any]:
+        out = writer.create_array("gray", info.shape, np.uint16, "1", pitch=info.pitch, origin=info.origin)
+        q = quantise_tiles(level_map, tiles(), out)
+        return {"extra": {"quantisation_rms_m": q.rms_error, "quantisation_max_m": q.max_error}}
+
+    ctx.put("layout", p.name or design.name, meta, fill=fill)

@@ -50,12 +50,15 @@ class RunContext:
 
     def put(self, kind: str, name: str, metadata: Mapping[str, Any],
             arrays: Mapping[str, Array] | None = None, parents: Sequence[str] | None = None,
-            fill: Callable[[RecordWriter], None] | None = None) -> str:
+            fill: Callable[[RecordWriter], Mapping[str, Any] | None] | None = None) -> str:
         """Store (or stage) an output record, note it as an output of the run; returns its id.
 
         ``parents`` default to every record the run has read so far; an output staged earlier in
         the run may be a parent. ``fill(writer)``, if given, adds arrays too large for memory
-        tile by tile (:meth:`RecordWriter.create_array`); if it raises, nothing is stored.
+        tile by tile (:meth:`RecordWriter.create_array`); if it raises, nothing is stored. What
+        it returns, if anything, is added to the metadata: figures known only once the arrays
+        are written (an error tallied over the tiles); the record is checked against its schema
+        with them.
         """
         parents = list(self.inputs) if parents is None else list(parents)
         if self.staged is None:
@@ -63,7 +66,7 @@ class RunContext:
                 for array_name, a in (arrays or {}).items():
                     w.add_array(array_name, a.data, a.units, pitch=a.pitch, origin=a.origin)
                 if fill is not None:
-                    fill(w)
+                    w.metadata.update(fill(w) or {})
             rid = w.record.id
         else:
             self.store._require_writable(f"write {kind}:{name}")
@@ -74,7 +77,7 @@ class RunContext:
             for array_name, a in (arrays or {}).items():
                 writer.add_array(array_name, a.data, a.units, pitch=a.pitch, origin=a.origin)
             if fill is not None:
-                fill(writer)
+                writer.metadata.update(fill(writer) or {})
             rid = writer.seal()["id"]
         self.outputs.append(rid)
         return rid
