@@ -32,7 +32,9 @@ class Params:
 
     def memory_bytes(self) -> int:
         """Peak memory of the design, bytes: about seven float64 planes of one tile (of at most
-        ``TILE_PX`` x ``TILE_PX`` samples), whatever the lens's size."""
+        ``TILE_PX`` x ``TILE_PX`` samples), whatever the lens's size. The store's read-back of the
+        arrays for their digest at commit (bands of ``labflow.store.writer.BAND_BYTES``, ~200 MB at
+        peak with the 64 MiB default) comes on top, also independent of the size."""
         from labflow.design.lens import lens_side
 
         n = min(TILE_PX, lens_side(self.pitch_m, self.diameter_m, self.window_m))
