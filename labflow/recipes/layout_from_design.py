@@ -13,6 +13,7 @@ from typing import Any
 from labflow.recipes.runner import RunContext
 
 TILE_PX = 1024  # tile side, samples: ~40 MB of float64 depth, error and levels in flight
+CHUNK_PX = 512  # HDF5 chunk side of gray (512 KiB uint16): tiles cover whole chunks
 
 
 @dataclass(frozen=True)
@@ -58,7 +59,9 @@ def run(ctx: RunContext, p: Params) -> None:
     meta["levels"] = level_map.levels
 
     def fill(writer: Any) -> dict[str, Any]:
-        out = writer.create_array("gray", info.shape, np.uint16, "1", pitch=info.pitch, origin=info.origin)
+        chunks = tuple(min(CHUNK_PX, n) for n in info.shape)
+        out = writer.create_array("gray", info.shape, np.uint16, "1", pitch=info.pitch, origin=info.origin,
+                                  chunks=chunks)
         q = quantise_tiles(level_map, tiles(), out)
         return {"extra": {"quantisation_rms_m": q.rms_error, "quantisation_max_m": q.max_error}}
 
