@@ -185,3 +185,22 @@ def test_litho_raw_scans(shared_data):
         ch = read_afm(path, pitch=(0.1 * UM, 0.1 * UM)).channels[0]
         assert ch.data.shape == (540, 540) and ch.pitch_source == "caller"
         assert ch.data.min() >= 0 and 0.3 * UM < ch.data.max() < 3 * UM
+
+
+@pytest.mark.parametrize("name", ["GwiddionReader_chip.gsf", "PTO_110_Virgin0001.gwy"])
+def test_gwyddion_origin_is_the_first_pixel_centre(shared_data, name):
+    """Gwyddion offsets place the field's corner; pixel j's centre lies (j + 1/2) dx past it
+    (libgwyprocess gwy_data_field_jtor: "use col + 0.5" for matrix indices). These files have no
+    offset, so the first centre is half a pitch from the corner."""
+    channel = read_afm(shared_data / "afm" / name).channels[0]
+    assert channel.origin == pytest.approx((channel.pitch[0] / 2, channel.pitch[1] / 2), rel=1e-12)
+
+
+def test_gsf_offset_moves_the_origin_by_the_offset(tmp_path):
+    header = (b"Gwyddion Simple Field 1.0\nXRes = 4\nYRes = 2\nXReal = 8e-06\nYReal = 2e-06\n"
+              b"XOffset = 3e-06\nYOffset = -1e-06\nXYUnits = m\nZUnits = m\n")
+    header += b"\0" * (4 - len(header) % 4)
+    (tmp_path / "s.gsf").write_bytes(header + (np.arange(8, dtype="<f4") * 1e-9).tobytes())
+    channel = read_afm(tmp_path / "s.gsf").channels[0]
+    assert channel.pitch == pytest.approx((1e-6, 2e-6))
+    assert channel.origin == pytest.approx((-1e-6 + 0.5e-6, 3e-6 + 1e-6), rel=1e-12)

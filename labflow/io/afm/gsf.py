@@ -87,8 +87,9 @@ def read(raw: bytes, name: str) -> tuple[list[AfmChannel], dict]:
     data = np.frombuffer(raw, "<f4", nx * ny, start).reshape(ny, nx).astype(np.float64) * z_scale
     yreal, xreal = _number(header, "YReal", name), _number(header, "XReal", name)
     pitch = (yreal * xy_scale / ny, xreal * xy_scale / nx) if xy_unit == "m" else None
-    origin = (_number(header, "YOffset", name, 0.0) * xy_scale,
-              _number(header, "XOffset", name, 0.0) * xy_scale)
+    # XOffset/YOffset place the field's corner; the first pixel's centre is half a pitch in
+    origin = (_number(header, "YOffset", name, 0.0) * xy_scale + pitch[0] / 2,
+              _number(header, "XOffset", name, 0.0) * xy_scale + pitch[1] / 2) if pitch else None
     check_grid(data, pitch, f"{name} (XReal/YReal)")
     channel = AfmChannel(header.get("Title", "Data"), data, z_unit, pitch, "unknown", "size/N",
                          origin, quantity=quantity_of(header.get("Title", "")))

@@ -150,7 +150,8 @@ def _channel(container: GwyObject, n: int, name: str) -> AfmChannel:
     check_grid(data, pitch, f"{where} xreal/yreal")
     low = title.lower()
     direction: Direction = "retrace" if "retrace" in low else "trace" if "trace" in low else "unknown"
-    origin = (offsets[0] * xy_factor, offsets[1] * xy_factor) if pitch else None
+    # xoff/yoff place the field's corner (Gwyddion's pixel centres lie at (j + 1/2) dx past it)
+    origin = (offsets[0] * xy_factor + pitch[0] / 2, offsets[1] * xy_factor + pitch[1] / 2) if pitch else None
     return AfmChannel(title, data * z_factor, z_unit, pitch, direction, "size/N", origin,
                       quantity=quantity_of(title))
 

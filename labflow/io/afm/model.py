@@ -92,7 +92,8 @@ class AfmChannel:
         or ``"size/(N-1)"`` (the size spans N-1 intervals between pixel centres). A pitch the
         caller supplies is a sample spacing, so its grid spans N × pitch: ``"size/N"``.
     origin
-        ``(y0, x0)`` of the first pixel in the instrument's frame, metres, where the file says.
+        ``(y0, x0)`` of the first pixel's centre in the instrument's frame, metres, where the file
+        says (a reader converts a format's corner offset to the centre).
     pitch_source
         ``"file"``, or ``"caller"`` where the file has no lateral calibration and the pitch came
         from :func:`~labflow.io.afm.read_afm`'s ``pitch`` argument.
