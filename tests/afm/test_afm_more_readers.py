@@ -412,3 +412,21 @@ def test_misnamed_files_name_the_expected_start(tmp_path, suffix, want):
     path.write_bytes(b"not an AFM file at all")
     with pytest.raises(InputError, match=re.escape(want)):
         read_afm(path)
+
+
+@pytest.mark.parametrize(("attr", "value", "message"), [
+    ("conversion.calibrated.scaling.multiplier", 0.7956, "net-encoder says"),  # 1e-4 off the file's own sum
+    ("conversion.nominal.scaling.offset", 1.45e-06, "net-encoder says"),
+    ("conversion.nominal.scaling.type", b"polynomial", "only linear"),
+    ("encoder.scaling.style", b"table", "only linear"),
+])
+def test_jpk_hdf5_conversion_must_agree_with_its_net_encoder(shared_data, tmp_path, attr, value, message):
+    """The file states the composed count → metre scaling (net-encoder) beside its chain of slots;
+    a chain that does not compose to it, or a scaling that is not linear, is refused."""
+    h5py = pytest.importorskip("h5py")
+    path = tmp_path / "sample.h5-jpk"
+    path.write_bytes((shared_data / "afm-more" / "jpk/sample_0.h5-jpk").read_bytes())
+    with h5py.File(path, "r+") as h5:
+        h5["Measurement_000/Channel_001"].attrs[attr] = value
+    with pytest.raises(InputError, match=f"Channel_001.*{message}"):
+        read_afm(path)

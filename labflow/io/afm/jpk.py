@@ -31,6 +31,7 @@ name such as ``"Ref. Force Height at 40%"``) and ``(trace)``/``(retrace)``.
 from __future__ import annotations
 
 import io
+import math
 import re
 import struct
 
@@ -189,8 +190,31 @@ def _text(value: object) -> str:
     return value.decode("utf-8", "replace") if isinstance(value, bytes) else str(value)
 
 
+def _linear(attrs, key: str, where: str) -> tuple[float, float, str]:
+    """Multiplier, offset and unit of the scaling ``<key>.scaling.*``; only linear ones are read."""
+    kind = _text(attrs.get(f"{key}.scaling.type", "linear"))
+    style = _text(attrs.get(f"{key}.scaling.style", "offsetmultiplier"))
+    if kind != "linear" or style != "offsetmultiplier":
+        raise InputError(f"{where}: {key} has a {kind} ({style}) scaling; labflow reads only linear "
+                         f"offset-multiplier scalings")
+    try:
+        multiplier = float(attrs[f"{key}.scaling.multiplier"])
+        offset = float(attrs[f"{key}.scaling.offset"])
+    except (KeyError, TypeError, ValueError):
+        raise InputError(f"{where}: {key} scaling lacks a numeric multiplier or offset; the file is "
+                         f"damaged") from None
+    if not (np.isfinite(multiplier) and np.isfinite(offset)):
+        raise InputError(f"{where}: {key} scaling is not finite; the file is damaged")
+    return multiplier, offset, _text(attrs.get(f"{key}.scaling.unit.unit", ""))
+
+
 def _conversion(attrs, where: str) -> tuple[float, float, str]:
-    """Multiplier, offset and unit from the stored integer to ``conversions.default``."""
+    """Multiplier, offset and unit from the stored integer to ``conversions.default``.
+
+    The encoder's scaling (integer to the base slot) is followed by each slot's scaling on the way
+    up to the default slot. Where the file also states the composed scaling (``net-encoder``),
+    the two must agree (to 1e-9 in the multiplier and a thousandth of a count in the offset).
+    """
     steps: list[tuple[float, float, str]] = []  # (multiplier, offset, unit) of each calibration slot
     slot, base = _text(attrs.get("conversions.default", "")), _text(attrs.get("conversions.base", ""))
     while slot != base:
@@ -198,17 +222,18 @@ def _conversion(attrs, where: str) -> tuple[float, float, str]:
         if len(steps) > 16 or f"{key}.scaling.multiplier" not in attrs:
             raise InputError(f"{where}: calibration slot {slot!r} has no scaling on the way to "
                              f"the base slot {base!r}; the file is damaged")
-        steps.append((float(attrs[f"{key}.scaling.multiplier"]),
-                      float(attrs[f"{key}.scaling.offset"]),
-                      _text(attrs.get(f"{key}.scaling.unit.unit", ""))))
+        steps.append(_linear(attrs, key, where))
         slot = _text(attrs.get(f"{key}.base-calibration-slot", ""))
-    multiplier = float(attrs.get("encoder.scaling.multiplier", np.nan))
-    offset = float(attrs.get("encoder.scaling.offset", np.nan))
-    unit = _text(attrs.get("encoder.scaling.unit.unit", ""))
+    multiplier, offset, unit = _linear(attrs, "encoder", where)
     for m, o, u in reversed(steps):
         multiplier, offset, unit = multiplier * m, offset * m + o, u
-    if not (np.isfinite(multiplier) and np.isfinite(offset)):
-        raise InputError(f"{where}: encoder scaling missing or not finite; the file is damaged")
+    if "net-encoder.scaling.multiplier" in attrs:
+        net_m, net_o, net_unit = _linear(attrs, "net-encoder", where)
+        if (net_unit != unit or not math.isclose(net_m, multiplier, rel_tol=1e-9)
+                or abs(net_o - offset) > 1e-3 * abs(multiplier)):
+            raise InputError(f"{where}: its calibration slots scale a count by {multiplier:.6g} "
+                             f"{unit} + {offset:.6g} {unit}, but its net-encoder says {net_m:.6g} "
+                             f"{net_unit} + {net_o:.6g} {net_unit}; the file is damaged")
     return multiplier, offset, unit
 
 
