@@ -204,3 +204,17 @@ def test_gsf_offset_moves_the_origin_by_the_offset(tmp_path):
     channel = read_afm(tmp_path / "s.gsf").channels[0]
     assert channel.pitch == pytest.approx((1e-6, 2e-6))
     assert channel.origin == pytest.approx((-1e-6 + 0.5e-6, 3e-6 + 1e-6), rel=1e-12)
+
+
+def test_park_orientation_is_the_instruments_own_preview(shared_data):
+    """The Park TIFF's first page is the instrument software's rendering (palette indices, half
+    size): the heights as read, binned 2 x 2, follow it, and neither flip does."""
+    import tifffile
+
+    path = shared_data / "afm" / "example_ps.tiff"
+    heights = read_afm(path).channels[0].data
+    with tifffile.TiffFile(path) as tif:
+        preview = tif.pages[0].asarray().astype(np.float64)
+    binned = heights.reshape(256, 2, 256, 2).mean(axis=(1, 3))
+    r = lambda a: float(np.corrcoef(a.ravel(), preview.ravel())[0, 1])  # noqa: E731
+    assert r(binned) > 0.99 and r(binned[::-1]) < 0.2 and r(binned[:, ::-1]) < 0.2

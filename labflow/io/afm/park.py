@@ -7,7 +7,10 @@ counts, scan size in µm, data gain, scale and offset, z unit. Physical value:
 
     z = gain × (scale × raw + offset)   in the header's z unit (µm when empty).
 
-The first stored line is the bottom of the image; rows are flipped to put the top first.
+The first stored line is the bottom of the image; rows are flipped to put the top first. The file's
+own preview (the instrument software's rendering, top line first) agrees: for the scan-down
+(``scan_up = 0``) file in the test data the flipped heights correlate with it at 0.995, unflipped at
+0.04. Scan-up files are read the same way; no file here shows whether they store the other order.
 The data and header tags must lie inside the file without overlapping the IFD, another tag's
 value or an image strip, and the data must be exactly the declared pixel count.
 """
