@@ -32,10 +32,10 @@ import numpy as np
 
 from labflow.store import h5layout  # noqa: F401  (registers the filter, sets BLOSC_NTHREADS first)
 from labflow.store.fletcher32 import fletcher32_matches
+from labflow.store.record import THREADED_READ_MIN_BYTES as MIN_BYTES
 
 blosc2.set_releasegil(True)  # decompress2 lets go of the GIL: the threads decode in parallel
 BLOSC2_FILTER = 32026  # the HDF5 filter id registered for Blosc2
-MIN_BYTES = 8 << 20  # smaller arrays: h5py's own read is as quick
 
 
 class _Unexpected(Exception):

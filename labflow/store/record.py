@@ -16,6 +16,7 @@ import numpy as np
 from labflow.errors import IntegrityError, NotFoundError, reason
 
 ENTRY = "entry"
+THREADED_READ_MIN_BYTES = 8 << 20  # smaller arrays read through h5py (as quick, and no python-blosc2 import)
 
 
 @dataclass(frozen=True)
@@ -109,15 +110,18 @@ class Record:
     def read(self, name: str) -> np.ndarray:
         """Array ``name`` read whole into memory (units: ``self.arrays[name].units``).
 
-        Arrays of the default codec are decoded chunk by chunk in parallel threads
+        Arrays of the default codec from 8 MiB up are decoded chunk by chunk in parallel threads
         (:mod:`labflow.store.parallel_read`); anything else through h5py's filter pipeline.
         """
-        from labflow.store.parallel_read import read_parallel
-
         info = self._info(name)
         out = np.empty(info.shape, dtype=np.dtype(info.dtype))
         with self.open(name) as ds:
-            if out.size and not read_parallel(self.path, ds, out):
+            if out.nbytes >= THREADED_READ_MIN_BYTES:
+                from labflow.store.parallel_read import read_parallel
+
+                if read_parallel(self.path, ds, out):
+                    return out
+            if out.size:
                 ds.read_direct(out)
         return out
 
