@@ -32,3 +32,11 @@ def store(tmp_path: Path):
 def design_meta(**extra) -> dict:
     """Minimal valid metadata of a ``design`` record."""
     return {"pitch_m": [1e-6, 1e-6], "wavelengths_m": [550e-9], "polarity": "height", **extra}
+
+
+# glibc malloc settings under which a process's address space follows its live memory: every block
+# from 128 KiB is a mapping of its own, returned when freed, and a freed heap top is trimmed at once.
+# Without them the allocator keeps what a thread once used, and an RLIMIT_AS test measures its habits
+# (which thread first decoded a chunk) rather than the recipe's memory.
+EXACT_MALLOC = {"MALLOC_MMAP_THRESHOLD_": "131072", "MALLOC_TRIM_THRESHOLD_": "131072",
+                "MALLOC_ARENA_MAX": "1"}

@@ -25,6 +25,7 @@ from labflow.optics.thin_element import lens_phase
 from labflow.recipes import design_lens
 from labflow.recipes.runner import run_recipe
 from labflow.store import Store
+from tests.conftest import EXACT_MALLOC
 
 ROOT = Path(__file__).resolve().parents[2]
 LAM, F = 633e-9, 0.5e-3
@@ -106,7 +107,9 @@ CHILD = textwrap.dedent("""
     design_lens.TILE_PX = design_lens.CHUNK_PX = 128  # tiles of ~0.9 MB of float64 planes
     store = Store.open(root)
     params = {"focal_length_m": 0.05, "pitch_m": 1e-6}
-    run_recipe(store, "design.fresnel-lens", {**params, "name": "warm", "diameter_m": 64e-6})
+    # a quarter-area lens first: imports, the allocator's working pools; the limit then says the big
+    # lens needs no more than that run left behind plus the headroom
+    run_recipe(store, "design.fresnel-lens", {**params, "name": "warm", "diameter_m": side // 2 * 1e-6})
 
     def vm(key):
         return next(int(l.split()[1]) * 1024 for l in open("/proc/self/status") if l.startswith(key))
@@ -130,7 +133,7 @@ def test_a_lens_four_times_the_memory_limit_is_designed_and_is_right(store: Stor
     side = math.ceil(math.sqrt(4 * headroom / 48))  # its six whole-grid float64 planes are 4x the headroom
     child = subprocess.run([sys.executable, "-c", CHILD, str(store.root), str(headroom), str(side)],
                            capture_output=True, text=True, timeout=120,
-                           env={**os.environ, "OMP_NUM_THREADS": "1", "MALLOC_ARENA_MAX": "2"})
+                           env={**os.environ, "OMP_NUM_THREADS": "1", **EXACT_MALLOC})
     assert child.returncode == 0, child.stderr[-3000:]
     lens = store.get(json.loads(child.stdout.strip().splitlines()[-1])["id"])
     assert lens.arrays["height"].shape == (side, side)

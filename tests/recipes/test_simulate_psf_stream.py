@@ -23,6 +23,7 @@ from labflow.optics.streaming import angular_spectrum_streamed
 from labflow.recipes.runner import run_recipe
 from labflow.store import Array, Store
 from labflow.store.hashing import array_digest, c_order_bands, digest_blocks
+from tests.conftest import EXACT_MALLOC
 
 PITCH = 1e-6
 LEVEL = 4e-9  # m per gray level: 256 levels span ~1 um of OrmoComp, about 2 pi at 633 nm
@@ -155,12 +156,15 @@ CHILD = textwrap.dedent("""
     writer.BAND_BYTES = headroom // 4  # the store's read-back band (64 MiB) scaled with the limit
     store = Store.open(root)
     params = json.loads(sys.argv[4])
-    run_recipe(store, "simulate.psf", {**params, "layout": "layout:warm"})  # imports, threads, FFT plans
+    # a run on half the area first: imports, threads, FFT plans, HDF5's caches, some 45 MiB that a
+    # streamed run holds whatever its size; the limit then says the big run's peak address space is
+    # less than the headroom above that run's peak, where the big depth map alone is 4x the headroom
+    run_recipe(store, "simulate.psf", {**params, "layout": "layout:warm"})
 
     def vm(key):
         return next(int(l.split()[1]) * 1024 for l in open("/proc/self/status") if l.startswith(key))
 
-    limit = vm("VmSize:") + headroom  # address space: every mapping counts, resident or not
+    limit = vm("VmPeak:") + headroom  # address space: every mapping counts, resident or not
     resource.setrlimit(resource.RLIMIT_AS, (limit, resource.getrlimit(resource.RLIMIT_AS)[1]))
     try:
         np.ones((side, side))  # what the in-memory recipe made first: the depth map, float64
@@ -178,7 +182,7 @@ def test_a_layout_four_times_the_memory_limit_runs_and_is_right(store: Store, tm
     side = math.ceil(math.sqrt(4 * headroom / 8))  # its float64 depth map is 4x the headroom
     radius, lam = 50e-6, 633e-9
     distance = radius**2 / (3 * lam)
-    put_layout(store, "warm", np.full((64, 64), 7))
+    put_layout(store, "warm", np.full((round(side / 2**0.5),) * 2, 7))
     with store.writer("layout", "big", META) as w:
         sink = w.create_array("gray", (side, side), np.uint16, "1", pitch=(PITCH, PITCH),
                               origin=_centred(side))
@@ -188,7 +192,7 @@ def test_a_layout_four_times_the_memory_limit_runs_and_is_right(store: Store, tm
               "working_memory_bytes": headroom // 2}
     child = subprocess.run([sys.executable, "-c", CHILD, str(store.root), str(headroom), str(side),
                             json.dumps(params)], capture_output=True, text=True, timeout=300,
-                           env={**os.environ, "OMP_NUM_THREADS": "1", "MALLOC_ARENA_MAX": "2"})
+                           env={**os.environ, "OMP_NUM_THREADS": "1", **EXACT_MALLOC})
     assert child.returncode == 0, child.stderr[-3000:]
     result = json.loads(child.stdout.strip().splitlines()[-1])
     sim = store.get(result["id"])
