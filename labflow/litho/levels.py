@@ -46,18 +46,33 @@ class LevelMap:
     """Wanted depth → gray level, for one map: ``levels`` L and either linear levels of
     ``level_height`` metres or a measured ``curve``. Made by :func:`linear_level_map` or
     :func:`curve_level_map` from the map's deepest depth, which is all its range checks need; then
-    applied to the whole map or to each of its tiles alike."""
+    applied to the whole map or to each of its tiles alike. ``where`` names the map in messages."""
 
     levels: int
     level_height: float | None
     curve: ContrastCurve | None = None
+    where: str = "design"
 
     def __call__(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The uint16 levels of wanted depths (m) and the written − wanted error (m, float64)."""
+        """The uint16 levels of wanted depths (m) and the written − wanted error (m, float64).
+
+        Raises
+        ------
+        InputError
+            For a depth that is not finite, or (linear levels) one below the first level's half
+            step: no gray level writes it, and uint16 would wrap it to the deepest one.
+        """
+        depth = np.asarray(depth, np.float64)
+        if not np.isfinite(depth).all():
+            raise InputError(f"{self.where} holds NaN or infinite depths; a writer needs a finite "
+                             f"depth at every pixel")
         if self.curve is not None:
             gray, error = self.curve.inverse(depth)
         elif self.level_height is not None:
-            gray = np.rint(np.asarray(depth, np.float64) / self.level_height)
+            gray = np.rint(depth / self.level_height)
+            if gray.size and gray.min() < 0:
+                raise InputError(f"{self.where} reaches {depth.min():.4g} m, below the resist surface "
+                                 f"(depth 0); a depth map is >= 0: check its sign or offset it")
             error = gray * self.level_height - depth
         else:
             raise InputError("a level map needs a level height or a contrast curve; make it with "
@@ -97,6 +112,9 @@ def linear_level_map(top: float, levels: int, level_height: float = 0.0, where: 
     if levels < 2:
         raise InputError(f"layout.from-design: levels = {levels}; a writer needs at least 2")
     top = float(top)
+    if not math.isfinite(top):
+        raise InputError(f"{where} holds NaN or infinite depths; a writer needs a finite depth at "
+                         f"every pixel")
     step = level_height or top / (levels - 1)
     if step <= 0:
         raise InputError(f"{where} is flat (max height {top} m); nothing to write")
@@ -104,7 +122,7 @@ def linear_level_map(top: float, levels: int, level_height: float = 0.0, where: 
     if need > levels - 1:
         raise InputError(f"{where} needs {int(need) + 1} levels of {step:.4g} m; the writer has "
                          f"{levels}: raise level_height_m or levels")
-    return LevelMap(levels, step)
+    return LevelMap(levels, step, where=where)
 
 
 def curve_level_map(top: float, curve: ContrastCurve, where: str = "design",
@@ -117,10 +135,13 @@ def curve_level_map(top: float, curve: ContrastCurve, where: str = "design",
         If the map is deeper than the deepest invertible level writes.
     """
     reach = float(curve.forward(curve.invertible_levels[-1]))
+    if not math.isfinite(top):
+        raise InputError(f"{where} holds NaN or infinite depths; a writer needs a finite depth at "
+                         f"every pixel")
     if top > reach * (1 + 1e-6):
         raise InputError(f"{where} needs {top * 1e6:.4f} µm of depth but {curve_name} reaches "
                          f"{reach * 1e6:.4f} µm; scale the design or calibrate deeper")
-    return LevelMap(curve.n_levels, None, curve)
+    return LevelMap(curve.n_levels, None, curve, where)
 
 
 def _quantised(depth: np.ndarray, level_map: LevelMap) -> Quantised:

@@ -62,6 +62,24 @@ def test_linear_quantisation_refuses_what_the_writer_cannot_write():
         quantise_linear(np.array([0.0, 1e-6]), 8, level_height=1e-7)
 
 
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_a_depth_that_is_not_finite_gets_no_level(bad):
+    """NaN or infinity would round to some uint16 level and a plausible layout: refused instead."""
+    depth = np.array([[0.0, 1e-7], [bad, 5e-7]])
+    with pytest.raises(InputError, match="design:x holds NaN or infinite depths"):
+        quantise_linear(depth, L, where="design:x")
+    with pytest.raises(InputError, match="design:x holds NaN or infinite depths"):
+        quantise_through(depth, linear_curve(), "design:x")
+
+
+def test_a_depth_above_the_resist_surface_is_refused_not_wrapped():
+    """-1 step would be uint16 65535, the deepest level; a rounding crumb below 0 is level 0."""
+    with pytest.raises(InputError, match=r"design:x reaches -2e-09 m, below the resist surface"):
+        quantise_linear(np.array([0.0, 1e-6, -2e-9]), L, where="design:x")
+    q = quantise_linear(np.array([0.0, 1e-6, -1e-18]), L)
+    assert q.gray.tolist() == [0, L - 1, 0]
+
+
 def test_quantisation_through_a_curve_leaves_at_most_half_a_level():
     curve = linear_curve()
     depth = np.random.default_rng(2).uniform(0, FULL, (50, 40))
