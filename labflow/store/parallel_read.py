@@ -111,7 +111,10 @@ class _Reader:
         schunk, blocks = _frame(view[:-4], self.chunk, self.out.itemsize)
         decoded = self._buffer("decoded", schunk.chunksize)
         try:
-            blosc2.decompress2(schunk.get_chunk(0), dst=decoded, nthreads=1)
+            compressed = schunk.get_chunk(0)
+            if blosc2.get_cbuffer_sizes(compressed)[0] != decoded.size:
+                raise _Unexpected  # a short chunk would leave the buffer's old bytes in place
+            blosc2.decompress2(compressed, dst=decoded, nthreads=1)
         except (RuntimeError, ValueError) as e:
             raise _Unexpected from e
         per_block = decoded.view(self.out.dtype).reshape(-1, *blocks)
