@@ -1,7 +1,9 @@
-"""Record plumbing shared by the Table S2 and S3 recipes: their target, trained models and table record."""
+"""Record plumbing shared by the Table S2 and S3 recipes: their parameters, target, trained models and
+table record."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from labflow.errors import InputError
@@ -10,6 +12,41 @@ from labflow.store import Array
 
 if TYPE_CHECKING:
     from labflow.design.tables import Setup, TableResult, Trained
+
+
+@dataclass(frozen=True)
+class TableParams:
+    """Parameters both tables take (SI units, as the field names say): the target, the grids, the
+    writer levels, the neural model and its training, and the designs (see each recipe's ``Params``)."""
+
+    target: str = ""
+    target_px: int = 16
+    design_pitch_m: float = 2e-6
+    simulation_pitch_m: float = 250e-9
+    r: int = 8
+    design_px: int = 0
+    wavelength_m: float = 633e-9
+    distance_m: float = 0.1
+    material: str = "OrmoComp"
+    levels: int = 16
+    max_height_m: float = 0.0
+    tile_px: int = 256
+    train_layouts: int = 8
+    layout_px: int = 24
+    f0: int = 16
+    fi: int = 16
+    n_blocks: int = 2
+    crop: int = 16
+    batch: int = 8
+    steps_per_epoch: int = 20
+    max_epochs: int = 30
+    patience: int = 10
+    train_lr: float = 1e-2
+    val_fraction: float = 0.25
+    steps: int = 80
+    lr: float = 0.03
+    beta: float = 0.1
+    seed: int = 0
 
 
 def put_model(ctx: RunContext, name: str, kind: str, m: Trained, truth: dict[str, Any]) -> str:

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from labflow.recipes.cross_tables import put_model, put_table, target_of
+from labflow.recipes.cross_tables import TableParams, put_model, put_table, target_of
 from labflow.recipes.runner import RunContext
 
 
 @dataclass(frozen=True)
-class Params:
+class Params(TableParams):
     """Parameters (SI units, as the field names say).
 
     ``target``: a ``target`` record, or "" for the built-in frame of ``target_px`` pixels. The
@@ -19,37 +19,9 @@ class Params:
     ``levels``, ``max_height_m``, training and design settings as ``design.table-s2``.
     """
 
-    target: str = ""
-    target_px: int = 16
     name: str = "table-s3"
-    design_pitch_m: float = 2e-6
-    simulation_pitch_m: float = 250e-9
-    r: int = 8
     ratios: tuple[int, ...] = (2, 4, 8, 10)
     standard_r: int = 10
-    design_px: int = 0
-    wavelength_m: float = 633e-9
-    distance_m: float = 0.1
-    material: str = "OrmoComp"
-    levels: int = 16
-    max_height_m: float = 0.0
-    tile_px: int = 256
-    train_layouts: int = 8
-    layout_px: int = 24
-    f0: int = 16
-    fi: int = 16
-    n_blocks: int = 2
-    crop: int = 16
-    batch: int = 8
-    steps_per_epoch: int = 20
-    max_epochs: int = 30
-    patience: int = 10
-    train_lr: float = 1e-2
-    val_fraction: float = 0.25
-    steps: int = 80
-    lr: float = 0.03
-    beta: float = 0.1
-    seed: int = 0
 
 
 def run(ctx: RunContext, p: Params) -> None:
