@@ -40,3 +40,19 @@ def design_meta(**extra) -> dict:
 # (which thread first decoded a chunk) rather than the recipe's memory.
 EXACT_MALLOC = {"MALLOC_MMAP_THRESHOLD_": "131072", "MALLOC_TRIM_THRESHOLD_": "131072",
                 "MALLOC_ARENA_MAX": "1"}
+
+
+def straight_curve(top: float, gray=None, depth=None, *, n_levels: int = 1024, noise: float = 1e-9):
+    """A contrast curve through two knots, depth 0 at gray 0 and ``top`` (m) at gray L − 1: the
+    monotone PCHIP through them is the straight line, so ``forward()`` is known exactly. Measured at
+    ``gray`` with ``depth`` (default: both ends, on the line)."""
+    import numpy as np
+
+    from labflow.litho.contrast_curve import ContrastCurve
+
+    ends = np.array([0.0, n_levels - 1.0])
+    gray = ends if gray is None else np.asarray(gray, float)
+    depth = top * gray / (n_levels - 1) if depth is None else np.asarray(depth, float)
+    return ContrastCurve(gray=gray, depth=depth, sigma=None, noise=noise, knots_gray=ends,
+                         knots_depth=np.array([0.0, top]), dead_zone=None, saturation=None,
+                         n_levels=n_levels, ok=True, message="line")

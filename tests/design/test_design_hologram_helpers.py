@@ -17,11 +17,11 @@ from labflow.design.hologram import (
     score,
 )
 from labflow.errors import InputError
-from labflow.litho.contrast_curve import ContrastCurve
 from labflow.litho.neural import Conventional
 from labflow.optics import phase_from_height
 from labflow.optics.materials import ORMOCOMP
 from labflow.optics.thin_element import wave_height
+from tests.conftest import straight_curve
 
 LAM, Z, PITCH = 633e-9, 0.1, 2e-6
 
@@ -40,19 +40,7 @@ def test_writable_levels_are_linear_up_to_the_height_range_or_the_curve_s_invert
     assert len(writable_levels(top, n_levels=1024, level_height=0.3e-6)) == 4  # 0, 0.3, 0.6, 0.9 µm
     with pytest.raises(InputError, match="4 levels of 5e-07 m gives fewer than 2 levels up to the 4e-07 m"):
         writable_levels(0.4e-6, n_levels=4, level_height=0.5e-6)
-    curve = ContrastCurve(
-        gray=np.array([0.0, 1023.0]),
-        depth=np.array([0.0, 2e-6]),
-        sigma=None,
-        noise=1e-9,
-        knots_gray=np.array([0.0, 1023.0]),
-        knots_depth=np.array([0.0, 2e-6]),
-        dead_zone=None,
-        saturation=None,
-        n_levels=1024,
-        ok=True,
-        message="line",
-    )
+    curve = straight_curve(2e-6)
     through = writable_levels(top, curve)
     assert len(through) == 512 and float(through.max()) <= top  # levels 0..511 of 2 µm / 1023
     torch.testing.assert_close(

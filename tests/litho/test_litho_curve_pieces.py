@@ -7,7 +7,8 @@ import pytest
 
 from labflow.errors import InputError
 from labflow.litho.base import upsample_ratio
-from labflow.litho.contrast_curve import ContrastCurve, PatchDepths, depth_map
+from labflow.litho.contrast_curve import PatchDepths, depth_map
+from tests.conftest import straight_curve
 
 
 def test_the_master_s_depth_is_minus_its_height_where_measured():
@@ -20,19 +21,7 @@ def test_the_master_s_depth_is_minus_its_height_where_measured():
 def test_residual_statistics_and_measured_patches():
     gray = np.array([0.0, 300.0, 600.0, 1023.0])
     depth = np.array([0.0, 0.3e-6 + 4e-9, 0.6e-6 - 2e-9, 1.023e-6])  # a line of 1 nm per level, two misses
-    curve = ContrastCurve(
-        gray=gray,
-        depth=depth,
-        sigma=None,
-        noise=1e-9,
-        knots_gray=np.array([0.0, 1023.0]),
-        knots_depth=np.array([0.0, 1.023e-6]),
-        dead_zone=None,
-        saturation=None,
-        n_levels=1024,
-        ok=True,
-        message="line",
-    )
+    curve = straight_curve(1.023e-6, gray, depth)
     assert curve.rms_residual == pytest.approx(np.sqrt((16 + 4) / 4) * 1e-9, rel=1e-6)
     assert curve.max_abs_residual == pytest.approx(4e-9, rel=1e-6)
     patches = PatchDepths(gray, np.array([0.0, np.nan, 1e-7, np.nan]), np.zeros(4), np.ones(4), 0.0)

@@ -13,6 +13,7 @@ from labflow.litho.levels import (
     quantise_linear,
     quantise_through,
 )
+from tests.conftest import straight_curve
 
 L = 1024
 FULL = 1e-6  # metres written by the top level of the linear curve
@@ -23,20 +24,7 @@ def linear_curve(lo: int = 0, full: float = FULL) -> ContrastCurve:
 
     Two knots: the monotone PCHIP through them is the straight line, so forward() is known exactly.
     """
-    gray = np.array([lo, (lo + L - 1) / 2, L - 1], float)
-    return ContrastCurve(
-        gray=gray,
-        depth=full * gray / (L - 1),
-        sigma=None,
-        noise=1e-9,
-        knots_gray=np.array([0.0, L - 1]),
-        knots_depth=np.array([0.0, full]),
-        dead_zone=None,
-        saturation=None,
-        n_levels=L,
-        ok=True,
-        message="linear",
-    )
+    return straight_curve(full, [lo, (lo + L - 1) / 2, L - 1], n_levels=L)
 
 
 def test_linear_quantisation_error_is_uniform_over_half_a_step():

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from labflow.litho.contrast_curve import ContrastCurve, PatchDepths
+from labflow.litho.contrast_curve import PatchDepths
 from labflow.report.contrast_curve import curve_figure, curve_image
+from tests.conftest import straight_curve
 
 L = 1024
 
@@ -20,19 +21,7 @@ def fit():
         gray, depth, np.array([2, 5, 0, 8, 10]) * 1e-9, np.array([900, 800, 0, 800, 800]), 0.0
     )
     ok = np.isfinite(depth)
-    curve = ContrastCurve(
-        gray=gray[ok].astype(float),
-        depth=depth[ok],
-        sigma=None,
-        noise=3e-9,
-        knots_gray=np.array([0.0, L - 1]),
-        knots_depth=np.array([0.0, 2e-6]),
-        dead_zone=None,
-        saturation=None,
-        n_levels=L,
-        ok=True,
-        message="line",
-    )
+    curve = straight_curve(2e-6, gray[ok], depth[ok], n_levels=L, noise=3e-9)
     return curve, patches
 
 
