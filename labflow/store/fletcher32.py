@@ -12,10 +12,12 @@ the fletcher32 filter's file format). The library folds the sums as it goes, so 
 may be kept as 0 or as 65535; :func:`fletcher32_matches` compares modulo 65535, which accepts exactly
 the values that filter accepts from intact bytes.
 
-The sums are computed from a ``(rows, 1024)`` view of the words: with row sums ``S_r`` and column
-sums ``T_c``, ``sum2 = sum_r (n - 1024 r) S_r - sum_c c T_c``, two reductions numpy runs at memory
-speed. A little-endian word ``v`` of the same two bytes satisfies ``256 v = w (mod 65535)``
-(``65536 = 1``), so the words are summed little-endian (on most hosts: as they lie, unswapped).
+The sums are computed from a ``(rows, 1024)`` view of the words. With ``S = w_1 + ... + w_n`` and
+word ``i`` (from 0) at row ``r``, column ``c`` (``i = 1024 r + c``), ``sum2 = n S - sum_i i w_i`` and
+``sum_i i w_i = 1024 sum_r r S_r + sum_c c T_c`` with row sums ``S_r`` and column sums ``T_c``: two
+reductions numpy runs at memory speed, then two short dot products in exact 64-bit integers. A
+little-endian word ``v`` of the same two bytes satisfies ``256 v = w (mod 65535)`` (``65536 = 1``),
+so the words are summed little-endian (on most hosts: as they lie, unswapped).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ _MOD = 65535
 _ROW = 1024
 # uint32 column sums of at most this many rows cannot overflow (65535 * 65536 < 2**32).
 _MAX_ROWS = 65536
+_COLUMNS = np.arange(_ROW, dtype=np.int64)
 
 
 def fletcher32_sums(data: memoryview | bytes | np.ndarray) -> tuple[int, int]:
@@ -33,21 +36,22 @@ def fletcher32_sums(data: memoryview | bytes | np.ndarray) -> tuple[int, int]:
     raw = np.frombuffer(data, dtype=np.uint8)
     odd = raw.size % 2
     words = raw[:raw.size - odd].view("<u2")
-    n = words.size + odd
-    sum1 = sum2 = 0
+    total = weighted = 0  # sum of the words, and of each word times its index from 0
     segment = _ROW * _MAX_ROWS
     for start in range(0, words.size, segment):
         part = words[start:start + segment]
         rows = part.size // _ROW
         block = part[:rows * _ROW].reshape(rows, _ROW)
-        row_sums = block.sum(axis=1, dtype=np.uint32).astype(np.int64) % _MOD
-        col_sums = block.sum(axis=0, dtype=np.uint32).astype(np.int64) % _MOD
+        row_sums = block.sum(axis=1, dtype=np.uint32)
+        col_sums = block.sum(axis=0, dtype=np.uint32)
         tail = part[rows * _ROW:].astype(np.int64)
-        weight_rows = (n - start - _ROW * np.arange(rows, dtype=np.int64)) % _MOD
-        weight_tail = n - start - rows * _ROW - np.arange(tail.size, dtype=np.int64)
-        sum1 += int(row_sums.sum()) + int(tail.sum())
-        sum2 += (int((weight_rows * row_sums).sum()) - int((np.arange(_ROW) * col_sums).sum())
-                 + int((weight_tail * tail).sum()))
+        total += int(row_sums.sum(dtype=np.int64)) + int(tail.sum())
+        weighted += (start * int(row_sums.sum(dtype=np.int64))
+                     + _ROW * int(np.dot(np.arange(rows, dtype=np.int64), row_sums))
+                     + int(np.dot(_COLUMNS, col_sums))
+                     + int(np.dot(np.arange(start + rows * _ROW, start + part.size, dtype=np.int64), tail)))
+    n = words.size + odd
+    sum1, sum2 = total, n * total - weighted
     if odd:  # the last byte is the high byte of a last word, weight 1; as a little-endian word: itself
         sum1 += int(raw[-1])
         sum2 += int(raw[-1])

@@ -24,10 +24,10 @@ import os
 from pathlib import Path
 from typing import Any
 
-# Threads per Blosc2 chunk (read by the HDF5 filter and python-blosc2 alike). One: the HDF5 filter
-# makes a new Blosc2 context, and so new threads, for every 1 MiB chunk, which costs more than the
-# threads save (a 256 MiB write took 0.39-0.54 s with one thread, 0.72-0.81 s with two, on 2 cores);
-# whole-array reads run one thread per chunk instead (labflow.store.parallel_read).
+# Threads per Blosc2 chunk (read by c-blosc2, in the HDF5 filter and when labflow calls it). One:
+# the HDF5 filter makes a new Blosc2 context, and so new threads, for every 1 MiB chunk, which costs
+# more than the threads save (a 256 MiB write took 0.39-0.54 s with one thread, 0.72-0.81 s with
+# two, on 2 cores); whole-array reads run their own threads instead (labflow.store.parallel_read).
 os.environ.setdefault("BLOSC_NTHREADS", "1")
 
 import h5py  # noqa: E402

@@ -2,14 +2,11 @@
 
 HDF5 runs a dataset's filter pipeline one chunk at a time in the calling thread, so an h5py read of
 a Blosc2 + fletcher32 array keeps one core busy (``benchmarks/results/store_io.json``,
-``read_breakdown``). Here HDF5's chunk index gives each chunk's place in the file, and a pool of
-threads reads each chunk with ``pread``, checks its Fletcher-32 (:mod:`labflow.store.fletcher32`),
-decodes its Blosc2 frame (``python-blosc2``) and copies its blocks into place. Reading, checking and
-copying run without the GIL; the decoding holds it, and is the shortest of the four.
-
-Blosc2 frames of n-dimensional chunks (``b2nd``) hold the chunk as blocks in C order of the block
-grid, each block in C order and padded to the full block shape at the chunk's far edges; a plain
-frame holds the chunk in C order.
+``read_breakdown``). Here HDF5's chunk index gives each chunk's place in the file, and each of a
+few threads takes a run of chunks (its own part of the output): it reads each chunk with ``pread``,
+checks its Fletcher-32 (:mod:`labflow.store.fletcher32`), decodes its Blosc2 frame
+(:mod:`labflow.store.blosc2_frame`: the c-blosc2 of hdf5plugin's filter) and copies its blocks
+into place, all four without the GIL (numpy and ctypes let go of it).
 
 :func:`read_parallel` reads only what it fully understands: the filter pipeline exactly Blosc2 then
 fletcher32, every chunk stored with both, frames of the declared shape and item size, every checksum
@@ -19,27 +16,30 @@ filters then decide (and report damage as they always have).
 
 from __future__ import annotations
 
-import itertools
+import functools
 import math
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-import blosc2
 import h5py
 import numpy as np
 
-from labflow.store import h5layout  # noqa: F401  (registers the filter, sets BLOSC_NTHREADS first)
+from labflow.store import blosc2_frame, h5layout  # noqa: F401  (h5layout registers the filter first)
 from labflow.store.fletcher32 import fletcher32_matches
 from labflow.store.record import THREADED_READ_MIN_BYTES as MIN_BYTES
 
-blosc2.set_releasegil(True)  # decompress2 lets go of the GIL: the threads decode in parallel
 BLOSC2_FILTER = 32026  # the HDF5 filter id registered for Blosc2
 
 
 class _Unexpected(Exception):
     """A chunk this reader does not decode; the array is read through h5py instead."""
+
+
+@functools.cache
+def _decoder() -> blosc2_frame.Decoder:
+    return blosc2_frame.Decoder()
 
 
 def threads() -> int:
@@ -60,39 +60,31 @@ def _chunk_index(ds: h5py.Dataset) -> list[tuple[tuple[int, ...], int, int]] | N
     expected = math.prod(math.ceil(n / c) for n, c in zip(ds.shape, ds.chunks))
     if len(found) != expected or any(mask for _, mask, _, _ in found):
         return None  # chunks never written (fill value) or stored with a filter skipped
-    return [(offset, position, size) for offset, _, position, size in found]
+    return sorted((offset, position, size) for offset, _, position, size in found)
 
 
-def _frame(body: memoryview, chunk: tuple[int, ...], itemsize: int) -> tuple[blosc2.SChunk, tuple[int, ...]]:
-    """The Blosc2 super-chunk of one stored chunk and its block shape, checked against the dataset."""
-    try:
-        nd = blosc2.ndarray_from_cframe(body)
-    except RuntimeError:  # a frame without the n-dimensional layer: the chunk in C order
-        nd = None
-    try:
-        if nd is None:
-            schunk, blocks = blosc2.schunk_from_cframe(body), chunk
-            if "b2nd" in schunk.meta:
-                raise _Unexpected
-        elif tuple(nd.shape) == chunk and tuple(nd.chunks) == chunk:
-            schunk, blocks = nd.schunk, tuple(nd.blocks)
-        else:
-            raise _Unexpected
-    except RuntimeError as e:
-        raise _Unexpected from e
-    grid = [math.ceil(c / b) for c, b in zip(chunk, blocks)]
-    if (schunk.nchunks != 1 or schunk.typesize != itemsize
-            or schunk.chunksize != math.prod(grid) * math.prod(blocks) * itemsize):
+def _blocks(frame: blosc2_frame.Layout, chunk: tuple[int, ...], itemsize: int) -> tuple[int, ...]:
+    """The block shape of a stored chunk's frame, checked against the dataset (or :class:`_Unexpected`)."""
+    if frame.shape is None:  # a frame without the n-dimensional layer: the chunk in C order
+        blocks = chunk
+    elif (frame.shape == chunk and frame.chunkshape == chunk and frame.blockshape is not None
+          and len(frame.blockshape) == len(chunk)):
+        blocks = frame.blockshape
+    else:
         raise _Unexpected
-    return schunk, blocks
+    grid = [math.ceil(c / b) for c, b in zip(chunk, blocks)]
+    if frame.typesize != itemsize or frame.nbytes != math.prod(grid) * math.prod(blocks) * itemsize:
+        raise _Unexpected
+    return blocks
 
 
 class _Reader:
     """One whole-array read: the output, the open file and each thread's buffers."""
 
-    def __init__(self, fd: int, out: np.ndarray, chunk: tuple[int, ...]):
-        self.fd, self.out, self.chunk = fd, out, chunk
+    def __init__(self, fd: int, out: np.ndarray, chunk: tuple[int, ...], decoder: blosc2_frame.Decoder):
+        self.fd, self.out, self.chunk, self.decoder = fd, out, chunk, decoder
         self.local = threading.local()
+        self.layouts: dict[bytes, blosc2_frame.Layout] = {}
 
     def _buffer(self, name: str, nbytes: int) -> np.ndarray:
         buf = getattr(self.local, name, None)
@@ -101,31 +93,40 @@ class _Reader:
             setattr(self.local, name, buf)
         return buf[:nbytes]
 
+    def chunks_into_place(self, chunks: list[tuple[tuple[int, ...], int, int]]) -> None:
+        """Place a run of chunks (in C order of their offsets: one part of the output)."""
+        for chunk in chunks:
+            self.chunk_into_place(*chunk)
+
     def chunk_into_place(self, offset: tuple[int, ...], position: int, size: int) -> None:
         """Read, check, decode and place one stored chunk (raises :class:`_Unexpected`)."""
-        view = self._buffer("stored", size).data
-        if size <= 4 or os.preadv(self.fd, [view], position) != size:
+        stored = self._buffer("stored", size)
+        if size <= 4 or os.preadv(self.fd, [stored.data], position) != size:
             raise _Unexpected
-        if not fletcher32_matches(view[:-4], view[-4:].tobytes()):
+        if not fletcher32_matches(stored[:-4], stored[-4:].tobytes()):
             raise _Unexpected  # h5py's read reports the damage
-        schunk, blocks = _frame(view[:-4], self.chunk, self.out.itemsize)
-        decoded = self._buffer("decoded", schunk.chunksize)
+        frame = stored[:-4]
         try:
-            compressed = schunk.get_chunk(0)
-            if blosc2.get_cbuffer_sizes(compressed)[0] != decoded.size:
-                raise _Unexpected  # a short chunk would leave the buffer's old bytes in place
-            blosc2.decompress2(compressed, dst=decoded, nthreads=1)
-        except (RuntimeError, ValueError) as e:
+            layout = blosc2_frame.layout(frame.data, self.layouts)
+            blocks = _blocks(layout, self.chunk, self.out.itemsize)
+            decoded = self._buffer("decoded", layout.nbytes)
+            self.decoder.decode(frame, layout.nbytes, decoded)
+        except blosc2_frame.FrameError as e:
             raise _Unexpected from e
-        per_block = decoded.view(self.out.dtype).reshape(-1, *blocks)
-        grid = [range(math.ceil(c / b)) for c, b in zip(self.chunk, blocks)]
-        for k, corner in enumerate(itertools.product(*grid)):
-            start = [o + i * b for o, i, b in zip(offset, corner, blocks)]
-            stop = [min(s + b, o + c, n) for s, b, o, c, n in zip(start, blocks, offset, self.chunk,
-                                                                    self.out.shape)]
-            if all(e > s for s, e in zip(start, stop)):
-                self.out[tuple(map(slice, start, stop))] = per_block[k][
-                    tuple(slice(0, e - s) for s, e in zip(start, stop))]
+        self._place(decoded.view(self.out.dtype), offset, blocks)
+
+    def _place(self, decoded: np.ndarray, offset: tuple[int, ...], blocks: tuple[int, ...]) -> None:
+        """Copy the decoded blocks of the chunk at ``offset`` into the output, in one numpy copy."""
+        grid = [math.ceil(c / b) for c, b in zip(self.chunk, blocks)]
+        ndim = len(blocks)
+        # (g_0, .., g_d-1, b_0, .., b_d-1) as (g_0, b_0, g_1, b_1, ..): the padded chunk, axis by axis
+        tiles = decoded.reshape(*grid, *blocks).transpose([k for a in range(ndim) for k in (a, ndim + a)])
+        valid = [min(c, n - o) for c, n, o in zip(self.chunk, self.out.shape, offset)]
+        region = self.out[tuple(slice(o, o + v) for o, v in zip(offset, valid))]
+        if all(v == g * b for v, g, b in zip(valid, grid, blocks)):
+            np.reshape(region, tiles.shape, copy=False)[...] = tiles
+        else:  # blocks padded past the chunk, or a chunk past the array's edge
+            region[...] = tiles.reshape([g * b for g, b in zip(grid, blocks)])[tuple(map(slice, valid))]
 
 
 def read_parallel(path: Path, ds: h5py.Dataset, out: np.ndarray) -> bool:
@@ -139,10 +140,13 @@ def read_parallel(path: Path, ds: h5py.Dataset, out: np.ndarray) -> bool:
         return False
     fd = os.open(path, os.O_RDONLY)
     try:
-        reader = _Reader(fd, out, tuple(ds.chunks))
-        with ThreadPoolExecutor(threads()) as pool:
-            list(pool.map(lambda c: reader.chunk_into_place(*c), index))
-    except (_Unexpected, OSError):
+        reader = _Reader(fd, out, tuple(ds.chunks), _decoder())
+        n = threads()  # each thread a contiguous run of chunks: its own part of the output
+        share = math.ceil(len(index) / n)
+        runs = [index[k:k + share] for k in range(0, len(index), share)]
+        with ThreadPoolExecutor(n) as pool:
+            list(pool.map(reader.chunks_into_place, runs))
+    except (_Unexpected, blosc2_frame.FrameError, OSError):
         return False
     finally:
         os.close(fd)

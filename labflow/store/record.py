@@ -16,7 +16,7 @@ import numpy as np
 from labflow.errors import IntegrityError, NotFoundError, reason
 
 ENTRY = "entry"
-THREADED_READ_MIN_BYTES = 8 << 20  # smaller arrays read through h5py (as quick, and no python-blosc2 import)
+THREADED_READ_MIN_BYTES = 8 << 20  # smaller arrays read through h5py (as quick: no threads to start)
 
 
 @dataclass(frozen=True)
