@@ -14,7 +14,10 @@ order that alternates between repeats so that slow drifts of a shared machine ca
 - ``read:h5py:<codec>`` / ``read:store:<codec>``: the whole array back into memory, through h5py's
   filter pipeline and through ``Record.read`` (which decodes the default codec in threads,
   :mod:`labflow.store.parallel_read`). Reads come from the page cache (the file was just written),
-  so they measure decompression, not the disk.
+  so they measure decompression, not the disk. Before its timed read, each read case fills and frees
+  an array of the read's size: on this virtual machine the first touch of memory that the host has
+  not backed yet costs up to 2 s per GiB (against 0.2 s for memory touched before), and which
+  subprocess gets such memory is chance; so each read then pays ordinary page faults.
 
 ``--interleaved-reads N`` reruns only the read rows of the default codec: the files are written
 once and read once untimed (so all three are in the page cache alike), then read N times each in
@@ -103,6 +106,8 @@ def case(name: str, folder: Path, gib: float, cold: bool = False) -> dict:
     base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     path = folder / f"{who}-{codec}.h5"
     plain_filters = {"none": {}, "lzf": {"compression": "lzf", "shuffle": True, "fletcher32": True}}
+    if op == "read":  # memory the host has not backed costs up to 2 s/GiB to touch first (see above)
+        np.ones(make_shape(gib), np.float32)
     if cold and op == "read":
         _evict(Store.open(folder / f"store-{codec}").get("design:bench@latest").path if who == "store"
                else path)
@@ -306,9 +311,9 @@ def main() -> None:
         "machine": {"platform": platform.platform(), "python": platform.python_version(),
                     "cpus": os.cpu_count(), "blosc_threads": os.environ.get("BLOSC_NTHREADS", "1 (default)"),
                     "load_average_1min_before_and_after_each_repeat": load,
-                    "shared": "other jobs used the same 2 cores and disk during the run; each repeat "
-                              "runs every case once, in alternating order, and the ratios are taken "
-                              "within a repeat (then the median over repeats)",
+                    "shared": "the machine may be shared (see note); each repeat runs every case once, "
+                              "in alternating order, and the ratios are taken within a repeat (then "
+                              "the median over repeats)",
                     "note": args.note},
         "array": {"shape": list(make_shape(args.gib)), "dtype": "float32",
                   "bytes": any_row["array_bytes"]},
