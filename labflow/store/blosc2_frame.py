@@ -74,7 +74,7 @@ def unpack(buf: bytes, pos: int = 0, depth: int = 0) -> tuple[Any, int]:
         raise FrameError(f"msgpack type 0x{code:02x} does not belong in a frame header")
     if kind in ("str", "bin"):
         raw, pos = _take(buf, pos, n)
-        return (raw.decode("utf-8", "replace") if kind == "str" else raw), pos
+        return (raw.decode("latin-1") if kind == "str" else raw), pos  # latin-1: one char per byte
     if kind == "ext":
         return _take(buf, pos, 1 + n)
     items = []
@@ -133,10 +133,10 @@ def _parse(header: bytes, frame_size: int) -> Layout:
     if not isinstance(fields, list) or len(fields) < 10:
         raise FrameError("the frame header is not a msgpack array of its fields")
     _, _, declared_size, flags, nbytes, _, typesize = fields[:7]
-    if declared_size != frame_size or not isinstance(flags, str) or len(flags) != 4:
+    if declared_size != frame_size:
         raise FrameError(f"frame size {declared_size!r} is not the stored {frame_size} bytes")
-    if ord(flags[1]) & 0x0F != 0:
-        raise FrameError("not a contiguous frame")
+    if not isinstance(flags, str) or len(flags) != 4 or ord(flags[1]) & 0x0F != 0:
+        raise FrameError("not a contiguous frame (its flags)")
     if not (isinstance(nbytes, int) and isinstance(typesize, int) and nbytes >= 0 and typesize > 0):
         raise FrameError("the frame's sizes are not positive integers")
     metalayers = fields[-1]
