@@ -17,7 +17,7 @@ Positions are in metres measured from the lower edge of the first cell of an ima
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -86,7 +86,54 @@ def _position(image: np.ndarray, pitch: tuple[float, float],
     return (np.asarray(centroid(image) if centre_px is None else centre_px) + 0.5) * np.asarray(pitch)
 
 
-def align_to(simulated: np.ndarray, pitch_sim: tuple[float, float], measured: np.ndarray,
+@dataclass(frozen=True)
+class Cells:
+    """A simulated channel PSF as :func:`align_to` uses it: its size, energy and centroid, and its
+    cell energies by region, so that a simulation larger than memory is read only where the sensor
+    window falls (:func:`labflow.capture.sim_cells.streamed_cells`).
+
+    Attributes
+    ----------
+    shape
+        ``(h, w)`` cells of the whole simulated channel.
+    total
+        Its energy (the sum of its cells).
+    centroid_px
+        Its intensity-weighted centre ``(y, x)``, cells.
+    region
+        ``region(rows, cols)`` → the ``float64`` cell energies of that block (slices within ``shape``).
+    """
+
+    shape: tuple[int, int]
+    total: float
+    centroid_px: tuple[float, float]
+    region: Callable[[slice, slice], np.ndarray]
+
+    @classmethod
+    def of(cls, image: np.ndarray) -> Cells:
+        """The cells of an image held in memory."""
+        a = np.asarray(image, np.float64)
+        return cls((a.shape[0], a.shape[1]), float(a.sum()), centroid(a), lambda rows, cols: a[rows, cols])
+
+
+def _span(n: int, pitch_in: float, n_out: int, pitch_out: float, offset: float) -> slice:
+    """The input cells that output pixels ``0 .. n_out - 1`` starting at ``offset`` overlap (as
+    :func:`_integrate_axis` clips them)."""
+    lo = min(max(offset / pitch_in, 0.0), n)
+    hi = min(max((offset + n_out * pitch_out) / pitch_in, 0.0), n)
+    return slice(int(np.floor(lo)), max(int(np.floor(lo)), int(min(n, np.ceil(hi)))))
+
+
+def _integrate_cells(cells: Cells, pitch_in: tuple[float, float], shape_out: tuple[int, int],
+                     pitch_out: tuple[float, float], offset: tuple[float, float]) -> np.ndarray:
+    """:func:`pixel_integrate` of ``cells``, reading only the block the output pixels overlap."""
+    rows, cols = (_span(n, p, m, q, o) for n, p, m, q, o in zip(cells.shape, pitch_in, shape_out,
+                                                                pitch_out, offset))
+    local = (offset[0] - rows.start * pitch_in[0], offset[1] - cols.start * pitch_in[1])
+    return pixel_integrate(cells.region(rows, cols), pitch_in, shape_out, pitch_out, local)
+
+
+def align_to(simulated: np.ndarray | Cells, pitch_sim: tuple[float, float], measured: np.ndarray,
              pitch_sensor: tuple[float, float], centre_px: tuple[float, float] | None = None,
              iterations: int = 4) -> tuple[np.ndarray, float]:
     """One simulated channel on the measured channel's pixels, its centroid on the measured centroid.
@@ -98,7 +145,8 @@ def align_to(simulated: np.ndarray, pitch_sim: tuple[float, float], measured: np
     Parameters
     ----------
     simulated
-        ``(h, w)`` cell energies of the simulation, pitch ``pitch_sim`` (metres).
+        ``(h, w)`` cell energies of the simulation, pitch ``pitch_sim`` (metres), or its
+        :class:`Cells` (only the cells under the measured window are read).
     measured
         ``(H, W)`` measured PSF (background removed), pitch ``pitch_sensor`` (metres).
     centre_px
@@ -111,16 +159,16 @@ def align_to(simulated: np.ndarray, pitch_sim: tuple[float, float], measured: np
         The simulation integrated over the measured grid, and the fraction of its energy the
         measured window holds (1 when the window covers all of it).
     """
+    cells = simulated if isinstance(simulated, Cells) else Cells.of(simulated)
     target = _position(measured, pitch_sensor, centre_px)
-    offset = _position(simulated, pitch_sim) - target
-    total = float(simulated.sum())
+    offset = (np.asarray(cells.centroid_px) + 0.5) * np.asarray(pitch_sim) - target  # as _position
     for _ in range(max(1, iterations)):
-        out = pixel_integrate(simulated, pitch_sim, measured.shape, pitch_sensor, tuple(offset))
+        out = _integrate_cells(cells, pitch_sim, measured.shape, pitch_sensor, tuple(offset))
         if out.sum() <= 0:
             break
         offset = offset + (_position(out, pitch_sensor) - target)
-    out = pixel_integrate(simulated, pitch_sim, measured.shape, pitch_sensor, tuple(offset))
-    return out, float(out.sum() / total) if total > 0 else 0.0
+    out = _integrate_cells(cells, pitch_sim, measured.shape, pitch_sensor, tuple(offset))
+    return out, float(out.sum() / cells.total) if cells.total > 0 else 0.0
 
 
 def bayer_sampled(image: np.ndarray, colour: str, pattern: str, origin_px: tuple[int, int]) -> np.ndarray:
@@ -171,15 +219,30 @@ def channel_psfs(intensity: np.ndarray, wavelengths_m: Sequence[float],
         wavelength inside are left out.
     """
     stack = intensity[None] if intensity.ndim == 2 else intensity
+    return {name: channel_mean(stack, inside)
+            for name, inside in band_members(stack.shape[0], wavelengths_m, bands_m).items()}
+
+
+def channel_mean(stack: np.ndarray, inside: np.ndarray) -> np.ndarray:
+    """The equal-energy mean of the ``(L, h, w)`` PSFs selected by ``inside``, float64."""
+    return stack[inside].astype(np.float64).mean(axis=0)
+
+
+def band_members(n_psfs: int, wavelengths_m: Sequence[float],
+                 bands_m: Mapping[str, tuple[float, float]] = BANDS_M) -> dict[str, np.ndarray]:
+    """``{channel: mask}`` of the simulated wavelengths inside each channel's band (channels with
+    none are left out).
+
+    Raises
+    ------
+    InputError
+        When the simulation holds another number of PSFs than it lists wavelengths.
+    """
     lam = np.asarray(wavelengths_m, np.float64)
-    if stack.shape[0] != lam.size:
-        raise InputError(f"the simulation holds {stack.shape[0]} PSF(s) but lists {lam.size} wavelength(s)")
-    out = {}
-    for name, (lo, hi) in bands_m.items():
-        inside = (lam >= lo) & (lam < hi)
-        if inside.any():
-            out[name] = stack[inside].astype(np.float64).mean(axis=0)
-    return out
+    if n_psfs != lam.size:
+        raise InputError(f"the simulation holds {n_psfs} PSF(s) but lists {lam.size} wavelength(s)")
+    masks = {name: (lam >= lo) & (lam < hi) for name, (lo, hi) in bands_m.items()}
+    return {name: inside for name, inside in masks.items() if inside.any()}
 
 
 def encircled_energy(psf: np.ndarray, pitch: tuple[float, float], radii_m: np.ndarray,
@@ -296,7 +359,7 @@ class Comparison:
 
 
 def compare(measured: Mapping[str, np.ndarray], pitch_m: float,
-            simulated: Mapping[str, np.ndarray], pitch_sim: tuple[float, float],
+            simulated: Mapping[str, np.ndarray | Cells], pitch_sim: tuple[float, float],
             centroids_px: Mapping[str, tuple[float, float]] | None = None,
             bayer: tuple[str, tuple[int, int]] | None = None) -> Comparison:
     """Compare measured PSFs with simulated ones, channel by channel.
@@ -307,8 +370,8 @@ def compare(measured: Mapping[str, np.ndarray], pitch_m: float,
         ``{channel: (H, W)}`` measured PSFs, background removed, all on one crop of square
         pixels of side ``pitch_m`` (metres).
     simulated
-        ``{channel: (h, w)}`` simulated cell energies (see :func:`channel_psfs`), pitch
-        ``pitch_sim`` (metres). Only the channels present in both are compared.
+        ``{channel: (h, w)}`` simulated cell energies (see :func:`channel_psfs`) or their
+        :class:`Cells`, pitch ``pitch_sim`` (metres). Only the channels present in both are compared.
     centroids_px
         ``{channel: (y, x)}`` measured centroids in the crop's pixels (from the extraction);
         default each crop's plain centroid. B.3's centre pixel ``(h0, w0)`` is their mean, rounded.
@@ -338,8 +401,11 @@ def compare(measured: Mapping[str, np.ndarray], pitch_m: float,
         y, x = centroid(meas) if centroids_px is None else centroids_px[name]
         centre = (float(y), float(x))
         centres.append(centre)
-        sim, coverage = align_to(np.asarray(simulated[name], np.float64), pitch_sim, meas, pitch_sensor,
-                                 centre)
+        source = simulated[name]
+        if (source.total if isinstance(source, Cells) else float(np.sum(source))) <= 0:
+            raise InputError(f"simulated PSF channel {name} has no energy; simulate it again")
+        sim, coverage = align_to(source if isinstance(source, Cells) else np.asarray(source, np.float64),
+                                 pitch_sim, meas, pitch_sensor, centre)
         if bayer is not None and name in "RGB":
             sim = bayer_sampled(sim, name, *bayer)
         if coverage < 0.99:

@@ -1,7 +1,8 @@
 """Recipe ``report.psf``: a measured PSF against its simulation, as a report record (HTML and metrics).
 
 The capture goes RAW → linear RGB (B.4) → PSF extraction; the simulation is integrated over the
-sensor's pixels and aligned on the measured centroid (:mod:`labflow.capture.compare`). Where a scene
+sensor's pixels and aligned on the measured centroid (:mod:`labflow.capture.compare`), read in tiles
+and where the sensor window falls, never whole (:mod:`labflow.capture.sim_cells`). Where a scene
 was captured through the same lens, it is inverse-filtered with both PSFs (Fig. S6) and shown through
 the B.5 ISP. The page is stored in the record (array ``html``, UTF-8 bytes) with the two PSF stacks
 it compared (``psf_measured``, ``psf_simulated``: channels in ``metrics["channels"]`` order, unit sum,
@@ -17,6 +18,8 @@ from typing import TYPE_CHECKING
 from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
 from labflow.store import Array, Record
+
+TILE_PX = 1024  # the simulation is read in tiles of this many cells a side (all wavelengths)
 
 if TYPE_CHECKING:
     import numpy as np
@@ -96,9 +99,10 @@ def run(ctx: RunContext, p: Params) -> None:
     """Compare a measured PSF capture with a simulated PSF; store the report (HTML, metrics)."""
     import numpy as np
 
-    from labflow.capture.compare import channel_psfs, compare
+    from labflow.capture.compare import compare
     from labflow.capture.linear import clipped
     from labflow.capture.psf import extract_psf
+    from labflow.capture.sim_cells import streamed_cells
     from labflow.report.psf_report import build
 
     measured = ctx.input(p.measured, "psf_capture")
@@ -116,7 +120,10 @@ def run(ctx: RunContext, p: Params) -> None:
                 for c, n in zip(psf.channels, psf.saturated) if n]
     ctx.progress("PSF extracted", 0.3)
     sim_pitch = sim.arrays["intensity"].pitch or tuple(sim.metadata["pitch_m"])
-    channels = channel_psfs(sim.read("intensity"), sim.metadata["wavelengths_m"])
+    info = sim.arrays["intensity"]  # read in tiles and where the sensor window falls, never whole
+    channels = streamed_cells(sim.tiles("intensity", (TILE_PX, TILE_PX)),
+                              lambda index: sim.region("intensity", index), info.shape,
+                              sim.metadata["wavelengths_m"])
     cmp = compare({c: psf.channel(c) for c in psf.channels}, pitch, channels, sim_pitch,
                   psf.centroids_in_crop, bayer=(frame.pattern, psf.origin_px))
     ctx.progress("compared", 0.6)

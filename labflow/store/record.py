@@ -140,6 +140,11 @@ class Record:
                     slice(s, min(s + t, n)) for s, t, n in zip(starts, tile, shape[lead:]))
                 yield index, ds[index]
 
+    def region(self, name: str, index: tuple[slice, ...]) -> np.ndarray:
+        """The block ``index`` of array ``name``; only the chunks it overlaps are read."""
+        with self.open(name) as ds:
+            return ds[index]
+
     def nbytes(self) -> int:
         """Uncompressed size of all arrays, bytes."""
         return sum(math.prod(a.shape) * np.dtype(a.dtype).itemsize for a in self.arrays.values())

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
+import textwrap
 
 import numpy as np
 import pytest
@@ -16,6 +20,7 @@ from labflow.errors import InputError
 from labflow.recipes.params import build_params
 from labflow.recipes.runner import run_recipe
 from labflow.store import Array, Store
+from tests.conftest import EXACT_MALLOC
 
 SIM_PITCH, PIXEL, N = 1e-6, 4e-6, 40
 SIGMA = {450e-9: 7e-6, 550e-9: 6e-6, 650e-9: 8e-6}   # Gaussian PSF per wavelength, metres
@@ -166,6 +171,64 @@ def test_cli_wrote_the_page_and_its_json_and_lineage_reaches_the_inputs(lab):
                               "simulation:gauss", "-o", str(root / "x.json"), "--store", store])
     assert bad.exit_code == 2 and "give the HTML file's name" in bad.stderr
     assert len(lab["store"].log(kind="report")) == reports   # refused before any work
+
+
+CHILD = textwrap.dedent("""
+    import json, resource, sys
+    import numpy as np
+    from labflow.recipes.runner import run_recipe
+    from labflow.store import Store
+
+    root, headroom, shape = sys.argv[1], int(sys.argv[2]), tuple(json.loads(sys.argv[3]))
+    store = Store.open(root)
+    params = {"measured": "psf_capture:spot", "crop_px": int(sys.argv[4])}
+    # the same report on the small simulation first (imports, FFT plans, the page's figures); the
+    # limit then says the big run holds less than the headroom above that run's peak address space
+    small = run_recipe(store, "report.psf", {**params, "simulated": "simulation:gauss", "name": "small"})
+
+    def vm(key):
+        return next(int(l.split()[1]) * 1024 for l in open("/proc/self/status") if l.startswith(key))
+
+    hard = resource.getrlimit(resource.RLIMIT_AS)[1]
+    resource.setrlimit(resource.RLIMIT_AS, (vm("VmPeak:") + headroom, hard))
+    try:
+        np.ones(shape, np.float32)  # what the in-memory recipe read first: the whole intensity
+        sys.exit("the limit does not bind: the simulation fits")
+    except MemoryError:
+        pass
+    big = run_recipe(store, "report.psf", {**params, "simulated": "simulation:big", "name": "big"})
+    print(json.dumps({"small": small.outputs[0].id, "big": big.outputs[0].id}))
+""")
+
+
+@pytest.mark.slow  # ~15 s: a fresh interpreter and a 200 MB simulation read in tiles
+def test_a_simulation_three_times_the_memory_limit_is_compared_as_the_small_one(lab):
+    """The Gaussians of ``simulation:gauss`` on a 4096-cell canvas: the report must be the same."""
+    store, headroom, side = lab["store"], 64 << 20, 4096
+    sim = simulated()
+    corner = (1900, 2117)
+    with store.writer("simulation", "big", {**lab["sim"].metadata}) as w:
+        sink = w.create_array("intensity", (len(SIGMA), side, side), np.float32, "1",
+                              pitch=(SIM_PITCH, SIM_PITCH))
+        for y in range(0, side, 512):
+            strip = np.zeros((len(SIGMA), 512, side), np.float32)
+            rows = slice(max(corner[0], y), min(corner[0] + sim.shape[1], y + 512))
+            if rows.stop > rows.start:
+                strip[:, rows.start - y:rows.stop - y, corner[1]:corner[1] + sim.shape[2]] = \
+                    sim[:, rows.start - corner[0]:rows.stop - corner[0]]
+            sink[:, y:y + 512] = strip
+    assert 4 * len(SIGMA) * side**2 >= 3 * headroom
+    child = subprocess.run([sys.executable, "-c", CHILD, str(store.root), str(headroom),
+                            json.dumps([len(SIGMA), side, side]), str(N)], capture_output=True, text=True,
+                           timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1", **EXACT_MALLOC})
+    assert child.returncode == 0, child.stderr[-3000:]
+    ids = json.loads(child.stdout.strip().splitlines()[-1])
+    small, big = (store.get(ids[k]).metadata["metrics"]["channels"] for k in ("small", "big"))
+    for name, c in small.items():
+        for key in ("ncc", "peak_ratio", "mtf50_simulated_cy_per_mm", "simulated_energy_in_window"):
+            assert big[name][key] == pytest.approx(c[key], rel=1e-6), (name, key)
+    np.testing.assert_allclose(store.get(ids["big"]).read("psf_simulated"),
+                               store.get(ids["small"]).read("psf_simulated"), rtol=1e-6, atol=1e-12)
 
 
 def test_the_recipe_file_names_valid_parameters():
