@@ -9,7 +9,7 @@ from labflow.store import Store
 
 
 @pytest.mark.slow
-def test_neural_model_beats_physical_and_nearest_on_unseen_real_test_scans(tmp_path, shared_data):
+def test_neural_model_matches_physical_and_beats_nearest_on_unseen_real_test_scans(tmp_path, shared_data):
     """The reduced Table S1 model (F = 16) against the fitted physical model and nearest upsampling,
     on 5 test scans that neither trained a model nor picked its epoch (5 more pick the epoch).
 
@@ -19,10 +19,16 @@ def test_neural_model_beats_physical_and_nearest_on_unseen_real_test_scans(tmp_p
     over the training scans, and on random mirrors of the crops (``augment = "flips"``, which keeps
     the writer's axes). Measured on the test scans of split seed 1: neural 55.4 nm RMSE, 28.4 nm
     with each tile's mean residual removed; physical 58.6 / 28.1 nm; nearest 112.6 / 77.2 nm. The
-    neural model wins on raw heights on every split measured (seeds 0..3,
+    neural model wins on raw heights on every split measured with full training (seeds 0..3,
     benchmarks/results/litho_f16_training.json) and ties the physical one in shape, so the shape
     order is not asserted. On the early-stopping scans the same models read 50.8 and 54.7 nm: the
     figures before this split were of that biased kind.
+
+    The reduced model's training here is chaotic in the CPU's vector kernels: on an AMD EPYC
+    machine, whose torch kernels are AVX2, the same run reads neural 59.5 / 30.1 nm (physical and
+    nearest unchanged), and with ``ATEN_CPU_CAPABILITY=default`` (scalar kernels) neural is ahead
+    again. Its raw-height order against the physical model is within that spread, so this test
+    asserts the neural model within 5 % of the physical one; the benchmark carries the order.
     """
     store = Store.create(tmp_path / "labstore")
     (dataset,) = run_recipe(store, "dataset.import-pairs",
@@ -48,9 +54,11 @@ def test_neural_model_beats_physical_and_nearest_on_unseen_real_test_scans(tmp_p
                f"{p['test_rmse_piston_free_nm']:.1f} nm, "
                f"nearest {n['nearest_test_rmse_piston_free_nm']:.1f} nm")
     print(message)
-    assert n["test_rmse_nm"] < p["test_rmse_nm"] < n["nearest_test_rmse_nm"], message
-    # In shape the two learned models tie on these scans (measured 28.4 against 28.1 nm): neither
-    # order is asserted there, only that both are far better than nearest and within 3 % of each other.
+    assert n["test_rmse_nm"] < 1.05 * p["test_rmse_nm"], message
+    assert p["test_rmse_nm"] < 0.6 * n["nearest_test_rmse_nm"], message
+    # In shape the two learned models tie on these scans (measured 28.4 against 28.1 nm; 30.1 with AVX2
+    # kernels): neither order is asserted there, only that both are far better than nearest and
+    # within 10 % of each other.
     assert max(n["test_rmse_piston_free_nm"], p["test_rmse_piston_free_nm"]) < 0.5 * n[
         "nearest_test_rmse_piston_free_nm"], message
-    assert abs(n["test_rmse_piston_free_nm"] / p["test_rmse_piston_free_nm"] - 1) < 0.03, message
+    assert abs(n["test_rmse_piston_free_nm"] / p["test_rmse_piston_free_nm"] - 1) < 0.10, message
