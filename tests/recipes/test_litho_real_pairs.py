@@ -17,18 +17,20 @@ def test_neural_model_matches_physical_and_beats_nearest_on_unseen_real_test_sca
     across scans) is noise no layout-driven model can predict. Both learned models are therefore
     trained on the shape (``piston_free``: each crop's mean residual removed) with one offset refit
     over the training scans, and on random mirrors of the crops (``augment = "flips"``, which keeps
-    the writer's axes). Measured on the test scans of split seed 1: neural 55.4 nm RMSE, 28.4 nm
-    with each tile's mean residual removed; physical 58.6 / 28.1 nm; nearest 112.6 / 77.2 nm. The
-    neural model wins on raw heights on every split measured with full training (seeds 0..3,
-    benchmarks/results/litho_f16_training.json) and ties the physical one in shape, so the shape
-    order is not asserted. On the early-stopping scans the same models read 50.8 and 54.7 nm: the
-    figures before this split were of that biased kind.
+    the writer's axes). Measured on the test scans of split seed 1 on an earlier CI machine: neural
+    55.4 nm RMSE, 28.4 nm with each tile's mean residual removed; physical 58.6 / 28.1 nm; nearest
+    112.6 / 77.2 nm. On the early-stopping scans the same models read 50.8 and 54.7 nm: the figures
+    before this split were of that biased kind.
 
-    The reduced model's training here is chaotic in the CPU's vector kernels: on an AMD EPYC
-    machine, whose torch kernels are AVX2, the same run reads neural 59.5 / 30.1 nm (physical and
-    nearest unchanged), and with ``ATEN_CPU_CAPABILITY=default`` (scalar kernels) neural is ahead
-    again. Its raw-height order against the physical model is within that spread, so this test
-    asserts the neural model within 5 % of the physical one; the benchmark carries the order.
+    The reduced model's training is chaotic in the CPU's vector kernels: on an AMD EPYC machine,
+    whose torch kernels are AVX2, the same run reads neural 59.5 / 30.1 nm (physical and nearest
+    unchanged), and with ``ATEN_CPU_CAPABILITY=default`` (scalar kernels) neural is ahead again.
+    With these settings the neural model won on raw heights on all four splits measured on the
+    earlier machine and on three of them on this one (seeds 0..3,
+    benchmarks/results/litho_f16_training.json), and ties the physical one in shape. Its order
+    against the physical model on one split is within the kernels' spread, so this test asserts the
+    neural model within 5 % of the physical one (10 % in shape); the order is the benchmark's, over
+    splits.
     """
     store = Store.create(tmp_path / "labstore")
     (dataset,) = run_recipe(store, "dataset.import-pairs",
