@@ -53,6 +53,7 @@ import numpy as np
 
 OUT = Path(__file__).parent / "results" / "store_io.json"
 CODECS = ("blosc2-lz4", "gzip")
+SECTIONS = ("interleaved_reads", "interleaved_reads_cold", "read_breakdown")  # written by other modes
 TARGETS = {"default_write_over_raw": 0.5, "default_read_over_uncompressed_h5py": 0.5,
            "default_ratio_over_lzf": 1.0, "store_over_h5py": 0.85}
 
@@ -337,6 +338,8 @@ def main() -> None:
         "all_runs": rows,
     }
     OUT.parent.mkdir(exist_ok=True)
+    kept = json.loads(OUT.read_text()) if OUT.exists() else {}  # the other modes' runs, each with its command
+    summary.update({k: kept[k] for k in SECTIONS if k in kept})
     OUT.write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps({k: summary[k] for k in ("results_vs_targets", "ratios_median_of_repeats",
                                               "compression_ratio")}, indent=2))
