@@ -402,10 +402,10 @@ def compare(measured: Mapping[str, np.ndarray], pitch_m: float,
         centre = (float(y), float(x))
         centres.append(centre)
         source = simulated[name]
-        if (source.total if isinstance(source, Cells) else float(np.sum(source))) <= 0:
+        cells = source if isinstance(source, Cells) else Cells.of(source)
+        if cells.total <= 0:
             raise InputError(f"simulated PSF channel {name} has no energy; simulate it again")
-        sim, coverage = align_to(source if isinstance(source, Cells) else np.asarray(source, np.float64),
-                                 pitch_sim, meas, pitch_sensor, centre)
+        sim, coverage = align_to(cells, pitch_sim, meas, pitch_sensor, centre)
         if bayer is not None and name in "RGB":
             sim = bayer_sampled(sim, name, *bayer)
         if coverage < 0.99:

@@ -35,7 +35,8 @@ def streamed_cells(tiles: Iterable[tuple[Index, np.ndarray]], region: Callable[[
     wavelengths_m, bands_m
         As for :func:`labflow.capture.compare.channel_psfs`.
     """
-    members = band_members(1 if len(shape) == 2 else shape[0], wavelengths_m, bands_m)
+    flat = len(shape) == 2
+    members = band_members(1 if flat else shape[0], wavelengths_m, bands_m)
     sums = {name: np.zeros(3) for name in members}  # energy, sum of y * energy, sum of x * energy
     for index, block in tiles:
         stack = block[None] if block.ndim == 2 else block
@@ -48,9 +49,8 @@ def streamed_cells(tiles: Iterable[tuple[Index, np.ndarray]], region: Callable[[
     plane = (shape[-2], shape[-1])
     out = {}
     for name, (total, sy, sx) in sums.items():
-        centre = (sy / total, sx / total) if total > 0 else (float("nan"),) * 2
-        out[name] = Cells(plane, float(total), (float(centre[0]), float(centre[1])),
-                          _BlockCache(region, members[name], len(shape) == 2, plane).read)
+        centre = (float(sy / total), float(sx / total)) if total > 0 else (float("nan"),) * 2
+        out[name] = Cells(plane, float(total), centre, _BlockCache(region, members[name], flat, plane).read)
     return out
 
 

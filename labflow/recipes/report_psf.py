@@ -119,8 +119,8 @@ def run(ctx: RunContext, p: Params) -> None:
                 f"ratio and MTF are biased; capture again with a shorter exposure"
                 for c, n in zip(psf.channels, psf.saturated) if n]
     ctx.progress("PSF extracted", 0.3)
-    sim_pitch = sim.arrays["intensity"].pitch or tuple(sim.metadata["pitch_m"])
     info = sim.arrays["intensity"]  # read in tiles and where the sensor window falls, never whole
+    sim_pitch = info.pitch or tuple(sim.metadata["pitch_m"])
     channels = streamed_cells(sim.tiles("intensity", (TILE_PX, TILE_PX)),
                               lambda index: sim.region("intensity", index), info.shape,
                               sim.metadata["wavelengths_m"])

@@ -117,9 +117,9 @@ def layout(frame: bytes | memoryview, known: dict[bytes, Layout] | None = None) 
     key = header[:16] + header[24:39] + header[47:]
     canonical = header[15] == 0xcf and header[24] == 0xa4 and header[29] == 0xd3 and header[38] == 0xd3
     if known is not None and key in known:
-        if int.from_bytes(header[16:24], "big") != len(frame):
-            raise FrameError(f"frame size {int.from_bytes(header[16:24], 'big')} is not the stored "
-                             f"{len(frame)} bytes")
+        declared = int.from_bytes(header[16:24], "big")
+        if declared != len(frame):
+            raise FrameError(f"frame size {declared} is not the stored {len(frame)} bytes")
         return known[key]
     found = _parse(header, len(frame))
     if known is not None and canonical:

@@ -45,8 +45,9 @@ def fletcher32_sums(data: memoryview | bytes | np.ndarray) -> tuple[int, int]:
         row_sums = block.sum(axis=1, dtype=np.uint32)
         col_sums = block.sum(axis=0, dtype=np.uint32)
         tail = part[rows * _ROW:].astype(np.int64)
-        total += int(row_sums.sum(dtype=np.int64)) + int(tail.sum())
-        weighted += (start * int(row_sums.sum(dtype=np.int64))
+        in_rows = int(row_sums.sum(dtype=np.int64))
+        total += in_rows + int(tail.sum())
+        weighted += (start * in_rows
                      + _ROW * int(np.dot(np.arange(rows, dtype=np.int64), row_sums))
                      + int(np.dot(_COLUMNS, col_sums))
                      + int(np.dot(np.arange(start + rows * _ROW, start + part.size, dtype=np.int64), tail)))
