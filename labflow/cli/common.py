@@ -6,7 +6,7 @@ import json
 import signal
 import sys
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any, Optional
@@ -147,17 +147,18 @@ def progress_bar(description: str) -> Iterator[Callable[[str, float], None]]:
 
 
 def run_and_print(store: Path, name: str, *layers: dict[str, Any], as_json: bool,
-                  describe: Callable[[Any], str] | None = None):
+                  describe: Callable[[Any], str] | None = None, files: Sequence[Any] = ()):
     """Run a recipe with progress on stderr, then print its run record and outputs; return the result.
 
     Every recipe command prints the same JSON, ``{"run": ..., "outputs": [...]}``; ``describe(record)``
-    adds a few words (with units) after each output in the text form.
+    adds a few words (with units) after each output in the text form. ``files``
+    (:class:`labflow.outputs.OutputFile`) are written with the run, or not at all.
     """
     from labflow.recipes.runner import run_recipe
 
     s = open_store(store)
     with progress_bar(name) as progress:
-        result = run_recipe(s, name, *layers, progress=progress)
+        result = run_recipe(s, name, *layers, progress=progress, files=files)
     if as_json:
         print_json({"run": record_summary(result.run),
                     "outputs": [record_summary(r) for r in result.outputs]})

@@ -65,18 +65,22 @@ def _cross_table(recipe_file: Path, recipe: str, key: str, set_: list[str] | Non
                  output: Path | None, as_json: bool) -> None:
     """Run a cross-evaluation recipe file; print its table (``{key: {...}}`` with --json)."""
     from labflow.errors import InputError
+    from labflow.outputs import HTML, OutputFile, check_output
     from labflow.recipes.params import parse_overrides
     from labflow.recipes.runner import load_recipe_file, run_recipe
 
+    files = []
+    if output is not None:  # checked before any work; written with the run's records, or neither
+        check_output(output, HTML, store=store)
+        files.append(OutputFile(output, lambda records: records[-1].read("html").tobytes()))
     name, params = load_recipe_file(recipe_file)
     if name != recipe:
         raise InputError(f"{recipe_file} is a '{name}' recipe; `labflow design {recipe.split('.')[1]}` runs "
                          f"'{recipe}' files (recipes/hologram_{key}*.toml); run others with `labflow run`")
     with progress_bar(recipe) as progress:
-        result = run_recipe(open_store(store), recipe, params, parse_overrides(set_ or []), progress=progress)
+        result = run_recipe(open_store(store), recipe, params, parse_overrides(set_ or []), progress=progress,
+                            files=files)
     rec = result.outputs[-1]
-    if output is not None:
-        output.write_bytes(rec.read("html").tobytes())
     rows, columns, psnr = rec.metadata["rows"], rec.metadata["columns"], rec.metadata["psnr_db"]
     if as_json:
         print_json({key: {"rows": rows, "columns": columns, "psnr_db": psnr}})

@@ -189,13 +189,16 @@ def afm_register(scan: Annotated[str, typer.Argument(help="afm_scan record (heig
                 f"difference, dimensionless), scale {reg['scale']:.4f} (true / nominal pitch), "
                 f"{reg['method']}")
 
+    from labflow.outputs import PNG, OutputFile, check_output
+    from labflow.report.html import encode_png
+
+    files = []
+    if overlay is not None:  # checked before any work; written with the run's records, or neither
+        check_output(overlay, PNG, option="--overlay", store=store)
+        files.append(OutputFile(overlay, lambda records: encode_png(records[0].read("overlay"))))
     result = run_and_print(store, "afm.register", {"scan": scan, "layout": layout, "motion": motion,
                                                    "drift": drift, "upsample": upsample},
-                           as_json=as_json, describe=describe)
-    if overlay is not None:
-        from labflow.report.html import write_png
-
-        write_png(overlay, result.outputs[0].read("overlay"))
+                           as_json=as_json, describe=describe, files=files)
     if not as_json:
         reg = result.outputs[0].metadata["registration"]
         typer.echo("  scan px -> layout px: " + json.dumps(reg["matrix_scan_px_to_layout_px"]))

@@ -36,18 +36,20 @@ def report_psf(measured: Annotated[str, typer.Option(help="psf_capture record of
 
     Example: labflow report psf --measured psf_capture:spot --simulated simulation:lens -o report.html
     """
+    from labflow.outputs import OutputFile
     from labflow.recipes.params import parse_overrides
     from labflow.recipes.runner import run_recipe
-    from labflow.report.psf_report import output_paths, save
+    from labflow.report.psf_report import metrics_json
 
-    output_paths(output)  # refuse a bad -o before any work
+    page, data = _check_outputs(output, store)  # refuse a bad -o before any work
     s = open_store(store)
+    files = [OutputFile(page, lambda records: records[0].read("html").tobytes()),
+             OutputFile(data, lambda records: metrics_json(records[0]))]
     with progress_bar("report.psf") as progress:
         result = run_recipe(s, "report.psf", {"measured": measured, "simulated": simulated, "scene": scene,
                                               "white": white, "dark": dark},
-                            parse_overrides(set_ or []), progress=progress)
+                            parse_overrides(set_ or []), progress=progress, files=files)
     (rec,) = result.outputs
-    page, data = save(rec, output)
     metrics = rec.metadata["metrics"]
     if as_json:
         print_json({"run": record_summary(result.run), "output": record_summary(rec), "html": str(page),
@@ -71,8 +73,23 @@ def report_write(ref: Annotated[str, typer.Argument(help="report record (id or k
 
     Example: labflow run recipes/psf_report.toml ; labflow report write report:psf-demo-spot -o psf.html
     """
-    from labflow.report.psf_report import output_paths, save
+    from labflow.report.psf_report import save
 
-    output_paths(output)
+    _check_outputs(output, store)
     page, data = save(open_store(store).get(ref, "report"), output)
     typer.echo(f"{page}\n{data}")
+
+
+def _check_outputs(output: Path, store: Path) -> tuple[Path, Path]:
+    """The page ``-o`` names and its JSON beside it, each checked as an output (:mod:`labflow.outputs`).
+
+    A report rewrites its own files: an existing page or metrics JSON is replaced, anything else
+    at those paths is refused.
+    """
+    from labflow.outputs import HTML, REPORT_JSON, check_output
+    from labflow.report.psf_report import output_paths
+
+    page, data = output_paths(output)
+    check_output(page, HTML, store=store)
+    check_output(data, REPORT_JSON, store=store)
+    return page, data

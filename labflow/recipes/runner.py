@@ -2,7 +2,10 @@
 
 A run is atomic: the records a recipe puts are staged (written and hashed, not yet in the store)
 and committed together with the ``run`` record at the end, so a recipe that fails part-way, or a
-process killed mid-commit, stores nothing (:meth:`labflow.store.Store.commit_all`).
+process killed mid-commit, stores nothing (:meth:`labflow.store.Store.commit_all`). Files a
+command writes from the outputs (``files``: a report's page given with ``-o``) are written under
+temporary names before that commit and renamed into place after it, so a file that cannot be
+written leaves no record and no run (:mod:`labflow.outputs`).
 """
 
 from __future__ import annotations
@@ -18,11 +21,13 @@ from typing import Any
 
 from labflow import __version__
 from labflow.compat import tomllib
-from labflow.errors import InputError, reason
+from labflow.errors import InputError, StoreError, reason
 from labflow.memory import PeakMemory
+from labflow.outputs import OutputFile, output_error, place, stage
 from labflow.recipes.params import as_config, build_params
 from labflow.recipes.registry import load_recipe
 from labflow.store import Array, Record, Store
+from labflow.store.record import ArrayInfo
 from labflow.store.store import now_utc
 from labflow.store.writer import RecordWriter
 
@@ -102,18 +107,26 @@ def git_commit() -> str | None:
 
 
 def run_recipe(store: Store, name: str, *layers: Mapping[str, Any],
-               progress: Callable[[str, float], None] | None = None) -> RunResult:
+               progress: Callable[[str, float], None] | None = None,
+               files: Sequence[OutputFile] = ()) -> RunResult:
     """Run recipe ``name`` with parameters from ``layers`` (later ones win) and record the run.
 
     The parameters are checked in full before any work starts. The run record's
     ``peak_memory_bytes`` is the peak resident size during this run alone where the platform
     allows (``extra.peak_memory_scope`` = ``"run"``; see :mod:`labflow.memory` for how and its
     limits), with ``extra.memory_at_start_bytes`` the resident size when it began.
+
+    ``files`` are written from the outputs together with the run: each is staged beside its path
+    before the records are committed; a file that cannot be staged stores nothing (an
+    :class:`~labflow.errors.InputError`), a commit that fails removes the staged files, and after
+    the commit each is renamed into place (rewritten first where a record's version, in its
+    ``ref``, came out other than foreseen: another writer committed the same name meanwhile).
     """
     module = load_recipe(name)
     params = build_params(name, module.Params, *layers)
     store._require_writable(f"run recipe {name}")
     staged: list[RecordWriter] = []
+    pending: list[Path] = []
     ctx = RunContext(store, progress or (lambda message, fraction: None), staged=staged)
     started, t0 = now_utc(), time.perf_counter()
     try:
@@ -127,13 +140,72 @@ def run_recipe(store: Store, name: str, *layers: Mapping[str, Any],
                 "extra": {"pid": os.getpid(), "peak_memory_scope": memory.scope,
                           "memory_at_start_bytes": memory.start_bytes}}
         staged.append(store.writer("run", name, meta, parents=ctx.inputs))
+        foreseen = _foreseen_records(store, staged[:-1], ctx.outputs) if files else []
+        for f in files:
+            try:
+                pending.append(stage(f.path, f.content(foreseen)))
+            except OSError as e:
+                raise output_error(f.path, e) from e
     except BaseException:
         for writer in staged:
             writer.abort()
+        _discard(pending)
         raise
-    *outputs, run = store.commit_all(staged)
+    try:
+        *outputs, run = store.commit_all(staged)
+    except BaseException:
+        _discard(pending)
+        raise
     by_id = {r.id: r for r in outputs}
-    return RunResult(run, [by_id[r] for r in ctx.outputs])
+    records = [by_id[r] for r in ctx.outputs]
+    _place(files, pending, records, foreseen, run)
+    return RunResult(run, records)
+
+
+def _foreseen_records(store: Store, writers: Sequence[RecordWriter], order: Sequence[str]) -> list[Record]:
+    """The staged outputs as records, in ``order``, with the versions a commit now would give them.
+
+    Their arrays are read from the staged files; a record the store already holds keeps its version.
+    """
+    versions: dict[tuple[str, str], int] = {}
+    by_id: dict[str, Record] = {}
+    for w in writers:
+        header = w.seal()
+        held = store.catalog.query("id=?", (header["id"],))
+        if held:
+            version = held[0].version
+        else:
+            key = (w.kind, w.name)
+            if key not in versions:
+                with store.catalog.connect() as con:
+                    versions[key] = store.catalog.next_version(con, *key)
+            version, versions[key] = versions[key], versions[key] + 1
+        by_id[header["id"]] = Record(
+            id=header["id"], kind=w.kind, name=w.name, version=version, created="",
+            schema_version=header["schema_version"], parents=tuple(header["parents"]),
+            metadata=header["metadata"], labflow_version=__version__, path=w.tmp_path,
+            arrays={n: ArrayInfo.from_json(a) for n, a in header["arrays"].items()})
+    return [by_id[rid] for rid in order]
+
+
+def _discard(paths: Sequence[Path]) -> None:
+    for path in paths:
+        path.unlink(missing_ok=True)
+
+
+def _place(files: Sequence[OutputFile], pending: Sequence[Path], records: Sequence[Record],
+           foreseen: Sequence[Record], run: Record) -> None:
+    """Rename the staged files into place after the commit (rewriting them if a ref changed)."""
+    stale = [r.ref for r in records] != [r.ref for r in foreseen]
+    try:
+        for f, tmp in zip(files, pending):
+            place(stage(f.path, f.content(records)) if stale else tmp, f.path)
+    except OSError as e:
+        raise StoreError(f"cannot write {e.filename or 'an output file'}: {reason(e)}; the run is stored "
+                         f"({run.ref}, outputs {', '.join(r.ref for r in records)}): write its file "
+                         f"again from the record (e.g. `labflow report write`)") from e
+    finally:
+        _discard(pending)
 
 
 def load_recipe_file(path: Path) -> tuple[str, dict[str, Any]]:

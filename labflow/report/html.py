@@ -24,14 +24,22 @@ def png_bytes(image: np.ndarray, gamma: float = 1.0) -> bytes:
     return buf.tobytes()
 
 
-def write_png(path: Path, image: np.ndarray) -> Path:
-    """Save an 8-bit gray or RGB image (rows, columns[, 3]) as PNG."""
+def encode_png(image: np.ndarray) -> bytes:
+    """An 8-bit gray or RGB image (rows, columns[, 3]) encoded as PNG, as it is (no scaling)."""
     import cv2
 
     rgb = np.asarray(image, dtype=np.uint8)
-    if not cv2.imwrite(str(path), rgb[..., ::-1] if rgb.ndim == 3 else rgb):
-        raise OSError(f"cannot write PNG {path}")
-    return Path(path)
+    ok, buf = cv2.imencode(".png", rgb[..., ::-1] if rgb.ndim == 3 else rgb)
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def write_png(path: Path, image: np.ndarray) -> Path:
+    """Save an 8-bit gray or RGB image (rows, columns[, 3]) as PNG, whole or not at all."""
+    from labflow.outputs import write_atomic
+
+    return write_atomic(path, encode_png(image))
 
 
 @dataclass

@@ -211,12 +211,22 @@ def output_paths(path) -> tuple[Path, Path]:
     return page, page.with_suffix(".json")
 
 
-def save(record, path) -> tuple[Path, Path]:
-    """Write a report record's page to ``path`` and its metrics as JSON beside it (:func:`output_paths`)."""
+def metrics_json(record) -> bytes:
+    """A report record's metrics file: its id, ref and metrics as JSON (UTF-8)."""
     import json
 
+    return (json.dumps({"record": record.id, "ref": record.ref, **record.metadata["metrics"]},
+                       indent=2, allow_nan=False) + "\n").encode("utf-8")
+
+
+def save(record, path) -> tuple[Path, Path]:
+    """Write a report record's page to ``path`` and its metrics as JSON beside it (:func:`output_paths`).
+
+    Each file is written whole or not at all (:func:`labflow.outputs.write_atomic`).
+    """
+    from labflow.outputs import write_atomic
+
     page, data = output_paths(path)
-    page.write_bytes(record.read("html").tobytes())
-    data.write_text(json.dumps({"record": record.id, "ref": record.ref, **record.metadata["metrics"]},
-                               indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    write_atomic(page, record.read("html").tobytes())
+    write_atomic(data, metrics_json(record))
     return page, data

@@ -60,7 +60,8 @@ def export_bundle(store: Store, refs: Sequence[str], path: Path, force: bool = F
     path
         The bundle file; written under a temporary name and renamed, so it is whole or absent.
     force
-        Replace an existing file.
+        Replace an existing file, only where it is a labflow bundle (never a folder, another file,
+        the store or anything inside it: :func:`labflow.outputs.check_output`).
     portable
         Compress with gzip (readable by any HDF5 tool) instead of the store's codec.
 
@@ -69,11 +70,10 @@ def export_bundle(store: Store, refs: Sequence[str], path: Path, force: bool = F
     list of str
         The ids written, parents before children.
     """
+    from labflow.outputs import BUNDLE, check_output
+
     path = Path(path)
-    if path.is_dir():
-        raise InputError(f"-o {path} is a folder; give the bundle's file name, e.g. {path}/bundle.h5")
-    if path.exists() and not force:
-        raise InputError(f"-o {path} exists; choose another name or add --force to replace it")
+    check_output(path, BUNDLE, store=store.root, force=force)
     order: list[str] = []
 
     def visit(rid: str) -> None:

@@ -124,3 +124,56 @@ def test_a_process_killed_between_renames_leaves_no_output_without_its_run(store
     assert [r.name for r in reopened.log()] == ["next"]
     report = reopened.verify()
     assert report and not report.untracked
+
+
+def _page(records) -> bytes:
+    return "\n".join(f"{r.ref} {r.id} {r.read('height')[0, 0]:g}" for r in records).encode()
+
+
+def test_a_file_is_written_with_its_run_and_names_the_committed_refs(store, fake_recipe, tmp_path):
+    page = tmp_path / "page.txt"
+    result = runner.run_recipe(store, "fake", {"outputs": 2}, files=[runner.OutputFile(page, _page)])
+    assert page.read_bytes() == _page(result.outputs)
+    assert page.read_text().splitlines()[1].startswith("design:out-1@1 ")
+    again = runner.run_recipe(store, "fake", {"outputs": 2}, files=[runner.OutputFile(page, _page)])
+    assert [r.ref for r in again.outputs] == ["design:out-0@1", "design:out-1@1"]  # the same records
+    assert page.read_bytes() == _page(again.outputs) and not list(tmp_path.glob(".*.part"))
+
+
+def test_a_file_whose_ref_changed_during_the_commit_is_rewritten(store, fake_recipe, tmp_path):
+    page, calls = tmp_path / "page.txt", []
+
+    def content(records) -> bytes:
+        if not calls:  # another writer stores the same name between the staging and the commit
+            store.put("design", "out-0", design_meta(description="other"),
+                      {"height": Array(np.ones((8, 8)) * 1e-7, "m")})
+        calls.append([r.ref for r in records])
+        return _page(records)
+
+    result = runner.run_recipe(store, "fake", {"outputs": 1}, files=[runner.OutputFile(page, content)])
+    assert calls == [["design:out-0@1"], ["design:out-0@2"]]
+    assert result.outputs[0].ref == "design:out-0@2" and page.read_bytes() == _page(result.outputs)
+
+
+def test_a_file_that_cannot_be_written_stores_nothing(store, fake_recipe, tmp_path):
+    """The folder vanishes between the command's check and the write: no record, no run, no file."""
+    page = tmp_path / "gone" / "page.txt"
+    with pytest.raises(InputError, match=r"cannot write .*page.txt: no such file or directory; nothing was"):
+        runner.run_recipe(store, "fake", {"outputs": 2}, files=[runner.OutputFile(page, _page)])
+    assert store.log() == [] and _files(store) == []
+
+
+def test_a_failed_commit_leaves_no_file_and_no_temporary_file(store, fake_recipe, tmp_path, monkeypatch):
+    real = os.replace
+
+    def replace(src, dst):
+        if str(dst).endswith(".h5"):
+            raise OSError(28, "No space left on device")
+        real(src, dst)
+
+    monkeypatch.setattr("labflow.store.store.os.replace", replace)
+    page = tmp_path / "page.txt"
+    with pytest.raises(StoreError, match="nothing was stored"):
+        runner.run_recipe(store, "fake", {"outputs": 2}, files=[runner.OutputFile(page, _page)])
+    assert not page.exists() and not list(tmp_path.glob(".*.part"))
+    assert store.log() == [] and _files(store) == []

@@ -328,6 +328,11 @@ def test_export_refuses_existing_file_and_folder(store, tmp_path):
     assert out.read_bytes() == b"keep me"
     with pytest.raises(InputError, match="folder"):
         export_bundle(store, [recs[-1].ref], tmp_path)
+    with pytest.raises(InputError, match="is not a labflow bundle"):  # --force replaces only a bundle
+        export_bundle(store, [recs[-1].ref], out, force=True)
+    assert out.read_bytes() == b"keep me"
+    out.unlink()
+    export_bundle(store, [recs[0].ref], out)
     export_bundle(store, [recs[-1].ref], out, force=True)
     assert h5py.is_hdf5(out)
     assert [p.name for p in tmp_path.iterdir() if p.suffix == ".part"] == []
@@ -369,6 +374,12 @@ def test_cli_export_refuses_to_overwrite_and_init_refuses_unknown_codec(store, t
     run = CliRunner().invoke
     result = run(app, ["export-bundle", recs[-1].ref, "-o", str(out), "--store", str(store.root)])
     assert result.exit_code == 2 and "--force" in result.output and out.read_bytes() == b"keep me"
+    result = run(app, ["export-bundle", recs[-1].ref, "-o", str(out), "--force", "--portable",
+                       "--store", str(store.root)])  # --force replaces only a labflow bundle
+    assert result.exit_code == 2 and "is not a labflow bundle" in result.output
+    assert out.read_bytes() == b"keep me"
+    out.unlink()
+    assert run(app, ["export-bundle", recs[0].ref, "-o", str(out), "--store", str(store.root)]).exit_code == 0
     result = run(app, ["export-bundle", recs[-1].ref, "-o", str(out), "--force", "--portable",
                        "--store", str(store.root)])
     assert result.exit_code == 0 and h5py.is_hdf5(out)
