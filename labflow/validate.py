@@ -17,7 +17,16 @@ Numbers without a ``Range`` follow rules stated once here:
 - every float is finite (TOML's ``inf`` and ``nan`` are refused);
 - a length (named ``*_m``) is positive; where the default is 0, zero is allowed too (it means
   "not set": the caller picks the value); a pitch (named ``*pitch_m``) is a :data:`PITCH`;
-- an integer is at least 1, or at least 0 where the default is 0 (any where the default is < 0).
+- an integer is at least 1, or at least 0 where the default is 0 (any where the default is < 0);
+- an integer is at most :data:`MAX_COUNT` (2**31 - 1: no count, size or number of steps of a lab
+  recipe is larger; a larger one is a slip, and it would overflow the index types of numpy and
+  torch before any memory estimate could refuse it), unless its ``Range`` states an upper bound;
+  by name: a ``seed`` is in 0..2**63 - 1 (what numpy's and torch's generators take), a byte count
+  (``*_bytes``) at most 2**63 - 1, and gray ``levels`` at most :data:`MAX_LEVELS` (16-bit writers).
+
+Sizes whose memory depends on several fields (a grid of ``n`` pixels at ``r`` times finer) are
+checked against the machine's memory by the owner's ``memory_bytes()`` estimate
+(:func:`labflow.recipes.params.check_memory`), after these rules.
 
 Entry points, one coercer: :func:`fill` builds a dataclass from mappings (a recipe file, then
 ``--set`` flags), refusing unknown keys with the allowed ones; :func:`check_fields`, called from a
@@ -112,6 +121,13 @@ PITCH = Range(1e-12, 1.0, unit="m", what="a pitch", text="positive, from 1 pm to
 """A sample spacing, metres: from 1 pm (finer than any AFM, writer or sensor pixel) to 1 m (no
 lab grid is that coarse: a larger value is a unit slip, µm or nm typed as m)."""
 
+MAX_COUNT = 2**31 - 1
+"""The largest integer parameter without a stated upper bound (a count, a size in pixels, steps)."""
+MAX_SEED = 2**63 - 1
+"""The largest seed: numpy's ``default_rng`` and torch's ``manual_seed`` take 0..2**64 - 1."""
+MAX_LEVELS = 65536
+"""The most gray levels a writer has (16 bits; the DWL 66+ has 1024)."""
+
 Pitch = Annotated[float, PITCH]
 Length = Annotated[float, LENGTH]
 
@@ -168,6 +184,18 @@ def _int_floor(default: Any) -> int | None:
     if isinstance(default, int) and not isinstance(default, bool) and default < 0:
         return None
     return 0 if _zero_ok(default) else 1
+
+
+def _int_ceiling(key: str) -> tuple[int, str]:
+    """The largest value an integer field may take by its name, and what it is (for messages)."""
+    name = key.split("[")[0]
+    if name == "seed":
+        return MAX_SEED, "a seed"
+    if name.endswith("_bytes"):
+        return MAX_SEED, "a byte count"
+    if name == "levels":
+        return MAX_LEVELS, "a writer's number of gray levels"
+    return MAX_COUNT, "a count or size"
 
 
 def coerce(where: str, value: Any, hint: Any, key: str = "", default: Any = dataclasses.MISSING,
@@ -241,6 +269,9 @@ def coerce(where: str, value: Any, hint: Any, key: str = "", default: Any = data
             limit.check(where, value)
         elif floor is not None and value < floor:
             raise InputError(f"{where} is {value}; it must be at least {floor}")
+        ceiling, what = _int_ceiling(key)
+        if value > ceiling and (limit is None or math.isinf(limit.hi)):
+            raise InputError(f"{where} is {value}; {what} must be at most {ceiling}")
     return value
 
 

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 from labflow.choices import Motion
 from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
 from labflow.store import Array
+from labflow.validate import FRACTION, Range
 
 
 @dataclass(frozen=True)
@@ -24,8 +26,8 @@ class Params:
     layout: str
     motion: Motion = "homography"
     drift: bool = False
-    max_scale_error: float = 0.08
-    min_ncc: float = 0.5
+    max_scale_error: Annotated[float, FRACTION] = 0.08
+    min_ncc: Annotated[float, Range(-1, 1)] = 0.5
     upsample: int = 1  # sample the scan on a grid this many times finer than the layout's
 
 
@@ -34,6 +36,7 @@ def run(ctx: RunContext, p: Params) -> None:
     import numpy as np
 
     from labflow.afm.register import overlay, register, sample_on_layout
+    from labflow.recipes.params import require_memory
 
     scan = ctx.input(p.scan, "afm_scan")
     layout = ctx.input(p.layout, "layout")
@@ -44,6 +47,8 @@ def run(ctx: RunContext, p: Params) -> None:
     info = layout.arrays["gray"]
     if info.pitch is None:
         raise InputError(f"{layout.ref}: its gray array has no pitch; re-import the layout with --pitch")
+    require_memory(f"afm.register of {layout.ref} ({info.shape[0]} x {info.shape[1]} px) at upsample "
+                   f"{p.upsample}", 32 * info.shape[0] * info.shape[1] * p.upsample**2, "lower upsample")
     gray = layout.read("gray").astype(np.float64)
     z = scan.read("height")
     result = register(z, gray, tuple(scan.metadata["pitch_m"]), tuple(layout.metadata["pitch_m"]),

@@ -4,11 +4,12 @@ table record."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
 from labflow.store import Array
+from labflow.validate import FRACTION, POSITIVE
 
 if TYPE_CHECKING:
     from labflow.design.tables import Setup, TableResult, Trained
@@ -41,12 +42,24 @@ class TableParams:
     steps_per_epoch: int = 20
     max_epochs: int = 30
     patience: int = 10
-    train_lr: float = 1e-2
-    val_fraction: float = 0.25
+    train_lr: Annotated[float, POSITIVE] = 1e-2
+    val_fraction: Annotated[float, FRACTION] = 0.25
     steps: int = 80
-    lr: float = 0.03
-    beta: float = 0.1
+    lr: Annotated[float, POSITIVE] = 0.03
+    beta: Annotated[float, POSITIVE] = 0.1
     seed: int = 0
+
+    def memory_bytes(self) -> int:
+        """Peak memory estimate, bytes (:mod:`labflow.design.footprint`): the largest of a design
+        (``design_px``, else ``target_px``, at the simulation pitch), the training layouts through the
+        true process and one training step of the neural model at the finest ``r`` the table uses."""
+        from labflow.design.footprint import hologram_bytes, layouts_bytes, training_bytes
+
+        ratio = self.design_pitch_m / self.simulation_pitch_m
+        r = max(self.r, *getattr(self, "ratios", ()), getattr(self, "standard_r", 0))
+        return max(hologram_bytes(self.design_px or self.target_px, ratio),
+                   layouts_bytes(2 * self.train_layouts, int(self.layout_px * ratio)),
+                   training_bytes(self.batch, self.crop, r, self.f0, self.fi, self.n_blocks))
 
 
 def put_model(ctx: RunContext, name: str, kind: str, m: Trained, truth: dict[str, Any]) -> str:

@@ -67,6 +67,15 @@ class Params:
     tile_px: int = 256
     device: Literal["auto", "cpu", "cuda"] = "auto"
 
+    def memory_bytes(self) -> int:
+        """Peak memory estimate, bytes (:func:`labflow.design.footprint.hologram_bytes`), where
+        ``design_px`` is given; a litho model's ratio, and a design of the target's size, are known
+        only from the inputs and checked in ``run`` before the design starts."""
+        from labflow.design.footprint import hologram_bytes
+
+        ratio = self.design_pitch_m / (self.simulation_pitch_m or self.design_pitch_m)
+        return hologram_bytes(self.design_px, ratio)
+
 
 @dataclass(frozen=True)
 class Target:
@@ -126,10 +135,11 @@ def run(ctx: RunContext, p: Params) -> None:
     import numpy as np
     import torch
 
+    from labflow.design.footprint import hologram_bytes
     from labflow.design.forward import DesignForward, quantise
     from labflow.design.hologram import LossNotFinite, design_hologram, gs_heights, random_heights, score
     from labflow.optics.thin_element import wave_height
-    from labflow.recipes.params import as_config
+    from labflow.recipes.params import as_config, require_memory
 
     if p.device == "cuda" and not torch.cuda.is_available():
         raise InputError("design.hologram: device = 'cuda' but torch sees no CUDA device; use 'auto' or "
@@ -148,6 +158,8 @@ def run(ctx: RunContext, p: Params) -> None:
                             simulation_pitch=p.simulation_pitch_m or None, polarity=p.optic,
                             propagation=p.propagation, tile=p.tile_px)
     shape = (p.design_px, p.design_px) if p.design_px else (target.shape[0], target.shape[1])
+    require_memory(f"design.hologram of a {shape[0]} x {shape[1]} px design at ratio {forward.ratio}",
+                   hologram_bytes(max(shape), forward.ratio), "lower design_px or use a smaller target")
     out_shape = forward.output_grid(shape).shape
     if target.shape[0] > out_shape[0] or target.shape[1] > out_shape[1]:
         raise InputError(f"target {tgt.name} is {tuple(target.shape)} px, larger than the {out_shape} far "

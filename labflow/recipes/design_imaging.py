@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from labflow.errors import InputError
 from labflow.recipes.checkpoints import load_checkpoint, save_checkpoint
@@ -21,6 +21,7 @@ from labflow.recipes.inputs import litho_stage, resolve_material, writer_levels
 from labflow.recipes.params import as_config
 from labflow.recipes.runner import RunContext
 from labflow.store import Array
+from labflow.validate import POSITIVE, Range
 
 if TYPE_CHECKING:
     from labflow.design.forward import LithoStage
@@ -70,11 +71,11 @@ class Params:
     calibration: str = ""
     sensor_pitch_m: float = 5.36e-6
     sensor_px: int = 31
-    target_sigma_px: float = 0.0
+    target_sigma_px: Annotated[float, Range(0)] = 0.0
     ee_radius_m: float = 0.0
     steps: int = 500
-    lr: float = 0.03
-    eps: float = 1e-8
+    lr: Annotated[float, POSITIVE] = 0.03
+    eps: Annotated[float, Range(0)] = 1e-8
     init: Literal["fresnel", "random"] = "fresnel"
     seed: int = 0
     checkpoint_every: int = 50
@@ -84,12 +85,14 @@ class Params:
     report: bool = True
 
     def memory_bytes(self) -> int:
-        """Peak memory estimate, bytes: per simulation pixel ~16 B of relief and mask plus, per
-        wavelength kept for the backward pass, ~64 B (its field, the 2×-padded spectrum, |U|²)."""
+        """Peak memory estimate, bytes (:func:`labflow.design.footprint.imaging_bytes`): per
+        simulation pixel ~16 B of relief and mask plus, per wavelength kept for the backward pass,
+        ~64 B (its field, the 2×-padded spectrum, |U|²); per channel its PSF on the sensor."""
+        from labflow.design.footprint import imaging_bytes
+
         sim = self.simulation_pitch_m or self.design_pitch_m
-        n = math.ceil(self.aperture_m / sim)
         count = len(self.wavelengths_m) or self.channels
-        return n * n * (16 + 64 * count)
+        return imaging_bytes(math.ceil(self.aperture_m / sim), count, self.sensor_px)
 
 
 def _spectrum(p: Params):

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Annotated
 
 from labflow.errors import InputError
 from labflow.recipes.cross_tables import TableParams, put_model, put_table, target_of
 from labflow.recipes.runner import RunContext
+from labflow.validate import POSITIVE
 
 if TYPE_CHECKING:
     from labflow.design.tables import Setup, Trained
@@ -35,9 +36,19 @@ class Params(TableParams):
     sigma_m: float = 0.8e-6
     physical_layouts: int = 3
     physical_steps: int = 60
-    physical_lr: float = 0.05
+    physical_lr: Annotated[float, POSITIVE] = 0.05
     neural_model: str = ""
     physical_model: str = ""
+
+    def memory_bytes(self) -> int:
+        """Peak memory estimate, bytes: the tables' (:meth:`TableParams.memory_bytes`), or the
+        physical model's blur of its layouts (:func:`labflow.design.footprint.blur_bytes`) if larger."""
+        from labflow.design.footprint import blur_bytes
+
+        ratio = self.design_pitch_m / self.simulation_pitch_m
+        return max(super().memory_bytes(), blur_bytes(int(self.layout_px * ratio),
+                                                      self.sigma_m / self.simulation_pitch_m,
+                                                      self.physical_layouts))
 
 
 def trained_model(ctx: RunContext, ref: str, setup: Setup, r: int, kind: str) -> Trained:

@@ -25,6 +25,13 @@ class Params:
     rows: int = 7
     cols: int = 7
 
+    def memory_bytes(self) -> int:
+        """Peak memory estimate, bytes: the uint16 image (with its margin of twice the gap) twice,
+        as drawn and as stored, and ~256 B of patch table per patch."""
+        pitch = self.patch_px + self.gap_px
+        height, width = 4 * self.gap_px + self.rows * pitch, 4 * self.gap_px + self.cols * pitch
+        return 4 * height * width + 256 * self.rows * self.cols
+
 
 def run(ctx: RunContext, p: Params) -> None:
     """Draw a rows × cols step wedge with gray levels spread over 1..L-1 (supplement Fig. S1).

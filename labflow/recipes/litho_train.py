@@ -47,6 +47,31 @@ class Params(TrainConfig):
     sigma_m: float = 1e-6
     test_fraction: Annotated[float, Range(0, 1, hi_open=True)] = RECIPE_TEST_FRACTION
 
+    def memory_bytes(self) -> int:
+        """Peak memory estimate of one training step of the neural model, bytes
+        (:func:`labflow.design.footprint.training_bytes`), at ratio 1: the dataset's ratio is known
+        only from the inputs, so this is a lower bound that refuses only sizes far too large."""
+        from labflow.design.footprint import training_bytes
+
+        if self.model != "neural":
+            return 0
+        return training_bytes(self.batch, self.crop, 1, self.f0, self.fi, self.n_blocks)
+
+
+def _require_memory(p: Params, r: int, output_pitch: list[float]) -> None:
+    """Refuse a training whose step, at the dataset's ratio ``r``, needs more memory than is available."""
+    from labflow.design.footprint import blur_bytes, training_bytes
+    from labflow.recipes.params import require_memory
+
+    if p.model == "neural":
+        need = training_bytes(p.batch, p.crop, r, p.f0, p.fi, p.n_blocks)
+    elif p.model == "physical":
+        need = blur_bytes(p.crop * r, p.sigma_m / min(output_pitch), p.batch)
+    else:
+        return
+    require_memory(f"litho.train of a {p.model} model (batch {p.batch}, crop {p.crop}, r = {r})", need,
+                   "lower batch or crop" + (", or sigma_m" if p.model == "physical" else ""))
+
 
 def _model_config(p: Params, r: int, pitch: list[float], inputs: np.ndarray,
                   targets: np.ndarray) -> dict[str, Any]:
@@ -80,6 +105,7 @@ def run(ctx: RunContext, p: Params) -> None:
     ds = ctx.input(p.dataset, "dataset")
     pin, pout = ds.metadata["input_pitch_m"], ds.metadata["output_pitch_m"]
     r = upsample_ratio(pin, pout, ds.ref)
+    _require_memory(p, r, pout)
     if ds.arrays["inputs"].units != "m":
         raise InputError(f"{ds.ref} inputs are in '{ds.arrays['inputs'].units}'; litho.train needs layout "
                          f"heights in m")

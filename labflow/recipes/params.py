@@ -5,7 +5,10 @@ the command line. Everything is checked before anything runs, by :mod:`labflow.v
 validation idiom of labflow: its docstring states the type and range rules). Unknown keys are
 refused with the close match and the allowed keys; a ``Literal`` field lists its allowed values.
 A recipe whose ``Params`` has a ``memory_bytes()`` method is also refused when that estimate of its
-peak memory exceeds the machine's physical memory (the message says how much it would need).
+peak memory exceeds the memory this machine has available (``MemAvailable`` of ``/proc/meminfo``,
+else its physical memory; :func:`available_memory_bytes`); the message says how much it would need.
+A size known only from the inputs (a target image's side) is checked the same way in ``run``,
+before anything of that size is allocated (:func:`require_memory`).
 
 A new recipe follows the idiom in its ``Params``:
 
@@ -32,16 +35,41 @@ from labflow.validate import fill
 P = TypeVar("P")
 
 
-def check_memory(recipe: str, params: Any) -> None:
-    """Refuse parameters whose ``memory_bytes()`` estimate exceeds the machine's physical memory."""
-    estimate = getattr(params, "memory_bytes", None)
-    if estimate is None:
-        return
-    need = estimate()
-    have = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+def available_memory_bytes() -> int:
+    """Memory this machine can give a new computation now, bytes.
+
+    ``MemAvailable`` of ``/proc/meminfo`` (free memory plus caches the kernel can drop) where the
+    platform has it, else the physical memory. Tests replace this function to fix the figure.
+    """
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+
+
+def require_memory(what: str, need: float, hint: str = "choose a coarser pitch or a smaller size") -> None:
+    """Refuse a computation whose estimated peak memory ``need`` (bytes) exceeds what is available.
+
+    Raises
+    ------
+    InputError
+        One line: what, the memory it would need and what this machine has available.
+    """
+    have = available_memory_bytes()
     if need > have:
-        raise InputError(f"recipe '{recipe}' with these parameters would need {_size(need)} of memory; "
-                         f"this machine has {_size(have)}; choose a coarser pitch or a smaller size")
+        raise InputError(f"{what} would need {_size(need)} of memory; this machine has {_size(have)} "
+                         f"available; {hint}")
+
+
+def check_memory(recipe: str, params: Any) -> None:
+    """Refuse parameters whose ``memory_bytes()`` estimate exceeds the memory available."""
+    estimate = getattr(params, "memory_bytes", None)
+    if estimate is not None:
+        require_memory(f"recipe '{recipe}' with these parameters", estimate())
 
 
 def _size(nbytes: float) -> str:

@@ -13,11 +13,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Annotated
 
 from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
 from labflow.store import Array, Record
+from labflow.validate import POSITIVE
 
 TILE_PX = 1024  # the simulation is read in tiles of this many cells a side (all wavelengths)
 
@@ -38,8 +39,8 @@ class Params:
     white: str = ""
     dark: str = ""
     crop_px: int = 64
-    min_snr: float = 10.0
-    wiener_nsr: float = 1e-3
+    min_snr: Annotated[float, POSITIVE] = 10.0
+    wiener_nsr: Annotated[float, POSITIVE] = 1e-3
     name: str = ""
 
 

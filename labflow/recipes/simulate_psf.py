@@ -32,6 +32,11 @@ class Params:
     name: str = ""
     working_memory_bytes: int = 256 << 20
 
+    def memory_bytes(self) -> int:
+        """Peak memory estimate, bytes: the working memory asked for, twice (a strip being
+        propagated while the next is read), whatever the layout's size."""
+        return 2 * self.working_memory_bytes
+
 
 def run(ctx: RunContext, p: Params) -> None:
     """Simulate the replica's PSF at a distance: thin element with dispersion, then BL-ASM, streamed."""

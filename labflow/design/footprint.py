@@ -1,0 +1,52 @@
+"""Peak memory estimates of the designs and trainings, bytes, from their sizes alone (nothing allocated).
+
+Recipes refuse parameters whose estimate exceeds the memory available before any work starts
+(:func:`labflow.recipes.params.check_memory`). Each figure is a per-sample cost times a sample count;
+the per-sample costs were read from the runs' ``peak_memory_bytes`` (above the memory at start) and
+rounded up, so an estimate errs towards refusing: a conventional ``design.hologram`` of 1536² px
+peaked 844 MB and of 512² px 341 MB, ~240 B per added simulation pixel.
+"""
+
+from __future__ import annotations
+
+import math
+
+HOLOGRAM_BYTES_PER_PIXEL = 256
+"""Adam through the forward model: relief, field, 2×-padded spectrum, far field, their gradients."""
+IMAGING_BYTES_PER_PIXEL = 16
+IMAGING_BYTES_PER_PIXEL_CHANNEL = 64
+"""Relief and mask per simulation pixel, plus per channel its field, padded spectrum and |U|²."""
+
+
+def hologram_bytes(design_px: int, ratio: float) -> int:
+    """A hologram design of ``design_px``² writer pixels simulated ``ratio`` times finer, bytes."""
+    side = int(design_px * max(ratio, 1.0))
+    return HOLOGRAM_BYTES_PER_PIXEL * side * side
+
+
+def imaging_bytes(simulation_px: int, channels: int, sensor_px: int) -> int:
+    """A broadband imaging design of ``simulation_px``² simulation pixels and ``channels``
+    wavelengths, with a PSF of ``sensor_px``² sensor pixels per channel, bytes."""
+    per_pixel = IMAGING_BYTES_PER_PIXEL + IMAGING_BYTES_PER_PIXEL_CHANNEL * channels
+    grid = simulation_px * simulation_px * per_pixel
+    return grid + 16 * channels * sensor_px * sensor_px
+
+
+def training_bytes(batch: int, crop: int, ratio: int, f0: int, fi: int, n_blocks: int) -> int:
+    """One step of the neural litho model (Table S1) on ``batch`` crops of ``crop``² input pixels,
+    output ``ratio`` times finer: float32 activations of every layer at the output size, kept for the
+    backward pass, with their gradients and Adam's moments (×3), bytes."""
+    side = crop * max(ratio, 1)
+    return 12 * batch * side * side * max(f0, fi, 1) * (2 * n_blocks + 2)
+
+
+def layouts_bytes(count: int, side_px: int) -> int:
+    """``count`` float64 layouts of ``side_px``² pixels, bytes."""
+    return 8 * count * side_px * side_px
+
+
+def blur_bytes(side_px: int, sigma_px: float, batch: int) -> int:
+    """The physical litho model's Gaussian blur of ``batch`` images of ``side_px``² pixels, padded by
+    its kernel's half-width ``ceil(4 sigma_px)`` each side: float32, with gradients (×4), bytes."""
+    padded = side_px + 2 * math.ceil(4 * sigma_px)
+    return 16 * max(batch, 1) * padded * padded
