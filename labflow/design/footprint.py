@@ -4,7 +4,10 @@ Recipes refuse parameters whose estimate exceeds the memory available before any
 (:func:`labflow.recipes.params.check_memory`). Each figure is a per-sample cost times a sample count;
 the per-sample costs were read from the runs' ``peak_memory_bytes`` (above the memory at start) and
 rounded up, so an estimate errs towards refusing: a conventional ``design.hologram`` of 1536² px
-peaked 844 MB and of 512² px 341 MB, ~240 B per added simulation pixel.
+peaked 844 MB and of 512² px 341 MB, ~240 B per added simulation pixel; ``design.imaging`` of a
+0.2 mm aperture at 2 µm (100² px) peaked 298 MB with 8 channels and 370 MB with 64, ~128 B per
+pixel and channel, and of 2 mm (1000² px) with 3 channels 720 MB, ~36 B per pixel besides (the
+~300 MB of torch itself is common to every run and left out).
 """
 
 from __future__ import annotations
@@ -13,9 +16,10 @@ import math
 
 HOLOGRAM_BYTES_PER_PIXEL = 256
 """Adam through the forward model: relief, field, 2×-padded spectrum, far field, their gradients."""
-IMAGING_BYTES_PER_PIXEL = 16
-IMAGING_BYTES_PER_PIXEL_CHANNEL = 64
-"""Relief and mask per simulation pixel, plus per channel its field, padded spectrum and |U|²."""
+IMAGING_BYTES_PER_PIXEL = 48
+IMAGING_BYTES_PER_PIXEL_CHANNEL = 160
+"""Relief and mask per simulation pixel, plus per channel its field, padded spectrum, |U|² and
+their gradients."""
 
 
 def hologram_bytes(design_px: int, ratio: float) -> int:

@@ -86,8 +86,8 @@ class Params:
 
     def memory_bytes(self) -> int:
         """Peak memory estimate, bytes (:func:`labflow.design.footprint.imaging_bytes`): per
-        simulation pixel ~16 B of relief and mask plus, per wavelength kept for the backward pass,
-        ~64 B (its field, the 2×-padded spectrum, |U|²); per channel its PSF on the sensor."""
+        simulation pixel ~48 B of relief and mask plus, per wavelength kept for the backward pass,
+        ~160 B (its field, the 2×-padded spectrum, |U|², gradients); per channel its PSF on the sensor."""
         from labflow.design.footprint import imaging_bytes
 
         sim = self.simulation_pitch_m or self.design_pitch_m
