@@ -197,15 +197,14 @@ def _place(files: Sequence[OutputFile], pending: Sequence[Path], records: Sequen
            foreseen: Sequence[Record], run: Record) -> None:
     """Rename the staged files into place after the commit (rewriting them if a ref changed)."""
     stale = [r.ref for r in records] != [r.ref for r in foreseen]
-    try:
-        for f, tmp in zip(files, pending):
+    for f, tmp in zip(files, pending):
+        try:
             place(stage(f.path, f.content(records)) if stale else tmp, f.path)
-    except OSError as e:
-        raise StoreError(f"cannot write {e.filename or 'an output file'}: {reason(e)}; the run is stored "
-                         f"({run.ref}, outputs {', '.join(r.ref for r in records)}): write its file "
-                         f"again from the record (e.g. `labflow report write`)") from e
-    finally:
-        _discard(pending)
+        except OSError as e:
+            _discard(pending)
+            raise StoreError(f"cannot write {f.path}: {reason(e)}; the run is stored ({run.ref}, outputs "
+                             f"{', '.join(r.ref for r in records)}): write the file again from its record "
+                             f"(e.g. `labflow report write`)") from e
 
 
 def load_recipe_file(path: Path) -> tuple[str, dict[str, Any]]:
