@@ -38,10 +38,12 @@ def imaging_bytes(simulation_px: int, channels: int, sensor_px: int) -> int:
 
 def training_bytes(batch: int, crop: int, ratio: int, f0: int, fi: int, n_blocks: int) -> int:
     """One step of the neural litho model (Table S1) on ``batch`` crops of ``crop``² input pixels,
-    output ``ratio`` times finer: float32 activations of every layer at the output size, kept for the
-    backward pass, with their gradients and Adam's moments (×3), bytes."""
-    side = crop * max(ratio, 1)
-    return 12 * batch * side * side * max(f0, fi, 1) * (2 * n_blocks + 2)
+    output ``ratio`` times finer, bytes: its ``2 n_blocks + 2`` convolutions run on the input grid
+    (float32 activations of up to ``max(f0, fi)`` channels, kept for the backward pass with their
+    gradients and the ReLUs' outputs, ×3), the last one with ``ratio``² channels that PixelShuffle
+    spreads on the output grid (with the target, the loss and their gradients, ×4)."""
+    pixels = batch * crop * crop
+    return 12 * pixels * max(f0, fi, 1) * (2 * n_blocks + 2) + 16 * pixels * max(ratio, 1) ** 2
 
 
 def layouts_bytes(count: int, side_px: int) -> int:

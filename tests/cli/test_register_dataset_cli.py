@@ -77,3 +77,13 @@ def test_dataset_build_cuts_aligned_pairs(registered, tmp_path):
     bad.write_text(recipe.read_text().replace("output_pitch_m = 1e-7", "output_pitch_m = 3e-8"))
     result = invoke("run", bad, "--store", store.root)
     assert result.exit_code == 2 and "not an integer" in result.stderr
+
+
+def test_an_upsample_too_large_for_memory_is_refused_before_registering(registered):
+    store, _ = registered
+    before = [r.id for r in store.log()]
+    result = invoke("afm", "register", "afm_scan:FOV11-Height", "--layout", "layout:FOV11", "--upsample",
+                    "100000", "--store", store.root)
+    assert result.exit_code == 2 and result.output.strip().count("\n") == 0, result.output
+    assert "at upsample 100000 would need" in result.output and "lower upsample" in result.output
+    assert [r.id for r in store.log()] == before

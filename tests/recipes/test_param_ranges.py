@@ -249,3 +249,19 @@ def test_every_numeric_parameter_at_an_absurd_value_is_refused_in_one_line_or_co
     assert {(name, k) for k, v in accepted if v == "-1"} <= NEGATIVE_OK
     assert not {k for k, v in accepted if v == "nan"}
     _nothing_stored(store)
+
+
+@pytest.mark.parametrize("model, setting, message", [
+    ("physical", {"sigma_m": 1e3}, "physical model .* would need .*; lower batch or crop, or sigma_m"),
+    ("neural", {"crop": 2048, "f0": 1, "fi": 1}, "neural model .* would need .*; lower batch or crop"),
+])
+def test_a_training_step_too_large_at_the_datasets_ratio_is_refused(monkeypatch, model, setting, message):
+    """litho.train knows its ratio only from the dataset: checked there, before the model is built."""
+    from labflow.recipes import litho_train, params
+
+    monkeypatch.setattr(params, "available_memory_bytes", lambda: 8 * GB, raising=False)
+    p = build_params("litho.train", litho_train.Params, {"dataset": "x", "model": model}, setting)
+    with pytest.raises(InputError, match=message):
+        litho_train._require_memory(p, 10, [1e-7, 1e-7])
+    litho_train._require_memory(build_params("litho.train", litho_train.Params, {"dataset": "x"}), 10,
+                                [1e-7, 1e-7])  # the paper's model at r = 10 fits
