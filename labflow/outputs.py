@@ -122,7 +122,7 @@ def check_output(path: Path | str, kind: FileKind, *, option: str = "-o", store:
         raise InputError(f"{where} is a symbolic link; labflow writes a file of its own there only: "
                          f"give the target's path or another name")
     if given.is_dir():
-        raise InputError(f"{where} is a folder; give the file's name, e.g. {given / 'out'}")
+        raise InputError(f"{where} is a folder; give the name of the file to write, outside the store")
     folder = given.parent
     if not folder.is_dir():
         what = "is not a folder" if folder.exists() else "does not exist"
