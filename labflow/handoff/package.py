@@ -2,9 +2,16 @@
 
 The layout is read tile by tile through :class:`LayoutSource`, so memory stays bounded by one tile
 (plus one PNG/TIFF row band) whatever its size; OASIS is the exception, converted by gdstk from
-the package's GDS in memory. Everything is written into a hidden temporary folder beside the
-target, verified by reading it back (:func:`labflow.handoff.verify.verify_package`), and only then
-renamed into place: a crash or a full disk never leaves a folder that looks complete.
+the package's GDS in memory. Everything is written into a hidden transaction folder beside the
+target, verified by reading it back (:func:`labflow.handoff.verify.verify_package`), zipped there
+where asked, and only then put in place, the folder and its zip as one unit
+(:mod:`labflow.handoff.swap`): a crash, a SIGKILL or a full disk never leaves a folder that looks
+complete, nor a folder and a zip of different exports, and ``--force`` replaces only a package
+labflow wrote.
+
+Every file of the package is listed in the manifest's ``files`` with its size and sha256, the
+preview too (format ``"preview"``); only ``manifest.json`` itself is not. The manifest names the
+zip written with it (``"zip"``), whose ``manifest.json`` holds the same bytes.
 """
 
 from __future__ import annotations
@@ -13,8 +20,6 @@ import datetime as dt
 import hashlib
 import json
 import math
-import os
-import secrets
 import shutil
 import time
 import zipfile
@@ -30,11 +35,21 @@ from labflow.errors import InputError
 from labflow.handoff.grid import DBU_M, USER_UNIT_M, Grid
 from labflow.handoff.layers import layer_tables
 from labflow.handoff.rects import check_gray, tiled_rectangles
+from labflow.handoff.swap import (
+    READY,
+    begin,
+    check_replaceable,
+    commit,
+    recover,
+    swap,
+    transaction_name,
+)
 
 FORMATS: tuple[str, ...] = get_args(ExportFormat)
 SUFFIX = {"gds": ".gds", "oasis": ".oas", "tiff": ".tif", "png": ".png", "bmp": ".bmp"}
 MANIFEST = "manifest.json"
 PREVIEW = "preview.png"
+FORMAT_VERSION = 2  # 2: the preview is a listed file and the manifest names its zip
 MAX_CELLS_AND_REFS = 8192  # Heidelberg DWL 66 conversion rule
 BLOCK = 1024  # rectangles are found in blocks of at most this many pixels a side
 BAND_BYTES = 1 << 24  # bitmap row bands, bytes of gray levels per band
@@ -78,6 +93,7 @@ class ExportOptions:
 
     ``layer_map`` maps gray -> (layer, datatype); ``None`` puts gray g on layer g, datatype 0.
     ``depth_columns`` add level-table columns: name -> function of the used grays (metres).
+    ``protected`` paths (the store) are never replaced, nor is a folder that holds one.
     """
 
     formats: tuple[str, ...] = ("gds",)
@@ -86,6 +102,7 @@ class ExportOptions:
     layer_map: dict[int, tuple[int, int]] | None = None
     zip: bool = False
     force: bool = False
+    protected: tuple[str, ...] = ()
     depth_columns: dict[str, Callable[[np.ndarray], np.ndarray]] = field(default_factory=dict)
 
 
@@ -229,19 +246,35 @@ def _level_table(src: LayoutSource, opt: ExportOptions, counts: np.ndarray, laye
 
 
 def _zip(folder: Path, target: Path) -> None:
-    tmp = target.with_name(f".{target.name}.part-{secrets.token_hex(4)}")
-    try:
-        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-            for p in sorted(folder.iterdir()):
-                z.write(p, p.name)
-        os.replace(tmp, target)
-    finally:
-        tmp.unlink(missing_ok=True)
+    """Zip the package files of ``folder`` into ``target`` (plain names, deflated) and read it back."""
+    names = sorted(p.name for p in folder.iterdir())
+    with zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as z:
+        for name in names:
+            z.write(folder / name, name)
+    with zipfile.ZipFile(target) as z:
+        bad = z.testzip()
+        if bad is not None or z.namelist() != names:
+            raise InputError(f"the zip {target} did not read back ({bad or 'member list differs'}); "
+                             f"free disk space and export again")
+
+
+def preview_of(gray: np.ndarray, levels: int) -> np.ndarray:
+    """The 8-bit preview of a gray image: every ``step``-th pixel (at most 1024 a side), scaled to 0..255."""
+    step = max(1, math.ceil(max(gray.shape) / PREVIEW_PX))
+    return _preview_bytes(np.asarray(gray[::step, ::step], np.int64), levels)
+
+
+def _preview_bytes(sample: np.ndarray, levels: int) -> np.ndarray:
+    return np.rint(sample * (255 / max(levels - 1, 1))).astype(np.uint8)
 
 
 def export_package(src: LayoutSource, out: Path | str, opt: ExportOptions, name: str = "layout",
                    verify: Callable[[Path], Any] | None = None) -> dict[str, Any]:
-    """Write, verify and move into place the handoff package of ``src`` at folder ``out``.
+    """Write, verify and put into place the handoff package of ``src`` at folder ``out`` (and ``out.zip``).
+
+    An earlier export of ``out`` that was killed is first recovered (:func:`labflow.handoff.swap.recover`).
+    An existing ``out`` (or ``out.zip``) is replaced only with ``force``, only if labflow wrote it
+    (:func:`labflow.handoff.swap.check_replaceable`), and only once the new package is complete.
 
     Parameters
     ----------
@@ -258,50 +291,57 @@ def export_package(src: LayoutSource, out: Path | str, opt: ExportOptions, name:
     Raises
     ------
     InputError
-        For bad options or layout values, an existing ``out`` without ``force``, a failed write
-        (disk full) or a failed verification; nothing is then left at ``out``.
+        For bad options or layout values, an existing ``out`` without ``force`` or one labflow did
+        not write, a failed write (disk full) or a failed verification; ``out`` is then unchanged.
     """
-    from labflow.handoff.verify import verify_package
+    from labflow.handoff.verify import Against, verify_package
 
     out = Path(out)
     _check_options(src, opt)
-    targets = [out] + ([out.with_name(out.name + ".zip")] if opt.zip else [])
-    for t in targets:
-        if t.exists() and not opt.force:
-            raise InputError(f"{t} already exists; choose a new folder or pass --force to replace it")
+    zip_target = out.with_name(out.name + ".zip")
+    recover(out)
+    for target in (out, zip_target):
+        if target.exists() or target.is_symlink():
+            if target == zip_target and not opt.zip:
+                raise InputError(f"{zip_target} (an earlier export's zip) is beside {out} and would disagree "
+                                 f"with the new folder; pass --zip to replace it too, or move it away")
+            check_replaceable(target, [Path(p) for p in opt.protected], opt.force)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.part-{os.getpid()}-{secrets.token_hex(4)}")
+    t = out.with_name(transaction_name(out))
+    new = t / "new"
     try:
-        tmp.mkdir()
+        begin(t, out)
+        new.mkdir()
         t0, c0 = time.perf_counter(), time.process_time()
-        manifest = _write_into(tmp, src, opt, name)
+        manifest = _write_into(new, src, opt, name, zip_target.name if opt.zip else None)
         t1, c1 = time.perf_counter(), time.process_time()
-        check = (verify or (lambda folder: verify_package(folder, reference=src)))(tmp)
+        check = (verify or (lambda folder: verify_package(folder, lookup=lambda _: Against(reference=src))))(
+            new)
         manifest["timing_s"] = {"write": t1 - t0, "verify": time.perf_counter() - t1,
                                 "write_cpu": c1 - c0, "verify_cpu": time.process_time() - c1}
         if not check.ok:
             raise InputError(f"the exported package failed its read-back check: {check.verdict}")
         check.folder = str(out)
         manifest["verification"] = check.summary()
-        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
-        if opt.force and out.exists():
-            old = out.with_name(f".{out.name}.old-{secrets.token_hex(4)}")
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
+        (new / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
         if opt.zip:
-            _zip(out, targets[1])
+            _zip(new, t / "new.zip")
+        commit(t)
+        swap(t, out)
     except OSError as e:
-        raise InputError(f"writing the package {out} failed ({e}); nothing was left at {out}; free "
-                         f"disk space or choose another folder") from e
+        if (t / READY).exists():
+            raise InputError(f"putting the package {out} in place failed ({e}); the new package waits in "
+                             f"{t}: fix the cause and run the export again to finish it") from e
+        raise InputError(f"writing the package {out} failed ({e}); nothing was left at or changed in {out}; "
+                         f"free disk space or choose another folder") from e
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if t.exists() and not (t / READY).exists():
+            shutil.rmtree(t, ignore_errors=True)
     return manifest
 
 
-def _write_into(tmp: Path, src: LayoutSource, opt: ExportOptions, name: str) -> dict[str, Any]:
+def _write_into(tmp: Path, src: LayoutSource, opt: ExportOptions, name: str,
+                zip_name: str | None) -> dict[str, Any]:
     from labflow.io.bitmap import write_png
 
     counts, preview, bbox = _survey(src)
@@ -330,15 +370,15 @@ def _write_into(tmp: Path, src: LayoutSource, opt: ExportOptions, name: str) -> 
         path = tmp / f"{stem}{SUFFIX[fmt]}"
         _write_bitmap(path, fmt, src)
         files.append({"path": path.name, "format": fmt})
+    write_png(tmp / PREVIEW, preview.shape, [_preview_bytes(preview, src.levels)], bits=8)
+    files.append({"path": PREVIEW, "format": "preview"})
     for entry in files:
         p = tmp / entry["path"]
         entry.update(bytes=p.stat().st_size, sha256=sha256_file(p))
-    top = max(src.levels - 1, 1)
-    write_png(tmp / PREVIEW, preview.shape, [np.rint(preview * (255 / top)).astype(np.uint8)], bits=8)
     h, w = src.shape
     dy, dx = src.pitch_m
     manifest = {
-        "format": "labflow-handoff", "format_version": 1,
+        "format": "labflow-handoff", "format_version": FORMAT_VERSION,
         "created": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "layout": {"id": src.info.get("id"), "ref": src.info.get("ref"), "dtype": src.dtype,
                    "sha256": src.sha256},
@@ -352,6 +392,7 @@ def _write_into(tmp: Path, src: LayoutSource, opt: ExportOptions, name: str) -> 
         "written_levels": "all" if opt.write_zero else "gray 0 (unexposed) is not written in GDS/OASIS",
         "level_table": _level_table(src, opt, counts, layer, datatype, polygons),
         "files": files,
+        "zip": zip_name,
     }
     if vector:
         manifest["gds"] = {"dbu_m": DBU_M, "user_unit_m": USER_UNIT_M,

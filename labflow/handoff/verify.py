@@ -1,19 +1,41 @@
-"""Read a handoff package back and prove it writes the layout: pixels, geometry rules, checksums.
+"""Read a handoff package back as an adversary would and prove it writes the layout: pixels, values, rules.
 
-Each file is re-read by a reader other than the one that wrote it (gdstk for GDS and OASIS,
-tifffile for TIFF, OpenCV for PNG and BMP), rasterised back onto the pitch grid and compared with
-the layout: with the layout itself where the caller can supply it (the store record), and always
-with the layout's content hash in the manifest. The vector files must also keep the Heidelberg
-DWL 66 conversion rules: no doubled consecutive vertices, no self-crossing, no polygon over or
-inside another on any layer (every pixel covered at most once), at most 8,192 cell definitions and
-references, reference depth at most 16, coordinates within ±2000 mm, at most 8,190 vertices.
+What is checked, and against what:
+
+- ``manifest.json``: every field typed and bounded (:mod:`labflow.handoff.manifest`); with the
+  layout record (from the store, or the layout being exported), every value the writer uses
+  (layout id, ref, dtype and sha256, ``size_px``, ``pitch_m``, ``levels``, ``polarity``, ``writer``,
+  lineage) must equal the record's; without one only the manifest's own layout sha256 can be
+  checked, and the verdict says so and what stayed unchecked. Where the store holds handoff
+  records of the layout, the manifest's sha256 must be one of theirs (the manifest labflow wrote).
+- The files: every file of the folder (or member of the zip, :mod:`labflow.handoff.package_zip`)
+  listed in the manifest, every listed file present, exactly once, with its size and sha256.
+- The pixels: each layout file re-read by a reader other than the one that wrote it (gdstk for
+  GDS and OASIS, in a child process, :mod:`labflow.handoff.vector_check`; tifffile for TIFF,
+  OpenCV for PNG and BMP, :mod:`labflow.handoff.bitmap_check`), rasterised back onto the pitch grid
+  and compared with the layout record pixel for pixel where there is one, and always with the
+  layout's content hash. The level table (grays and pixel counts), ``bbox_m`` and the preview
+  (its every pixel) must follow from those pixels.
+- The vector files must also keep the Heidelberg DWL 66 conversion rules: no doubled consecutive
+  vertices, no self-crossing, no polygon over or inside another on any layer (every pixel covered at
+  most once), at most 8,192 cell definitions and references, reference depth at most 16,
+  coordinates within ±2000 mm, at most 8,190 vertices; the manifest's ``gds`` counts must match.
+- The folder and its zip must hold the same manifest (:mod:`labflow.handoff.swap`), and no export
+  may be half-way through replacing them.
+
+Memory: the vector child holds a count (int16) and a gray (int32) image of the layout; this process
+holds one uint16 image per layout file; a manifest whose size would need more than the machine's
+available memory is refused before anything is read.
 """
 
 from __future__ import annotations
 
-import json
+import hashlib
+import os
+import sys
 import tempfile
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,14 +43,41 @@ from typing import Any
 import numpy as np
 
 from labflow.errors import InputError
-from labflow.handoff.grid import MAX_EXTENT_M, Grid
-from labflow.handoff.package import MANIFEST, MAX_CELLS_AND_REFS, LayoutSource, sha256_file
-from labflow.handoff.raster import Polygons, crossing_edges, doubled_vertices, rasterise
-from labflow.validate import check_pitch
+from labflow.handoff.bitmap_check import read_bitmap
+from labflow.handoff.manifest import MAX_MANIFEST_BYTES, max_file_bytes, parse_manifest
+from labflow.handoff.package import MANIFEST, PREVIEW, LayoutSource, preview_of, sha256_file
+from labflow.handoff.swap import pending, zip_manifest_bytes
 
-MAX_VERTICES = 8190
-MAX_PIXELS = 1 << 36  # a manifest claiming more pixels than a 2 m layout at 10 nm is not trusted
-MAX_REF_DEPTH = 16
+CHECKER = [sys.executable, "-m", "labflow.handoff.vector_check"]
+BYTES_PER_PIXEL = 16  # the child's count and gray images, its saved copy, this process's image and masks
+
+
+@dataclass(frozen=True)
+class Against:
+    """What a package is checked against, as found from its manifest (e.g. in a store).
+
+    Attributes
+    ----------
+    reference : LayoutSource or None
+        The layout record.
+    where : str
+        Where it came from, for the verdict (``"store /lab/labstore"``); empty for the layout being exported.
+    handoffs : dict
+        Handoff record ref -> the ``manifest_sha256`` it keeps, for the manifest's layout.
+    refusal : str or None
+        Why the package cannot be of this store's layout (its ref names another record).
+    note : str
+        Why there is no layout record (``"layout id 1a2b… is not in store …"``).
+    """
+
+    reference: LayoutSource | None = None
+    where: str = ""
+    handoffs: dict[str, str] = field(default_factory=dict)
+    refusal: str | None = None
+    note: str = ""
+
+
+Lookup = Callable[[dict[str, Any]], Against]
 
 
 @dataclass
@@ -57,27 +106,37 @@ class PackageReport:
     problems: list[str] = field(default_factory=list)
     layout: str = ""
     against: str = "manifest hash"
+    checked: str = ""
+    handoff: str = ""
 
     @property
     def ok(self) -> bool:
-        return not self.problems and all(not f.problems and f.identical for f in self.files)
+        return (not self.problems and bool(self.files)
+                and all(not f.problems and f.identical for f in self.files))
 
     def __bool__(self) -> bool:
         return self.ok
 
     @property
     def verdict(self) -> str:
-        """One line: the first problem, or what was proved."""
+        """One line: the first problem, or what was proved against what."""
         for p in self.problems:
             return f"{self.folder}: {p}"
         for f in self.files:
             if f.problems:
                 return f"{self.folder}: {f.path}: {f.problems[0]}"
+        if not self.files:
+            return f"{self.folder}: no layout file was checked"
+        for f in self.files:
+            if not f.identical:
+                return f"{self.folder}: {f.path}: was not proved identical to the layout"
         vec = [f for f in self.files if f.polygons is not None]
         rules = (f"; {max(f.polygons or 0 for f in vec)} polygons, no overlaps, DWL 66 rules hold"
                  if vec else "")
-        return (f"{self.folder}: OK, {len(self.files)} file(s) ({', '.join(f.format for f in self.files)}) "
-                f"pixel-identical to {self.layout} (checked against the {self.against}){rules}")
+        formats = ", ".join(f.format for f in self.files)
+        return (f"{self.folder}: OK, {len(self.files)} file(s) ({formats}) and the preview pixel-identical "
+                f"to {self.layout} (checked against the {self.against}); "
+                f"{self.checked}{self.handoff}{rules}")
 
     def summary(self) -> dict[str, Any]:
         """What goes into the manifest: the verdict and per-file, per-level counts."""
@@ -86,164 +145,23 @@ class PackageReport:
                           for f in self.files]}
 
     def to_json(self) -> dict[str, Any]:
-        return {"ok": self.ok, "files": [f.to_json() for f in self.files]}
+        return {"ok": self.ok, "verdict": self.verdict, "against": self.against,
+                "files": [f.to_json() for f in self.files]}
 
 
 def _digest(gray: np.ndarray, dtype: str) -> str:
-    import hashlib
-
     a = np.ascontiguousarray(gray.astype(np.dtype(dtype).newbyteorder("<")))
     return hashlib.sha256(a.reshape(-1).view(np.uint8).data).hexdigest()
 
 
-def _structure(path: Path, fmt: str, rep: FileReport):
-    """The file as gdstk reads it, with the structure rules (units, one top cell, cells and
-    references, depth) checked into ``rep.problems``; ``None`` where it cannot be used."""
-    from labflow.io.gds import read_vector
-
+def _available_bytes() -> int:
     try:
-        vf = read_vector(path, fmt)
-    except InputError as e:
-        rep.problems.append(str(e).split(": ", 1)[-1])
-        return None
-    if fmt == "gds" and not (np.isclose(vf.unit_m, 1e-6) and np.isclose(vf.precision_m, 1e-9)):
-        rep.problems.append(f"units are {vf.unit_m:g} m user / {vf.precision_m:g} m database; the manifest "
-                            f"says 1 µm / 1 nm")
-    if fmt == "oasis" and not np.isclose(vf.precision_m, 1e-9):
-        rep.problems.append(f"database unit is {vf.precision_m:g} m, not 1 nm")
-    if len(vf.top_cells) != 1:
-        rep.problems.append(f"has {len(vf.top_cells)} top cells; a writer needs exactly one")
-        return None
-    if vf.cells + vf.references > MAX_CELLS_AND_REFS:
-        rep.problems.append(f"{vf.cells} cells and {vf.references} references exceed the DWL 66 limit "
-                            f"of {MAX_CELLS_AND_REFS}")
-    if vf.undefined:
-        rep.problems.append(f"references undefined cell {vf.undefined[0]!r}")
-    if vf.depth - 1 > MAX_REF_DEPTH:
-        rep.problems.append(f"reference depth exceeds {MAX_REF_DEPTH}")
-    return vf
-
-
-def _chunk_polygons(chunk, table: dict[tuple[int, int], int], rep: FileReport) -> Polygons | None:
-    """One chunk of polygons in integer nm with their gray levels, and the per-polygon DWL rules."""
-    raw, sizes, layer, datatype = chunk
-    pts = np.rint(raw).astype(np.int64)
-    if np.abs(raw - pts).max() > 1e-3:
-        i = int(np.argmax(np.abs(raw - pts).max(1)))
-        rep.problems.append(f"vertex ({raw[i, 0]:g}, {raw[i, 1]:g}) nm is not on the 1 nm grid")
-        return None
-    keys = sorted(table)
-    lut = np.array([a * 65536 + b for a, b in keys], np.int64)
-    key = layer * 65536 + datatype
-    pos = np.clip(np.searchsorted(lut, key), 0, max(len(keys) - 1, 0))
-    known = (lut[pos] == key) if len(keys) else np.zeros(key.size, bool)
-    if not known.all():
-        i = int(np.argmax(~known))
-        rep.problems.append(f"polygon on layer {layer[i]}/{datatype[i]}, which the manifest's level table "
-                            f"does not list")
-        return None
-    grays = np.array([table[k] for k in keys], np.int64)
-    polys = Polygons(pts, np.r_[0, np.cumsum(sizes)].astype(np.int64), grays[pos])
-    if sizes.max() > MAX_VERTICES:
-        rep.problems.append(f"a polygon has {int(sizes.max())} vertices, over the GDSII limit of "
-                            f"{MAX_VERTICES}")
-    if np.abs(pts).max() > MAX_EXTENT_M * 1e9:
-        rep.problems.append("coordinates beyond ±2000 mm of the origin")
-    k = doubled_vertices(polys)
-    if k >= 0:
-        rep.problems.append(f"a polygon of gray {polys.level[k]} has two equal consecutive vertices")
-    k = crossing_edges(polys)
-    if k >= 0:
-        rep.problems.append(f"a polygon of gray {polys.level[k]} crosses itself or has no area")
-    return polys
-
-
-def _check_vector(path: Path, fmt: str, manifest: dict, grid: Grid, rep: FileReport) -> np.ndarray | None:
-    """Rasterise a GDS/OASIS file reference by reference into one count and one gray image.
-
-    Memory: the two images plus one reference's polygons (for GDS; OASIS is read whole).
-    """
-    table = {(r["layer"], r["datatype"]): r["gray"] for r in manifest["level_table"] if "layer" in r}
-    h, w = grid.shape
-    count = np.zeros((h, w), np.int16)
-    gray = np.zeros((h, w), np.int32)
-    py, px = grid.pitch
-    lo, hi = np.full(2, np.iinfo(np.int64).max), np.full(2, np.iinfo(np.int64).min)
-    per_level = np.zeros((max(grays for grays in table.values()) + 1 if table else 1, 2), np.int64)
-    known = len(rep.problems)
-    vf = _structure(path, fmt, rep)
-    if vf is None or len(rep.problems) > known:
-        return None
-    for chunk in vf.chunks():
-        polys = _chunk_polygons(chunk, table, rep)
-        if polys is None or len(rep.problems) > known:
-            return None
-        nv = polys.n_vertices
-        n_lv = len(per_level)
-        per_level[:, 0] += np.bincount(polys.level, minlength=n_lv)
-        per_level[:, 1] += np.bincount(polys.level, nv, minlength=n_lv).astype(np.int64)
-        a, b = polys.points.min(0), polys.points.max(0)
-        lo, hi = np.minimum(lo, a), np.maximum(hi, b)
-        window = (int(h - -(-b[1] // py)), int(h - a[1] // py), int(a[0] // px), int(-(-b[0] // px)))
-        window = (max(window[0], 0), min(window[1], h), max(window[2], 0), min(window[3], w))
-        try:
-            raster = rasterise(polys, grid, path.name, window=window)
-        except InputError as e:
-            rep.problems.append(str(e).split(": ", 1)[-1])
-            return None
-        r0, r1, c0, c1 = window
-        count[r0:r1, c0:c1] += raster.count.astype(np.int16)
-        gray[r0:r1, c0:c1] += raster.gray.astype(np.int32)
-    used = np.flatnonzero(per_level[:, 0])
-    rep.per_level = {int(g): [int(per_level[g, 0]), int(per_level[g, 1])] for g in used}
-    rep.polygons, rep.vertices = int(per_level[:, 0].sum()), int(per_level[:, 1].sum())
-    want = manifest.get("bbox_m")
-    if want is not None and rep.polygons:
-        wnm = np.rint(np.array(want) * 1e9).astype(np.int64)
-        if not (np.array_equal(lo, wnm[0]) and np.array_equal(hi, wnm[1])):
-            rep.problems.append(f"bounding box ({lo[0]}, {lo[1]})..({hi[0]}, {hi[1]}) nm differs from the "
-                                f"manifest's ({wnm[0][0]}, {wnm[0][1]})..({wnm[1][0]}, {wnm[1][1]}) nm")
-    over = count > 1
-    if over.any():
-        r, c = np.argwhere(over)[0]
-        rep.problems.append(f"{int(over.sum())} pixel(s) covered by more than one polygon, first at "
-                            f"(row {r}, col {c}): overlapping or nested polygons")
-        return None
-    if manifest.get("written_levels") == "all" and (count == 0).any():
-        r, c = np.argwhere(count == 0)[0]
-        rep.problems.append(f"pixel (row {r}, col {c}) is covered by no polygon")
-        return None
-    return gray
-
-
-def _read_bitmap(path: Path, fmt: str, rep: FileReport) -> np.ndarray | None:
-    want = np.uint8 if fmt == "bmp" else np.uint16
-    image: np.ndarray | None
-    try:
-        if fmt == "tiff":
-            import tifffile
-
-            image = tifffile.imread(path)
-        else:
-            import cv2
-
-            image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    except Exception as e:  # noqa: BLE001  (readers raise many kinds for damaged files)
-        rep.problems.append(f"cannot be read as {fmt.upper()}: {e}")
-        return None
-    if image is None:
-        rep.problems.append(f"cannot be read as {fmt.upper()}")
-        return None
-    if fmt == "bmp":
-        from labflow.io.bitmap import bmp_palette_is_identity
-
-        if not bmp_palette_is_identity(path):
-            rep.problems.append("BMP palette is not the identity gray ramp (index i -> gray i)")
-    if image.ndim != 2 or image.dtype != want:
-        rep.problems.append(f"holds {image.dtype} of shape {image.shape}; expected single-channel "
-                            f"{np.dtype(want).name}")
-        return None
-    return image
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
 
 
 def _first_difference(image: np.ndarray, ref: LayoutSource) -> tuple[int, int, int, int] | None:
@@ -255,108 +173,294 @@ def _first_difference(image: np.ndarray, ref: LayoutSource) -> tuple[int, int, i
     return None
 
 
-def _load_manifest(folder: Path) -> dict[str, Any]:
-    try:
-        manifest = json.loads((folder / MANIFEST).read_text())
-    except (OSError, ValueError) as e:
-        raise InputError(f"{folder} has no readable {MANIFEST} ({e}); is it a handoff package?") from e
-    need = ("layout", "pitch_m", "size_px", "levels", "files", "level_table")
-    missing = [k for k in need if k not in manifest]
-    if missing or manifest.get("format") != "labflow-handoff":
-        raise InputError(f"{folder / MANIFEST} is not a labflow handoff manifest (missing "
-                         f"{', '.join(missing) or 'format'})")
-    size, pitch, lay = manifest["size_px"], manifest["pitch_m"], manifest["layout"]
-    ok = (isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and v >= 1 for v in size)
-          and isinstance(pitch, list) and len(pitch) == 2
-          and isinstance(lay, dict) and isinstance(lay.get("dtype"), str)
-          and isinstance(lay.get("sha256"), str)
-          and isinstance(manifest["files"], list) and isinstance(manifest["level_table"], list))
-    if not ok or size[0] * size[1] > MAX_PIXELS:
-        raise InputError(f"{folder / MANIFEST} has malformed or implausible size_px {size!r}, pitch_m "
-                         f"{pitch!r} or layout, files or level table entries; the package is damaged")
-    check_pitch(pitch, f"{folder / MANIFEST} pitch_m", "the package is damaged")
-    try:
-        np.dtype(lay["dtype"])
-        for row in manifest["level_table"]:
-            int(row["gray"]), int(row.get("layer", 0)), int(row.get("datatype", 0))
-    except (TypeError, ValueError, KeyError) as e:
-        raise InputError(f"{folder / MANIFEST}: malformed layout dtype or level table ({e})") from e
-    return manifest
+def _check_vector(path: Path, fmt: str, manifest: dict[str, Any], rep: FileReport) -> np.ndarray | None:
+    """The file checked and rasterised in a child process (:mod:`labflow.handoff.vector_check`)."""
+    from labflow.child_process import ask_child
+    from labflow.handoff.import_vector import read_timeout_s
+
+    table = [[r["layer"], r["datatype"], r["gray"]] for r in manifest["level_table"] if "layer" in r]
+    with tempfile.TemporaryDirectory(prefix="labflow-verify-") as tmp:
+        out = Path(tmp) / "gray.npy"
+        request = {"path": str(path.resolve()), "format": fmt, "size_px": manifest["size_px"],
+                   "pitch_m": manifest["pitch_m"], "table": table, "bbox_m": manifest["bbox_m"],
+                   "written_levels": manifest["written_levels"], "out": str(out)}
+        try:
+            reply = ask_child(CHECKER, request, read_timeout_s(path.stat().st_size),
+                              f"{fmt.upper()} {path.name}", "gdstk", "the file is damaged")
+        except InputError as e:
+            rep.problems.append(str(e))
+            return None
+        rep.problems += [str(p) for p in reply.get("problems", [])]
+        rep.per_level = {int(k): v for k, v in reply.get("per_level", {}).items()}
+        rep.polygons, rep.vertices = reply.get("polygons"), reply.get("vertices")
+        gds = manifest.get("gds", {})
+        for key in ("top_cell", "cells", "references"):
+            if not rep.problems and fmt == "gds" and reply.get(key) != gds.get(key):
+                rep.problems.append(f"has {key.replace('_', ' ')} {reply.get(key)!r}; the manifest says "
+                                    f"{gds.get(key)!r}")
+        if rep.problems or not reply.get("image"):
+            return None
+        try:
+            image = np.load(out, allow_pickle=False)
+        except (OSError, ValueError) as e:
+            rep.problems.append(f"its rasterised image could not be read back ({e})")
+            return None
+    if image.dtype != np.uint16 or image.shape != tuple(manifest["size_px"]):
+        rep.problems.append(f"rasterises to {image.dtype} of shape {image.shape}, not the layout's")
+        return None
+    return image
 
 
-def verify_package(folder: Path | str, reference: LayoutSource | None = None) -> PackageReport:
+def _check_fields(manifest: dict[str, Any], ref: LayoutSource) -> str | None:
+    """The first manifest value that differs from the layout record's, worded; ``None`` if all match."""
+    lay = manifest["layout"]
+    want = {"layout id": (lay["id"], ref.info.get("id")), "layout ref": (lay["ref"], ref.info.get("ref")),
+            "layout dtype": (lay["dtype"], str(ref.dtype)), "layout sha256": (lay["sha256"], ref.sha256),
+            "size_px": (manifest["size_px"], list(ref.shape)),
+            "pitch_m": (manifest["pitch_m"], [float(v) for v in ref.pitch_m]),
+            "levels": (manifest["levels"], ref.levels),
+            "polarity": (manifest["polarity"], ref.info.get("polarity")),
+            "writer": (manifest["writer"], ref.info.get("writer"))}
+    if "lineage" in ref.info:
+        want["lineage"] = (manifest["lineage"], {k: list(v) for k, v in ref.info["lineage"].items()})
+    for name, (got, record) in want.items():
+        if got != record:
+            return f"manifest {name} {str(got)[:60]!r} differs from the layout record's {str(record)[:60]!r}"
+    return None
+
+
+def _check_derived(manifest: dict[str, Any], image: np.ndarray) -> str | None:
+    """The first manifest value that does not follow from the verified pixels, worded."""
+    levels = manifest["levels"]
+    if int(image.max()) >= levels:
+        return f"gray {int(image.max())} in the files is beyond the manifest's {levels} levels"
+    counts = np.bincount(image.ravel(), minlength=levels)
+    used = np.flatnonzero(counts)
+    table = manifest["level_table"]
+    got = [(r["gray"], r["pixels"]) for r in table]
+    want = [(int(g), int(counts[g])) for g in used]
+    if got != want:
+        i = next((i for i, (a, b) in enumerate(zip(got, want)) if a != b), min(len(got), len(want)))
+        return (f"level_table row {i} says {got[i] if i < len(got) else 'nothing'}, the pixels give "
+                f"(gray, pixels) {want[i] if i < len(want) else 'nothing'}")
+    vector = any(e["format"] in ("gds", "oasis") for e in manifest["files"])
+    for r in table:
+        written = r["gray"] != 0 or manifest["written_levels"] == "all"
+        if vector and written and "layer" not in r:
+            return f"level_table gives gray {r['gray']} no layer, but the vector files write it"
+        if (not vector or not written) and "layer" in r:
+            return f"level_table gives gray {r['gray']} a layer, but no file writes it as polygons"
+    h, w = image.shape
+    dy, dx = manifest["pitch_m"]
+    nz = image != 0
+    bbox = None
+    if nz.any():
+        rows, cols = np.flatnonzero(nz.any(1)), np.flatnonzero(nz.any(0))
+        bbox = [[cols[0] * dx, (h - rows[-1] - 1) * dy], [(cols[-1] + 1) * dx, (h - rows[0]) * dy]]
+    have = manifest["bbox_m"]
+    if bbox is not None:
+        bbox = [[float(v) for v in corner] for corner in bbox]
+    if have != bbox:
+        return f"bbox_m {have!r} differs from the pixels' {bbox!r}"
+    return None
+
+
+def _check_preview(folder: Path, entry: dict[str, Any], manifest: dict[str, Any],
+                   image: np.ndarray) -> str | None:
+    path = folder / entry["path"]
+    want = preview_of(image, manifest["levels"])
+    got, problem = read_bitmap(path, "png", want.shape, bits=8)
+    if problem:
+        return f"{PREVIEW}: {problem}"
+    assert got is not None
+    if not np.array_equal(got, want):
+        r, c = np.argwhere(got != want)[0]
+        return f"{PREVIEW}: pixel (row {r}, col {c}) is {got[r, c]}, the layout's preview has {want[r, c]}"
+    return None
+
+
+def _list_folder(folder: Path, manifest: dict[str, Any]) -> str | None:
+    """Where the folder's entries are not exactly ``manifest.json`` and the listed files."""
+    listed = {e["path"] for e in manifest["files"]}
+    for p in sorted(folder.iterdir()):
+        if p.name == MANIFEST:
+            continue
+        if p.name not in listed:
+            return f"holds {p.name!r}, which the manifest does not list"
+        if p.is_symlink() or not p.is_file():
+            return f"{p.name}: is not a plain file (a link or a folder)"
+    lost = next((n for n in sorted(listed) if not (folder / n).is_file()), None)
+    return None if lost is None else f"{lost}: is missing from the package"
+
+
+def _pair(path: Path, raw: bytes, manifest: dict[str, Any], is_zip: bool) -> str | None:
+    """Where the package's folder and zip (written together) hold different manifests."""
+    if is_zip:
+        if manifest["zip"] != path.name:
+            return None  # renamed or copied on its own: not the pair of a folder beside it
+        folder = path.with_suffix("")
+        other = folder / MANIFEST
+        if not other.is_file() or other.is_symlink() or other.stat().st_size > MAX_MANIFEST_BYTES:
+            return None
+        theirs: bytes | None = other.read_bytes()
+        name = f"{folder.name}/"
+    else:
+        if manifest["zip"] is None or not (path.parent / manifest["zip"]).exists():
+            return None
+        theirs = zip_manifest_bytes(path.parent / manifest["zip"])
+        name = manifest["zip"]
+    if theirs != raw:
+        return (f"its manifest differs from that of {name} beside it, written with it: one of them is from "
+                f"another export or was changed; export again with --force")
+    return None
+
+
+def verify_package(folder: Path | str, reference: LayoutSource | None = None,
+                   lookup: Lookup | None = None) -> PackageReport:
     """Check every file of the package at ``folder`` (a folder or a ``.zip``) against the layout.
 
     Parameters
     ----------
     reference
-        The layout itself (e.g. from the store); without it the files are compared with the
-        manifest's content hash, and a mismatch is located against a file that does match it.
+        The layout itself (e.g. the one being exported).
+    lookup
+        Called with the checked manifest; says what to check against (e.g. the store's layout
+        record and handoff records, :func:`labflow.recipes.handoff_export.verify_against_store`).
+        Without ``reference`` or ``lookup`` the files are compared with the manifest's content hash.
 
     Raises
     ------
     InputError
-        When ``folder`` is not a package at all (no readable manifest).
+        When ``folder`` is not a package at all (no readable, valid manifest).
     """
     folder = Path(folder)
-    if folder.is_file() and zipfile.is_zipfile(folder):
-        with tempfile.TemporaryDirectory() as tmp, zipfile.ZipFile(folder) as z:
-            for info in z.infolist():
-                if "/" in info.filename or "\\" in info.filename or info.filename.startswith("."):
-                    raise InputError(f"{folder}: zip entry {info.filename!r} is not a plain file name")
-                z.extract(info, tmp)
-            report = verify_package(Path(tmp), reference)
-        report.folder = str(folder)
+    busy = pending(folder)
+    if busy:
+        return PackageReport(str(folder), problems=[busy])
+    if folder.is_file() and not folder.is_symlink() and zipfile.is_zipfile(folder):
+        from labflow.handoff.package_zip import unpack
+
+        with tempfile.TemporaryDirectory(prefix="labflow-verify-") as tmp:
+            raw, manifest, problem = unpack(folder, Path(tmp))
+            report = PackageReport(str(folder))
+            if problem:
+                report.problems.append(problem)
+                return report
+            report.problems += [p for p in [_pair(folder, raw, manifest, True)] if p]
+            _verify_contents(Path(tmp), raw, manifest, reference, lookup, report)
         return report
-    if not folder.is_dir():
+    if folder.is_symlink() or not folder.is_dir():
         raise InputError(f"{folder} is not a package folder or zip")
-    manifest = _load_manifest(folder)
-    h, w = (int(v) for v in manifest["size_px"])
+    path = folder / MANIFEST
+    try:
+        if path.is_symlink() or not path.is_file():
+            raise OSError("no such plain file")
+        if path.stat().st_size > MAX_MANIFEST_BYTES:
+            raise OSError(f"{path.stat().st_size} bytes, over {MAX_MANIFEST_BYTES >> 20} MiB")
+        raw = path.read_bytes()
+    except OSError as e:
+        raise InputError(f"{folder} has no readable {MANIFEST} ({e}); is it a handoff package?") from e
+    manifest = parse_manifest(raw, str(path))
+    report = PackageReport(str(folder))
+    report.problems += [p for p in [_list_folder(folder, manifest), _pair(folder, raw, manifest, False)] if p]
+    _verify_contents(folder, raw, manifest, reference, lookup, report)
+    return report
+
+
+def _verify_contents(folder: Path, raw: bytes, manifest: dict[str, Any], reference: LayoutSource | None,
+                     lookup: Lookup | None, report: PackageReport) -> None:
     lay = manifest["layout"]
-    report = PackageReport(str(folder), layout=str(lay.get("ref") or lay.get("id")),
-                           against="layout record" if reference is not None else "manifest hash")
-    if reference is not None and (tuple(reference.shape) != (h, w) or reference.sha256 != lay.get("sha256")):
-        report.problems.append(f"the manifest describes a {h} x {w} layout with hash "
-                               f"{str(lay.get('sha256'))[:12]}, not the given {reference.shape[0]} x "
-                               f"{reference.shape[1]} layout {reference.sha256[:12]}")
-        return report
-    grid = None
-    images: dict[str, np.ndarray] = {}
-    for entry in manifest["files"]:
-        name, fmt = str(entry.get("path", "")), str(entry.get("format", ""))
-        rep = FileReport(name, fmt)
-        report.files.append(rep)
-        path = folder / name
-        if not name or Path(name).name != name or name.startswith("."):
-            rep.problems.append("the manifest names it with a path; package files are plain names")
-            continue
-        if not path.is_file():
-            rep.problems.append("is missing from the package")
-            continue
-        if path.stat().st_size != entry.get("bytes") or sha256_file(path) != entry.get("sha256"):
-            rep.problems.append("size or sha256 differs from the manifest: the file changed after export")
-        if fmt in ("gds", "oasis"):
-            grid = grid or Grid.from_layout((h, w), tuple(manifest["pitch_m"]))
-            image = _check_vector(path, fmt, manifest, grid, rep)
-        elif fmt in ("tiff", "png", "bmp"):
-            image = _read_bitmap(path, fmt, rep)
+    against = lookup(manifest) if lookup is not None else Against(reference=reference)
+    ref = against.reference
+    report.layout = str(lay["ref"] or lay["id"] or "the layout")
+    if ref is not None:
+        where = f" in {against.where}" if against.where else ""
+        report.against = f"layout record {ref.info.get('ref') or ref.info.get('id')}{where}"
+        report.checked = "every manifest value the writer uses matches the layout record"
+    else:
+        report.layout = f"the layout sha256 {lay['sha256'][:12]} in its manifest"
+        report.against = "manifest hash only" + (f": {against.note}" if against.note else "")
+        report.checked = ("level table and bbox follow from the pixels; pitch_m, polarity and writer are "
+                          "unchecked (no layout record)")
+    if against.refusal:
+        report.problems.append(against.refusal)
+    if ref is not None:
+        report.problems += [p for p in [_check_fields(manifest, ref)] if p]
+    digest = hashlib.sha256(raw).hexdigest()
+    if against.handoffs:
+        match = next((r for r, d in against.handoffs.items() if d == digest), None)
+        if match is None:
+            refs = ", ".join(sorted(against.handoffs)[:3])
+            report.problems.append(f"{MANIFEST} (sha256 {digest[:12]}) matches none of the "
+                                   f"{len(against.handoffs)} handoff record(s) of this layout in "
+                                   f"{against.where or 'the store'} ({refs}): it was changed after export")
         else:
-            rep.problems.append(f"unknown format {fmt!r}")
+            report.handoff = f"; {MANIFEST} is the one handoff record {match} keeps"
+    elif against.where:
+        report.handoff = f"; {against.where} holds no handoff record of this layout to compare {MANIFEST} to"
+    h, w = manifest["size_px"]
+    need = BYTES_PER_PIXEL * h * w
+    free = _available_bytes()
+    if need > free:
+        report.problems.append(f"verifying a {h} x {w} px layout needs about {need / 2**30:.1f} GiB, more "
+                               f"than the {free / 2**30:.1f} GiB of memory available")
+    if report.problems:
+        return
+    limit = max_file_bytes(manifest)
+    images: dict[str, np.ndarray] = {}
+    preview = None
+    for entry in manifest["files"]:
+        name, fmt = entry["path"], entry["format"]
+        path = folder / name
+        size = path.stat().st_size
+        if size > limit:
+            report.problems.append(f"{name}: holds {size} bytes, more than a {h} x {w} px layout may need")
+            return
+        if size != entry["bytes"] or sha256_file(path) != entry["sha256"]:
+            problem = "size or sha256 differs from the manifest: the file changed after export"
+            if fmt == "preview":
+                report.problems.append(f"{name}: {problem}")
+                return
+            rep = FileReport(name, fmt, problems=[problem])
+            report.files.append(rep)
+        elif fmt == "preview":
+            preview = entry
             continue
+        else:
+            rep = FileReport(name, fmt)
+            report.files.append(rep)
+        if fmt in ("gds", "oasis"):
+            image = _check_vector(path, fmt, manifest, rep)
+        else:
+            image, trouble = read_bitmap(path, fmt, (h, w))
+            if trouble:
+                rep.problems.append(trouble)
         if image is None:
             continue
-        if image.shape != (h, w):
-            rep.problems.append(f"is {image.shape[0]} x {image.shape[1]} px; the layout is {h} x {w}")
-            continue
-        rep.identical = _digest(image, lay["dtype"]) == lay.get("sha256")
+        rep.identical = _digest(image, lay["dtype"]) == lay["sha256"]
         images[name] = image
+    _compare(report, images, ref)
+    good = next((images[f.path] for f in report.files if f.identical and not f.problems), None)
+    if good is not None and report.ok:
+        derived = _check_derived(manifest, good)
+        if derived is None and preview is not None:
+            derived = _check_preview(folder, preview, manifest, good)
+        if derived:
+            report.problems.append(derived)
+
+
+def _compare(report: PackageReport, images: dict[str, np.ndarray], ref: LayoutSource | None) -> None:
+    """Locate the first differing pixel of each file against the record, or else against a file that
+    matches the manifest's hash."""
     good = next((images[f.path] for f in report.files if f.identical), None)
     for rep in report.files:
-        if rep.path not in images or rep.identical and reference is None:
+        if rep.path not in images or rep.identical and ref is None:
             continue
-        first = (_first_difference(images[rep.path], reference) if reference is not None else
+        first = (_first_difference(images[rep.path], ref) if ref is not None else
                  None if good is None else _first_difference(images[rep.path], _array_source(good)))
-        if first is None and reference is not None:
+        if first is None and ref is not None:
+            if not rep.identical:
+                rep.problems.append("its pixels match the layout record but not the manifest's layout hash")
             continue  # identical to the record itself
         if first is None:
             rep.problems.append("rasterises to content that differs from the manifest's layout hash")
@@ -365,7 +469,6 @@ def verify_package(folder: Path | str, reference: LayoutSource | None = None) ->
             rep.problems.insert(0, f"first mismatching pixel (row {r}, col {c}): gray {got} in the file, "
                                 f"{want} in the layout (level {want})")
         rep.identical = False
-    return report
 
 
 def _array_source(gray: np.ndarray) -> LayoutSource:

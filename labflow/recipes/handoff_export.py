@@ -100,7 +100,7 @@ def run(ctx: RunContext, p: Params) -> None:
     out = Path(p.out).resolve()
     opt = ExportOptions(formats=tuple(p.formats), tile_mm=p.tile_mm, write_zero=p.write_zero,
                         layer_map=parse_layer_map(p.layer_map) if p.layer_map else None, zip=p.zip,
-                        force=p.force,
+                        force=p.force, protected=(str(ctx.store.root),),
                         depth_columns=_depth_columns(ctx.store, rec, _ancestors(ctx.store, rec)))
     ctx.progress("writing", 0.0)
     manifest = export_package(layout_source(ctx.store, rec), out, opt, name=rec.name)
@@ -109,34 +109,65 @@ def run(ctx: RunContext, p: Params) -> None:
     ctx.put("handoff", p.name or rec.name, {
         "package": str(out), "zip": str(out.with_name(out.name + ".zip")) if p.zip else None,
         "layout_sha256": rec.arrays["gray"].sha256, "manifest_sha256": sha256_file(out / MANIFEST),
-        "files": [{k: f[k] for k in ("path", "format", "bytes", "sha256")} for f in manifest["files"]],
+        "files": [{k: f[k] for k in ("path", "format", "bytes", "sha256")} for f in manifest["files"]
+                  if f["format"] != "preview"],
         "verification": {"ok": ver["ok"], "verdict": ver["verdict"]},
         "extra": {"formats": list(p.formats), "levels_written": len(manifest["level_table"])}})
 
 
+def store_lookup(store_root: Path | None):
+    """What a package is checked against in the store at ``store_root``: its layout record and the
+    ``manifest_sha256`` of the layout's handoff records (:class:`labflow.handoff.verify.Against`).
+
+    The manifest's layout id decides; a manifest whose id the store lacks but whose ref names one of
+    its layouts is refused (it would otherwise be checked only against its own hash).
+    """
+    from labflow.errors import LabflowError, NotFoundError
+    from labflow.handoff.verify import Against
+
+    root = None if store_root is None else Path(store_root)
+
+    def lookup(manifest: dict[str, Any]) -> Against:
+        lay = manifest["layout"]
+        if root is None or not (root / "labflow-store.json").is_file():
+            return Against(note=f"no store at {root}" if root is not None else "no store given")
+        where = f"store {root.resolve()}"
+        try:
+            store = Store.open(root)
+        except LabflowError as e:
+            return Against(note=f"store {root} cannot be opened ({e})")
+        short = (lay["id"] or "none")[:12]
+        try:
+            rec = store.get(lay["id"], "layout") if lay["id"] else None
+        except NotFoundError:
+            rec = None
+        except LabflowError as e:
+            return Against(where=where,
+                           refusal=f"the manifest's layout id {short} is not a layout in {where} ({e})")
+        if rec is None:
+            try:
+                other = store.get(lay["ref"], "layout") if lay["ref"] else None
+            except LabflowError:
+                other = None
+            if other is not None:
+                return Against(where=where, refusal=(
+                    f"the manifest names {lay['ref']} with id {short}, but {where} holds {other.ref} as "
+                    f"{other.short_id}: the package is not of this layout; verify it against the store it "
+                    f"came from"))
+            return Against(note=f"layout id {short} is not in {where}")
+        handoffs = {h.ref: h.metadata["manifest_sha256"] for h in store.log("handoff") if rec.id in h.parents}
+        return Against(reference=layout_source(store, rec), where=where, handoffs=handoffs)
+
+    return lookup
+
+
 def verify_against_store(folder: Path, store_root: Path | None):
-    """Verify a package, against its layout record where ``store_root`` is a store that holds it.
+    """Verify a package against the store at ``store_root`` (:func:`store_lookup`).
 
     Returns
     -------
     labflow.handoff.verify.PackageReport
     """
-    import json
-    import zipfile
-
-    from labflow.errors import LabflowError
     from labflow.handoff.verify import verify_package
 
-    reference = None
-    if store_root is not None and (Path(store_root) / "labflow-store.json").is_file():
-        try:
-            if Path(folder).is_file() and zipfile.is_zipfile(folder):
-                with zipfile.ZipFile(folder) as z:
-                    layout_id = json.loads(z.read("manifest.json"))["layout"]["id"]
-            else:
-                layout_id = json.loads((Path(folder) / "manifest.json").read_text())["layout"]["id"]
-            store = Store.open(store_root)
-            reference = layout_source(store, store.get(layout_id, "layout"))
-        except (LabflowError, OSError, KeyError, ValueError, TypeError):
-            reference = None  # not in this store: the manifest's hashes still decide
-    return verify_package(folder, reference)
+    return verify_package(folder, lookup=store_lookup(store_root))

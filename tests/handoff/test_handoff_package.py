@@ -34,7 +34,7 @@ def test_every_format_round_trips_pixel_identical(tmp_path, name):
     _, out, manifest = _export(tmp_path, name, formats)
     assert manifest["verification"]["ok"], manifest["verification"]["verdict"]
     files = {f["format"]: out / f["path"] for f in manifest["files"]}
-    assert set(files) == set(formats)
+    assert set(files) == set(formats) | {"preview"}  # the preview is a listed file like any other
     # independent readers, compared with the array itself (not with our own verifier)
     assert np.array_equal(tifffile.imread(files["tiff"]), gray)
     assert np.array_equal(cv2.imread(str(files["png"]), cv2.IMREAD_UNCHANGED), gray)
@@ -135,7 +135,7 @@ def test_refusals_leave_nothing_behind(tmp_path):
     with pytest.raises(InputError, match="already exists"):
         export_package(source(gray, 1024), out, ExportOptions(formats=("tiff",)))
     manifest = export_package(source(gray, 1024), out, ExportOptions(formats=("tiff",), force=True))
-    assert [f["format"] for f in manifest["files"]] == ["tiff"] and not (out / "odd.png").exists()
+    assert [f["format"] for f in manifest["files"]] == ["tiff", "preview"] and not (out / "odd.png").exists()
 
 
 def test_a_full_disk_mid_export_leaves_no_package(tmp_path, monkeypatch):
