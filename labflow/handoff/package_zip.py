@@ -61,20 +61,23 @@ def _layout_problem(path: Path, infos: list[zipfile.ZipInfo]) -> str | None:
 
 
 def _members(path: Path, z: zipfile.ZipFile) -> tuple[dict[str, zipfile.ZipInfo], str | None]:
+    """The members by name (the first of each name) and the first problem of the directory, if any."""
     infos = z.infolist()
     if len(infos) > MAX_MEMBERS:
         return {}, f"holds {len(infos)} members; a package has a few"
     members: dict[str, zipfile.ZipInfo] = {}
+    problem = None
     for info in infos:
         name = info.filename
         if not _plain(name):
-            return {}, f"zip member {name!r:.80} is not a plain file name"
-        if name in members:
-            return {}, f"zip holds member {name!r} twice"
-        if info.flag_bits & 0x01 or info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
-            return {}, f"zip member {name!r} is encrypted or compressed other than deflate"
-        members[name] = info
-    return members, _layout_problem(path, infos)
+            problem = problem or f"zip member {name!r:.80} is not a plain file name"
+        elif name in members:
+            problem = problem or f"zip holds member {name!r} twice"
+        elif info.flag_bits & 0x01 or info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+            problem = problem or f"zip member {name!r} is encrypted or compressed other than deflate"
+        else:
+            members[name] = info
+    return members, problem or _layout_problem(path, infos)
 
 
 def unpack(path: Path, into: Path) -> tuple[bytes, dict[str, Any], str | None]:

@@ -305,8 +305,8 @@ def _pair(path: Path, raw: bytes, manifest: dict[str, Any], is_zip: bool) -> str
         theirs: bytes | None = other.read_bytes()
         name = f"{folder.name}/"
     else:
-        if manifest["zip"] is None or not (path.parent / manifest["zip"]).exists():
-            return None
+        if manifest["zip"] != path.name + ".zip" or not (path.parent / manifest["zip"]).exists():
+            return None  # renamed or copied on its own: not the pair of a zip beside it
         theirs = zip_manifest_bytes(path.parent / manifest["zip"])
         name = manifest["zip"]
     if theirs != raw:
