@@ -407,28 +407,31 @@ def _verify_contents(folder: Path, raw: bytes, manifest: dict[str, Any], referen
     if report.problems:
         return
     limit = max_file_bytes(manifest)
+    changed = set()
+    for entry in manifest["files"]:  # sizes and checksums first: they cost little
+        name = entry["path"]
+        size = (folder / name).stat().st_size
+        if size > limit:
+            report.problems.append(f"{name}: holds {size} bytes, more than a {h} x {w} px layout may need")
+            return
+        if size != entry["bytes"] or sha256_file(folder / name) != entry["sha256"]:
+            if entry["format"] == "preview":
+                report.problems.append(f"{name}: size or sha256 differs from the manifest: the file changed "
+                                       f"after export")
+                return
+            changed.add(name)
     images: dict[str, np.ndarray] = {}
     preview = None
     for entry in manifest["files"]:
         name, fmt = entry["path"], entry["format"]
         path = folder / name
-        size = path.stat().st_size
-        if size > limit:
-            report.problems.append(f"{name}: holds {size} bytes, more than a {h} x {w} px layout may need")
-            return
-        if size != entry["bytes"] or sha256_file(path) != entry["sha256"]:
-            problem = "size or sha256 differs from the manifest: the file changed after export"
-            if fmt == "preview":
-                report.problems.append(f"{name}: {problem}")
-                return
-            rep = FileReport(name, fmt, problems=[problem])
-            report.files.append(rep)
-        elif fmt == "preview":
+        if fmt == "preview":
             preview = entry
             continue
-        else:
-            rep = FileReport(name, fmt)
-            report.files.append(rep)
+        rep = FileReport(name, fmt)
+        if name in changed:
+            rep.problems.append("size or sha256 differs from the manifest: the file changed after export")
+        report.files.append(rep)
         if fmt in ("gds", "oasis"):
             image = _check_vector(path, fmt, manifest, rep)
         else:
