@@ -38,7 +38,8 @@ def export(layout: Annotated[str, typer.Argument(help="layout record to hand off
            layer_map: Annotated[Optional[list[str]], typer.Option(
                "--layer-map", help="GRAY=LAYER or GRAY=LAYER/DATATYPE, not layer=gray. Repeatable.")] = None,
            write_zero: Annotated[bool, typer.Option(help="Also write gray 0 as polygons.")] = False,
-           force: Annotated[bool, typer.Option("--force", help="Replace an existing package.")] = False,
+           force: Annotated[bool, typer.Option(
+               "--force", help="Replace a package labflow wrote (never a store or other files).")] = False,
            store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
     """Write a layout as a package (files + manifest.json + preview.png), verified by reading it back.
 

@@ -16,7 +16,8 @@ class Params:
     """Parameters. ``out``: the package folder; ``tile_mm``: GDS cells of that size (0: one flat cell).
 
     ``layer_map`` entries ``GRAY=LAYER[/DATATYPE]`` replace the default layer = gray, datatype 0;
-    ``write_zero`` also writes gray 0 (unexposed) as polygons; ``force`` replaces an existing folder.
+    ``write_zero`` also writes gray 0 (unexposed) as polygons; ``force`` replaces an existing package
+    (folder and zip) that labflow wrote, never a store nor a folder holding other files.
     """
 
     layout: str

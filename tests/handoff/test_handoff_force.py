@@ -49,7 +49,8 @@ def store(tmp_path):
 
 
 def _export(store, out, *extra):
-    return invoke("handoff", "export", "layout:ramp", "--format", "tiff", "-o", out, "--store", store.root, *extra)
+    return invoke("handoff", "export", "layout:ramp", "--format", "tiff", "-o", out, "--store", store.root,
+                  *extra)
 
 
 def _one_line_refusal(res, *words):
@@ -72,7 +73,8 @@ def test_force_never_replaces_the_store_a_folder_holding_it_or_a_users_folder(st
     (hidden / "deep").mkdir(parents=True)
     (hidden / "deep" / "labflow-store.json").write_text("{}")
     _one_line_refusal(_export(store, hidden, "--force"), "labflow store")
-    assert (mine / "thesis.tex").read_text() == "years of work" and (hidden / "deep" / "labflow-store.json").exists()
+    assert (mine / "thesis.tex").read_text() == "years of work"
+    assert (hidden / "deep" / "labflow-store.json").exists()
 
 
 def test_force_refuses_a_package_holding_a_file_labflow_did_not_write(store, tmp_path):
@@ -106,8 +108,8 @@ def test_stale_transactions_are_cleaned_only_when_labflows_and_dead(store, tmp_p
     pid = int(dead.stdout)
     stale = tmp_path / f".pkg.part-{pid}-0123abcd"  # a killed export's: journal and a half-written package
     (stale / "new").mkdir(parents=True)
-    (stale / "labflow-export.json").write_text(json.dumps({"format": "labflow-handoff-export", "target": "pkg",
-                                                           "pid": pid}))
+    journal = {"format": "labflow-handoff-export", "target": "pkg", "pid": pid}
+    (stale / "labflow-export.json").write_text(json.dumps(journal))
     (stale / "new" / "layout.gds").write_bytes(b"half")
     empty = tmp_path / f".pkg.part-{pid}-0123abce"
     empty.mkdir()
@@ -197,11 +199,12 @@ def test_a_sigkill_at_any_moment_leaves_folder_and_zip_both_old_or_both_new(tmp_
         assert done.returncode == -signal.SIGKILL, (moment, done.stderr[-2000:])
         zipped = out.with_name("pkg.zip")
         reports = [verify_package(p, reference=src) if p.exists() else None for p in (out, zipped)]
-        same = (out / "manifest.json").exists() and zip_manifest_bytes(zipped) == (out / "manifest.json").read_bytes()
+        folder_manifest = (out / "manifest.json").read_bytes() if (out / "manifest.json").exists() else None
+        same = folder_manifest is not None and zip_manifest_bytes(zipped) == folder_manifest
         for rep in reports:  # a consistent pair verifies; a half-replaced one is refused in one line
             if rep is not None:
                 assert rep.ok == (same and after == "old" or moment == "cleanup"), (moment, rep.verdict)
-                assert rep.ok or "interrupted" in rep.verdict or "differs" in rep.verdict, (moment, rep.verdict)
+                assert rep.ok or "interrupted" in rep.verdict, (moment, rep.verdict)
         recover(out)
         now = (out / "manifest.json").read_bytes()
         assert zip_manifest_bytes(zipped) == now, moment

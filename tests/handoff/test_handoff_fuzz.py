@@ -80,8 +80,8 @@ def test_every_byte_flip_is_refused_in_one_line_or_changes_nothing(made, tmp_pat
         damaged.write_bytes(bytes(data))
         res = invoke("handoff", "verify", work / ("pkg.zip" if is_zip else "pkg"), "--store", root)
         case = f"{path.name}@{at}^{xor}: exit {res.exit_code}: {res.output.strip()[:300]}"
-        assert "Traceback" not in res.output and (res.exception is None or isinstance(res.exception, SystemExit)), \
-            f"{case}: {res.exception!r}"
+        clean = res.exception is None or isinstance(res.exception, SystemExit)
+        assert "Traceback" not in res.output and clean, f"{case}: {res.exception!r}"
         if res.exit_code == 0:
             assert is_zip and res.stdout.replace(str(work), "<dir>") == baseline["pkg.zip"], case
             outcomes.append("same")

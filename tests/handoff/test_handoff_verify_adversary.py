@@ -1,4 +1,4 @@
-"""`handoff verify` tried as an attacker would: forged manifests, extra, missing and replaced files, hostile zips.
+"""`handoff verify` tried as an attacker would: forged manifests, extra, missing or replaced files, bad zips.
 
 Every case must be refused in one line (exit 1 for a package that does not write the layout, 2 for
 one that is not a package at all), never a traceback, never "OK". Each forgery keeps the manifest's
@@ -197,8 +197,8 @@ def test_an_unknown_layout_id_never_claims_the_stores_layout(pkg):
     res = invoke("handoff", "verify", folder, "--store", root)
     assert res.exit_code == 0, res.output
     assert "checked against the manifest hash only: layout id ffffffffffff is not in store" in res.stdout
-    assert "pixel-identical to layout:ramp" not in res.stdout and "pitch_m, polarity and writer are unchecked" \
-        in res.stdout
+    assert "pixel-identical to layout:ramp" not in res.stdout
+    assert "pitch_m, polarity and writer are unchecked" in res.stdout
 
 
 def test_a_known_layout_id_with_other_pixels_is_refused_at_the_pixel(pkg):
@@ -224,7 +224,8 @@ def test_malformed_manifests_are_refused_in_one_line(pkg, doc):
         m["layout"]["dtype"] = doc["dtype"]
         text = json.dumps(m)
     elif doc.get("lineage") == "deep":
-        text = json.dumps(m).replace('"lineage": {', '"lineage": {"a": ' + "[" * 200_000 + "]" * 200_000 + ", ", 1)
+        deep = "[" * 200_000 + "]" * 200_000
+        text = json.dumps(m).replace('"lineage": {', '"lineage": {"a": ' + deep + ", ", 1)
     else:
         m.update(doc)
         text = json.dumps(m)
@@ -310,8 +311,8 @@ def test_a_4_gib_zip_member_is_refused_without_being_extracted(made, pkg, monkey
     zpath.write_bytes(_declare_size(data, name, (4 << 30) - 2))
     opened = []
     real = zipfile.ZipFile.open
-    monkeypatch.setattr(zipfile.ZipFile, "open", lambda self, n, *a, **k: opened.append(getattr(n, "filename", n))
-                        or real(self, n, *a, **k))
+    monkeypatch.setattr(zipfile.ZipFile, "open", lambda self, n, *a, **k:
+                        opened.append(getattr(n, "filename", n)) or real(self, n, *a, **k))
     rep = verify_package(zpath)
     assert not rep.ok and name in rep.verdict, rep.verdict
     assert "4294967294" in rep.verdict or "does not list" in rep.verdict
