@@ -199,10 +199,13 @@ def recover(target: Path) -> list[str]:
             continue
         if committed:
             zip_target = target.with_name(target.name + ".zip")
-            if (t / "new").exists() and (target.exists() or target.is_symlink()):
-                check_replaceable(target, None, force=True)
-            if (t / "new.zip").exists() and (zip_target.exists() or zip_target.is_symlink()):
-                check_replaceable(zip_target, None, force=True)
+            try:
+                if (t / "new").exists() and (target.exists() or target.is_symlink()):
+                    check_replaceable(target, None, force=True)
+                if (t / "new.zip").exists() and (zip_target.exists() or zip_target.is_symlink()):
+                    check_replaceable(zip_target, None, force=True)
+            except InputError as e:
+                raise InputError(f"an interrupted export left its new package in {t}, but {e}") from None
             swap(t, target)
             done.append(f"finished the interrupted replacement of {target} ({t.name})")
         else:

@@ -1,6 +1,6 @@
 """`--force` replaces only a package labflow wrote, only once the new one is complete, folder and zip as one.
 
-The SIGKILL tests run an export in a subprocess that kills itself (SIGKILL, nothing runs after it)
+The SIGKILL tests run an export in a forked process that kills itself (SIGKILL: nothing runs after it)
 at one moment of the export: while the PNG is written, while the zip is written, at the commit
 point, between each of the four renames and before the transaction folder is removed. After
 each, verify must refuse a half-replaced pair or accept a consistent one, and recovery (the next
@@ -14,6 +14,7 @@ import os
 import signal
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -27,8 +28,6 @@ from labflow.handoff.swap import recover, zip_manifest_bytes
 from labflow.handoff.verify import verify_package
 from labflow.store import Array, Store
 from tests.handoff.conftest import LAYOUTS, source
-
-ROOT = Path(__file__).parents[2]
 
 
 def invoke(*args):
@@ -128,65 +127,59 @@ def test_stale_transactions_are_cleaned_only_when_labflows_and_dead(store, tmp_p
         live.wait()
 
 
-KILLER = r"""
-import os, signal, sys, zipfile
-from pathlib import Path
-from labflow.handoff import package, swap
-from labflow.handoff.package import ExportOptions, export_package
-from labflow.io import bitmap
-from tests.handoff.conftest import LAYOUTS, source
+def _die_at(moment: str) -> None:
+    """Make this process SIGKILL itself at ``moment`` of an export (run only in a forked child)."""
+    from labflow.handoff import package, swap
+    from labflow.io import bitmap
 
-moment, out = sys.argv[1], Path(sys.argv[2])
-die = lambda *a, **k: os.kill(os.getpid(), signal.SIGKILL)
-if moment == "write":
-    real_chunk = bitmap._chunk
-    count = [0]
-    def chunk(*a):
-        count[0] += 1
-        if count[0] == 2:  # the PNG's first IDAT: the file is half-written
-            die()
-        return real_chunk(*a)
-    bitmap._chunk = chunk
-elif moment == "zip":
-    real_write = zipfile.ZipFile.write
-    count = [0]
-    def write(self, *a, **k):
-        count[0] += 1
-        if count[0] == 2:
-            die()
-        return real_write(self, *a, **k)
-    zipfile.ZipFile.write = write
-elif moment == "ready":
-    real_commit = swap.commit
-    package.commit = lambda t: (real_commit(t), die())
-elif moment.startswith("rename"):
-    n, real_replace, real_swap = int(moment[-1]), os.replace, swap.swap
-    count = [0]
-    def replace(a, b):
-        if count[0] == n:
-            die()
-        count[0] += 1
-        real_replace(a, b)
-    def swap_then(t, target):
-        os.replace = replace
-        real_swap(t, target)
-    package.swap = swap_then
-elif moment == "cleanup":
-    real_swap = swap.swap
-    def swap_then(t, target):
-        swap.shutil.rmtree = die  # only now: verify's temporary folders are removed with it too
-        real_swap(t, target)
-    package.swap = swap_then
-gray, levels = LAYOUTS["odd-1024-levels"]
-export_package(source(gray, levels), out, ExportOptions(formats=("png",), zip=True, force=True))
-"""
+    def die(*_a, **_k):
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    def on_call(real, n):
+        count = [0]
+
+        def wrapped(*a, **k):
+            if count[0] == n:
+                die()
+            count[0] += 1
+            return real(*a, **k)
+        return wrapped
+
+    if moment == "write":  # the PNG's first IDAT chunk: the file is half-written
+        bitmap._chunk = on_call(bitmap._chunk, 1)
+    elif moment == "zip":  # the second member of the zip
+        zipfile.ZipFile.write = on_call(zipfile.ZipFile.write, 1)
+    elif moment == "ready":
+        real_commit = swap.commit
+        package.commit = lambda t: (real_commit(t), die())
+    else:  # before rename n (0..3) of the swap, or before the transaction folder's removal (4)
+        real_swap, n = swap.swap, int(moment[-1])
+
+        def swap_then(t, target):
+            os.replace = on_call(os.replace, n)  # only now: verify's temporary files use them too
+            swap.shutil.rmtree = die
+            real_swap(t, target)
+        package.swap = swap_then
+
+
+def _killed_export(moment: str, src, out: Path) -> int:
+    """Run a ``--force --zip`` export of ``src`` to ``out`` in a forked child killed at ``moment``; its
+    wait status."""
+    pid = os.fork()
+    if pid == 0:  # the child: never returns into pytest
+        try:
+            _die_at(moment)
+            export_package(src, out, ExportOptions(formats=("png",), zip=True, force=True))
+        finally:
+            os._exit(0)
+    return os.waitpid(pid, 0)[1]
+
 
 # moment -> what recovery leaves: the old package or the new one
 MOMENTS = {"write": "old", "zip": "old", "ready": "new", "rename0": "new", "rename1": "new", "rename2": "new",
-           "rename3": "new", "cleanup": "new"}
+           "rename3": "new", "cleanup4": "new"}
 
 
-@pytest.mark.slow
 def test_a_sigkill_at_any_moment_leaves_folder_and_zip_both_old_or_both_new(tmp_path):
     gray, levels = LAYOUTS["odd-1024-levels"]
     src = source(gray, levels)
@@ -194,16 +187,15 @@ def test_a_sigkill_at_any_moment_leaves_folder_and_zip_both_old_or_both_new(tmp_
         out = tmp_path / moment / "pkg"
         export_package(src, out, ExportOptions(formats=("tiff",), zip=True))  # the old package
         old = (out / "manifest.json").read_bytes()
-        done = subprocess.run([sys.executable, "-c", KILLER, moment, str(out)], cwd=ROOT, capture_output=True,
-                              text=True, timeout=120)
-        assert done.returncode == -signal.SIGKILL, (moment, done.stderr[-2000:])
+        status = _killed_export(moment, source(gray, levels), out)
+        assert os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGKILL, moment
         zipped = out.with_name("pkg.zip")
         reports = [verify_package(p, reference=src) if p.exists() else None for p in (out, zipped)]
         folder_manifest = (out / "manifest.json").read_bytes() if (out / "manifest.json").exists() else None
         same = folder_manifest is not None and zip_manifest_bytes(zipped) == folder_manifest
         for rep in reports:  # a consistent pair verifies; a half-replaced one is refused in one line
             if rep is not None:
-                assert rep.ok == (same and after == "old" or moment == "cleanup"), (moment, rep.verdict)
+                assert rep.ok == (same and after == "old" or moment == "cleanup4"), (moment, rep.verdict)
                 assert rep.ok or "interrupted" in rep.verdict, (moment, rep.verdict)
         recover(out)
         now = (out / "manifest.json").read_bytes()
