@@ -162,13 +162,17 @@ def _sites():
             write_gsf(Path(folder) / "z.gsf", np.zeros((2, 2)), v)
 
     def manifest(v):
-        from labflow.handoff.verify import _load_manifest
+        from labflow.handoff.manifest import ORIENTATION, WRITTEN_LEVELS, parse_manifest
 
-        with tempfile.TemporaryDirectory() as folder:
-            (Path(folder) / "manifest.json").write_text(json.dumps({
-                "format": "labflow-handoff", "layout": {"dtype": "uint16", "sha256": "0" * 64},
-                "pitch_m": [1e-6, v], "size_px": [4, 4], "levels": 1024, "files": [], "level_table": []}))
-            _load_manifest(Path(folder))
+        files = [{"path": "a.tif", "format": "tiff", "bytes": 1, "sha256": "0" * 64},
+                 {"path": "preview.png", "format": "preview", "bytes": 1, "sha256": "0" * 64}]
+        parse_manifest(json.dumps({
+            "format": "labflow-handoff", "format_version": 2, "created": "", "lineage": {},
+            "layout": {"id": None, "ref": None, "dtype": "uint16", "sha256": "0" * 64},
+            "pitch_m": [1e-6, v], "size_px": [4, 4], "origin_m": [0.0, 0.0], "bbox_m": None, "levels": 1024,
+            "polarity": None, "writer": None, "orientation": ORIENTATION, "written_levels": WRITTEN_LEVELS[0],
+            "level_table": [{"gray": 0, "pixels": 16}], "files": files, "zip": None}).encode(),
+            "manifest.json")
 
     return {
         "optics Grid": lambda v: Grid((4, 4), (v, v)),

@@ -178,9 +178,8 @@ def _check(m: Any) -> None:
     if not isinstance(m["lineage"], dict):
         raise Bad("lineage must be an object")
     size = [_int(v, 1, 1 << 31, "size_px") for v in _pair(m["size_px"], "size_px")]
-    pitch = [_num(v, "pitch_m") for v in _pair(m["pitch_m"], "pitch_m")]
     try:
-        check_pitch(pitch, "pitch_m")
+        check_pitch(_pair(m["pitch_m"], "pitch_m"), "pitch_m")
     except InputError as e:
         raise Bad(str(e)) from None
     if [_num(v, "origin_m") for v in _pair(m["origin_m"], "origin_m")] != [0.0, 0.0]:
@@ -223,6 +222,10 @@ def max_file_bytes(manifest: dict[str, Any]) -> int:
     return 128 * h * w + (1 << 20)
 
 
+def _constant(name: str) -> float:
+    raise Bad(f"{name} is not a number JSON allows; every number must be finite")
+
+
 def parse_manifest(raw: bytes, where: str) -> dict[str, Any]:
     """The manifest in ``raw`` (the bytes of ``manifest.json``), every field checked.
 
@@ -236,7 +239,7 @@ def parse_manifest(raw: bytes, where: str) -> dict[str, Any]:
                          f"may hold; the package is damaged")
     try:
         m = json.loads(raw.decode("utf-8"), object_pairs_hook=_no_duplicate_keys,
-                       parse_constant=lambda c: _num(c, "a number"))
+                       parse_constant=_constant)
         _check(m)
     except (ValueError, RecursionError) as e:
         detail = "nested too deeply" if isinstance(e, RecursionError) else " ".join(str(e).split())[:120]

@@ -393,7 +393,8 @@ def _verify_contents(folder: Path, raw: bytes, manifest: dict[str, Any], referen
             refs = ", ".join(sorted(against.handoffs)[:3])
             report.problems.append(f"{MANIFEST} (sha256 {digest[:12]}) matches none of the "
                                    f"{len(against.handoffs)} handoff record(s) of this layout in "
-                                   f"{against.where or 'the store'} ({refs}): it was changed after export")
+                                   f"{against.where or 'the store'} ({refs}): it was changed after export "
+                                   f"(or its export was cut short before the record was made)")
         else:
             report.handoff = f"; {MANIFEST} is the one handoff record {match} keeps"
     elif against.where:
