@@ -268,6 +268,16 @@ def _preview_bytes(sample: np.ndarray, levels: int) -> np.ndarray:
     return np.rint(sample * (255 / max(levels - 1, 1))).astype(np.uint8)
 
 
+def _check_targets(out: Path, zip_target: Path, opt: ExportOptions) -> None:
+    """Refuse unless each existing target may be replaced (:func:`labflow.handoff.swap.check_replaceable`)."""
+    for target in (out, zip_target):
+        if target.exists() or target.is_symlink():
+            if target == zip_target and not opt.zip:
+                raise InputError(f"{zip_target} (an earlier export's zip) is beside {out} and would disagree "
+                                 f"with the new folder; pass --zip to replace it too, or move it away")
+            check_replaceable(target, [Path(p) for p in opt.protected], opt.force)
+
+
 def export_package(src: LayoutSource, out: Path | str, opt: ExportOptions, name: str = "layout",
                    verify: Callable[[Path], Any] | None = None) -> dict[str, Any]:
     """Write, verify and put into place the handoff package of ``src`` at folder ``out`` (and ``out.zip``).
@@ -300,12 +310,7 @@ def export_package(src: LayoutSource, out: Path | str, opt: ExportOptions, name:
     _check_options(src, opt)
     zip_target = out.with_name(out.name + ".zip")
     recover(out)
-    for target in (out, zip_target):
-        if target.exists() or target.is_symlink():
-            if target == zip_target and not opt.zip:
-                raise InputError(f"{zip_target} (an earlier export's zip) is beside {out} and would disagree "
-                                 f"with the new folder; pass --zip to replace it too, or move it away")
-            check_replaceable(target, [Path(p) for p in opt.protected], opt.force)
+    _check_targets(out, zip_target, opt)
     out.parent.mkdir(parents=True, exist_ok=True)
     t = out.with_name(transaction_name(out))
     new = t / "new"
@@ -326,6 +331,7 @@ def export_package(src: LayoutSource, out: Path | str, opt: ExportOptions, name:
         (new / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
         if opt.zip:
             _zip(new, t / "new.zip")
+        _check_targets(out, zip_target, opt)  # again: what is replaced may have changed meanwhile
         commit(t)
         swap(t, out)
     except OSError as e:

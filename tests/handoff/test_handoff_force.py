@@ -225,3 +225,19 @@ def test_a_recovery_refuses_to_replace_what_labflow_did_not_write(tmp_path):
     rep = verify_package(out)
     assert not rep.ok and "interrupted" in rep.verdict
     os.remove(out / "mine.txt")
+
+
+def test_a_file_added_to_the_old_package_during_the_export_is_kept(tmp_path):
+    gray, levels = LAYOUTS["one-level"]
+    src = source(gray, levels)
+    out = tmp_path / "pkg"
+    export_package(src, out, ExportOptions(formats=("tiff",)))
+
+    def verify_while_the_user_writes(folder):
+        (out / "notes.txt").write_text("written while the export ran")
+        return verify_package(folder, reference=src)
+
+    with pytest.raises(InputError, match="notes.txt"):
+        export_package(src, out, ExportOptions(formats=("png",), force=True),
+                       verify=verify_while_the_user_writes)
+    assert (out / "notes.txt").exists() and [p.name for p in tmp_path.iterdir()] == ["pkg"]
