@@ -156,7 +156,9 @@ def store_lookup(store_root: Path | None):
                     f"{other.short_id}: the package is not of this layout; verify it against the store it "
                     f"came from"))
             return Against(note=f"layout id {short} is not in {where}")
-        handoffs = {h.ref: h.metadata["manifest_sha256"] for h in store.log("handoff") if rec.id in h.parents}
+        made = store.catalog.query("kind='handoff' AND id IN (SELECT child FROM parents WHERE parent=?)",
+                                   (rec.id,))
+        handoffs = {h.ref: h.metadata["manifest_sha256"] for h in made}
         return Against(reference=layout_source(store, rec), where=where, handoffs=handoffs)
 
     return lookup

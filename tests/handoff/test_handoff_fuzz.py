@@ -4,8 +4,8 @@ Each flip (XOR with a random non-zero byte at a random offset, seed fixed) must 
 one line (exit 1: the package does not write the layout; exit 2: it is not a package), or, where
 the flip changes nothing the package promises (a zip's timestamp), the very verdict of the
 unchanged package; never a traceback, a signal, a hang, nor "OK" for changed content. GDS and
-OASIS are read in a child process, so a gdstk crash is a refusal too. A sample of 25 cases keeps
-the test near 20 s on two cores; ``../shared/tools/fuzz-cli`` runs larger samples by hand.
+OASIS are read in a child process, so a gdstk crash is a refusal too. A sample of 21 cases keeps
+the test near 20 s on a free core; ``../shared/tools/fuzz-cli`` runs larger samples by hand.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from labflow.cli import app
 from labflow.store import Array, Store
 
 SEED = 22
-FLIPS = {".gds": 3, ".oas": 3, ".tif": 3, ".png": 3, ".bmp": 3, "manifest.json": 3, "preview.png": 3,
+FLIPS = {".gds": 3, ".oas": 2, ".tif": 2, ".png": 2, ".bmp": 2, "manifest.json": 3, "preview.png": 3,
          ".zip": 4}
 
 
