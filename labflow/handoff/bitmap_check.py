@@ -3,12 +3,21 @@
 Each header's declared size and sample format is compared with what the manifest says before any
 pixel is decoded, so a damaged or forged file can never make a reader allocate more than the
 layout's own size. A TIFF must hold exactly one page. The pixels are decoded by readers other than
-the writer's (tifffile for TIFF, OpenCV for PNG and BMP).
+the writer's (tifffile for TIFF, OpenCV for PNG and BMP); what a reader reports on the way (tifffile's
+log, libpng's messages on the process's stderr, e.g. a chunk's CRC error) is a problem of the file,
+worded into the one refusal line instead of being printed.
 """
 
 from __future__ import annotations
 
+import logging
+import os
 import struct
+import sys
+import tempfile
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +53,37 @@ def _bmp_header(head: bytes, shape: tuple[int, int], size: int) -> str | None:
     return None
 
 
+@contextmanager
+def _reader_messages() -> Iterator[list[str]]:
+    """Collect what the readers say while the block runs: tifffile's log records, Python warnings and
+    whatever C code (libpng) writes to file descriptor 2; the list is filled when the block ends."""
+    said: list[str] = []
+    log = logging.getLogger("tifffile")
+
+    class Keep(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            said.append(record.getMessage())
+
+    handler, propagate = Keep(), log.propagate
+    log.addHandler(handler)
+    log.propagate = False
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as err, warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        os.dup2(err.fileno(), 2)
+        try:
+            yield said
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            log.removeHandler(handler)
+            log.propagate = propagate
+            err.seek(0)
+            said += [str(w.message) for w in caught]
+            said += [line for line in err.read(4096).decode("utf-8", "replace").splitlines() if line.strip()]
+
+
 def read_bitmap(path: Path, fmt: str, shape: tuple[int, int],
                 bits: int | None = None) -> tuple[np.ndarray | None, str | None]:
     """``(image, None)``, or ``(None, problem)`` for a file that is not the layout's bitmap.
@@ -57,7 +97,20 @@ def read_bitmap(path: Path, fmt: str, shape: tuple[int, int],
     bits
         PNG bit depth (16 for the layout, 8 for the preview); TIFF is always 16-bit, BMP 8-bit.
     """
+    import cv2  # noqa: F401  (imported before the readers' messages are collected: not theirs)
+    import tifffile  # noqa: F401
+
     want = np.uint8 if fmt == "bmp" or bits == 8 else np.uint16
+    with _reader_messages() as said:
+        image, problem = _decode(path, fmt, shape, bits, want)
+    if said:
+        heard = f"the {fmt.upper()} reader reports: {' '.join(' '.join(said).split())[:160]}"
+        problem = f"{problem}; {heard}" if problem else heard
+    return (None, problem) if problem else (image, None)
+
+
+def _decode(path: Path, fmt: str, shape: tuple[int, int], bits: int | None,
+            want: type) -> tuple[np.ndarray | None, str | None]:
     try:
         if fmt == "tiff":
             import tifffile
@@ -84,7 +137,8 @@ def read_bitmap(path: Path, fmt: str, shape: tuple[int, int],
 
             image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     except Exception as e:  # noqa: BLE001  (readers raise many kinds for damaged files)
-        return None, f"cannot be read as {fmt.upper()} ({' '.join(f'{type(e).__name__}: {e}'.split())[:160]})"
+        detail = " ".join(f"{type(e).__name__}: {e}".split())[:160]
+        return None, f"cannot be read as {fmt.upper()} ({detail})"
     if image is None:
         return None, f"cannot be read as {fmt.upper()}"
     if image.ndim != 2 or image.dtype != want or image.shape != shape:

@@ -341,3 +341,17 @@ def test_a_folder_and_a_zip_of_different_exports_are_refused(made, tmp_path):
         _refused(invoke("handoff", "verify", target, "--store", root), 1, "manifest differs")
     shutil.copy(tmp_path / "b" / "pkg.zip", tmp_path / "a" / "copy.zip")  # a renamed copy stands alone
     assert invoke("handoff", "verify", tmp_path / "a" / "copy.zip", "--store", root).exit_code == 0
+
+
+def test_a_png_chunk_crc_error_is_refused_and_worded_in_the_one_line(pkg, capfd):
+    folder, _, _ = pkg
+    m = _manifest(folder)
+    name = next(f["path"] for f in m["files"] if f["format"] == "png")
+    data = bytearray((folder / name).read_bytes())
+    data[-1] ^= 0x01  # the IEND chunk's CRC: every pixel still decodes
+    (folder / name).write_bytes(bytes(data))
+    _relist(folder, m, name)
+    _write_manifest(folder, m)
+    rep = verify_package(folder)
+    assert not rep.ok and "IEND: CRC error" in rep.verdict, rep.verdict
+    assert "libpng" not in capfd.readouterr().err  # said in the verdict, not printed beside it
