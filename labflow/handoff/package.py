@@ -20,6 +20,7 @@ import datetime as dt
 import hashlib
 import json
 import math
+import os
 import shutil
 import time
 import zipfile
@@ -268,6 +269,11 @@ def _preview_bytes(sample: np.ndarray, levels: int) -> np.ndarray:
     return np.rint(sample * (255 / max(levels - 1, 1))).astype(np.uint8)
 
 
+def _cpu_s() -> float:
+    """CPU seconds of this process and its finished children (verify reads GDS/OASIS in a child)."""
+    return float(sum(os.times()[:4]))
+
+
 def _check_targets(out: Path, zip_target: Path, opt: ExportOptions) -> None:
     """Refuse unless each existing target may be replaced (:func:`labflow.handoff.swap.check_replaceable`)."""
     for target in (out, zip_target):
@@ -317,13 +323,13 @@ def export_package(src: LayoutSource, out: Path | str, opt: ExportOptions, name:
     try:
         begin(t, out)
         new.mkdir()
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0, c0 = time.perf_counter(), _cpu_s()
         manifest = _write_into(new, src, opt, name, zip_target.name if opt.zip else None)
-        t1, c1 = time.perf_counter(), time.process_time()
+        t1, c1 = time.perf_counter(), _cpu_s()
         check = (verify or (lambda folder: verify_package(folder, lookup=lambda _: Against(reference=src))))(
             new)
         manifest["timing_s"] = {"write": t1 - t0, "verify": time.perf_counter() - t1,
-                                "write_cpu": c1 - c0, "verify_cpu": time.process_time() - c1}
+                                "write_cpu": c1 - c0, "verify_cpu": _cpu_s() - c1}
         if not check.ok:
             raise InputError(f"the exported package failed its read-back check: {check.verdict}")
         check.folder = str(out)
