@@ -96,7 +96,7 @@ def unpack(path: Path, into: Path) -> tuple[bytes, dict[str, Any], str | None]:
     """
     try:
         z = zipfile.ZipFile(path)
-    except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError, EOFError) as e:
+    except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError, EOFError, struct.error) as e:
         raise InputError(f"{path} is not a readable zip ({' '.join(str(e).split())[:120]}); the package is "
                          f"damaged") from None
     with z:
@@ -112,7 +112,7 @@ def unpack(path: Path, into: Path) -> tuple[bytes, dict[str, Any], str | None]:
         try:
             with z.open(info) as f:
                 raw = f.read(MAX_MANIFEST_BYTES + 1)
-        except (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError) as e:
+        except (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError, NotImplementedError) as e:
             detail = " ".join(str(e).split())[:120]
             raise InputError(f"{path}: its {MANIFEST} is damaged ({detail})") from None
         manifest = parse_manifest(raw, f"{path} {MANIFEST}")
