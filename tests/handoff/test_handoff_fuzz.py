@@ -4,8 +4,9 @@ Each flip (XOR with a random non-zero byte at a random offset, seed fixed) must 
 one line (exit 1: the package does not write the layout; exit 2: it is not a package), or, where
 the flip changes nothing the package promises (a zip's timestamp), the very verdict of the
 unchanged package; never a traceback, a signal, a hang, nor "OK" for changed content. GDS and
-OASIS are read in a child process, so a gdstk crash is a refusal too. A sample of 21 cases keeps
-the test near 20 s on a free core; ``../shared/tools/fuzz-cli`` runs larger samples by hand.
+OASIS are read in a child process, so a gdstk crash is a refusal too. A sample of 20 cases, and 4
+behind a forged manifest, keeps the tests near 30 s on a free core; ``../shared/tools/fuzz-cli``
+runs larger samples by hand.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from labflow.cli import app
 from labflow.store import Array, Store
 
 SEED = 22
-FLIPS = {".gds": 3, ".oas": 2, ".tif": 2, ".png": 2, ".bmp": 2, "manifest.json": 3, "preview.png": 3,
+FLIPS = {".gds": 2, ".oas": 2, ".tif": 2, ".png": 2, ".bmp": 2, "manifest.json": 3, "preview.png": 3,
          ".zip": 4}
 
 
@@ -90,3 +91,37 @@ def test_every_byte_flip_is_refused_in_one_line_or_changes_nothing(made, tmp_pat
             assert "OK" not in res.stderr, case
             outcomes.append("refused")
     assert len(outcomes) == sum(FLIPS.values()) and outcomes.count("refused") >= len(outcomes) - FLIPS[".zip"]
+
+
+@pytest.mark.slow
+def test_a_flipped_vector_file_behind_a_forged_manifest_is_refused_or_reads_the_same(made, tmp_path):
+    """The attacker also rewrites the manifest's size and sha256 of the flipped file (and there is no
+    store to hold the manifest's digest), so gdstk, in its child, must meet the damaged bytes."""
+    import hashlib
+    import json
+
+    base, _ = made
+    nowhere = tmp_path / "nowhere"
+    res = invoke("handoff", "verify", base / "pkg", "--store", nowhere)
+    assert res.exit_code == 0, res.output
+    baseline = res.stdout.replace(str(base / "pkg"), "<pkg>")
+    rng = random.Random(SEED + 1)
+    for name in ("ramp.gds", "ramp.gds", "ramp.oas", "ramp.oas"):
+        work = tmp_path / "case" / "pkg"
+        shutil.rmtree(work.parent, ignore_errors=True)
+        shutil.copytree(base / "pkg", work)
+        data = bytearray((work / name).read_bytes())
+        at = rng.randrange(len(data))
+        data[at] ^= rng.randrange(1, 256)
+        (work / name).write_bytes(bytes(data))
+        m = json.loads((work / "manifest.json").read_text())
+        entry = next(f for f in m["files"] if f["path"] == name)
+        entry.update(bytes=len(data), sha256=hashlib.sha256(data).hexdigest())
+        (work / "manifest.json").write_text(json.dumps(m))
+        res = invoke("handoff", "verify", work, "--store", nowhere)
+        case = f"{name}@{at}: exit {res.exit_code}: {res.output.strip()[:300]}"
+        assert res.exception is None or isinstance(res.exception, SystemExit), f"{case}: {res.exception!r}"
+        if res.exit_code == 0:
+            assert res.stdout.replace(str(work), "<pkg>") == baseline, case
+        else:
+            assert res.exit_code == 1 and len(res.stderr.strip().splitlines()) == 1, case
