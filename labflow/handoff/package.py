@@ -372,7 +372,7 @@ def _write_into(tmp: Path, src: LayoutSource, opt: ExportOptions, name: str,
         if "oasis" in opt.formats:
             import gdstk
 
-            gdstk.read_gds(str(gds_path)).write_oas(str(tmp / f"{stem}.oas"))
+            gdstk.read_gds(str(gds_path)).write_oas(str(tmp / f"{stem}.oas"), validation="crc32")
             files.append({"path": f"{stem}.oas", "format": "oasis"})
         if "gds" in opt.formats:
             files.insert(0, {"path": f"{stem}.gds", "format": "gds"})

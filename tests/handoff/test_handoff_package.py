@@ -174,3 +174,20 @@ def test_a_gds_is_read_back_one_cell_at_a_time_and_overlaps_across_cells_are_cau
     lib.write_gds(str(path))
     report = verify_package(tmp_path / "g")
     assert not report.ok and any("more than one polygon" in p for p in report.files[0].problems)
+
+
+def test_the_oasis_file_carries_a_crc32_so_no_flipped_byte_reads_as_a_layout(tmp_path):
+    import hashlib
+
+    gray, levels = LAYOUTS["odd-1024-levels"]
+    manifest = export_package(source(gray, levels), tmp_path / "o", ExportOptions(formats=("oasis",)))
+    path = tmp_path / "o" / manifest["files"][0]["path"]
+    assert gdstk.oas_validate(str(path))[0] is True
+    data = bytearray(path.read_bytes())
+    data[len(data) // 3] ^= 0x10
+    path.write_bytes(bytes(data))
+    m = json.loads((tmp_path / "o" / "manifest.json").read_text())  # the attacker rewrites its checksum
+    m["files"][0].update(bytes=len(data), sha256=hashlib.sha256(data).hexdigest())
+    (tmp_path / "o" / "manifest.json").write_text(json.dumps(m))
+    report = verify_package(tmp_path / "o")
+    assert not report.ok and ("validation signature" in report.verdict or "crashed gdstk" in report.verdict)
