@@ -2,8 +2,13 @@
 
 Only Bayer sensors are read: the 2x2 colour-filter pattern comes from the file (``raw_pattern``
 through ``color_desc``), never assumed. X-Trans, Foveon and linear (demosaiced) DNG or sRAW files are
-refused, as are files that are not RAW, corrupt or truncated: every strip or tile a TIFF-based RAW
-declares must lie inside the file.
+refused, as are files that are not RAW, corrupt or truncated.
+
+A TIFF-based file (DNG, NEF, CR2, ...) is checked as a format before LibRaw sees it
+(:mod:`labflow.capture.raw_structure`: IFDs, tiles and strips, levels, CFA tags, linearisation).
+Every file, TIFF-based or not (CR3, RAF, ...), is checked after decoding (:func:`check_mosaic`): a
+mosaic mostly 0 under a black level above 0, a tile or strip decoded all 0, or one mostly below its
+black level is refused, since LibRaw fills what it cannot decode with zeros.
 """
 
 from __future__ import annotations
@@ -17,10 +22,13 @@ from typing import Any
 
 import numpy as np
 
+from labflow.capture.raw_structure import RawLayout, check_structure
 from labflow.errors import InputError
 
 BAYER_PATTERNS = ("RGGB", "BGGR", "GRBG", "GBRG")
 _TIFF_MAGIC = (b"II*\x00", b"MM\x00*", b"IIRO", b"IIU\x00")  # TIFF, Olympus ORF, Panasonic RW2
+_TIFF_SUFFIXES = {".dng", ".tif", ".tiff", ".nef", ".nrw", ".cr2", ".arw", ".srf", ".sr2", ".pef", ".srw",
+                  ".orf", ".rw2", ".erf", ".3fr", ".iiq", ".mos", ".dcr", ".kdc"}
 
 
 @dataclass(frozen=True)
@@ -133,43 +141,58 @@ def frame_from_metadata(metadata: Mapping[str, Any], mosaic: np.ndarray) -> RawF
         raise InputError(f"capture metadata lacks {e}; it was not stored from a Bayer RAW file") from None
 
 
-def _check_tiff(path: Path, size: int) -> str:
-    """Refuse a TIFF-based RAW whose declared strips or tiles run past the end of the file.
+MAX_ZERO_FRACTION = 0.01
+"""Largest share of samples that may read exactly 0 when the black level is above 0.
 
-    Returns the camera make and model from its first IFD ("" where absent).
+A sensor with a black level (pedestal) above 0 reads 0 only at dead pixels, parts per million
+(0.05 % in the real Blackmagic DNG); a larger share means blocks of the image were not decoded."""
+MAX_BELOW_BLACK_FRACTION = 0.99
+"""Largest share of samples that may lie below the black level.
+
+Read noise is symmetric about the black level, so even a dark frame has about half of its samples
+below it and a lit frame fewer; 99 % means the data or the levels do not belong to one sensor."""
+
+
+def check_mosaic(raw_image: np.ndarray, black: float, path: Path, layout: RawLayout | None = None) -> None:
+    """Refuse a decoded mosaic that is mostly zero, mostly below black, or has an undecoded block.
+
+    Parameters
+    ----------
+    raw_image
+        The decoded sensor samples (rows, columns), DN.
+    black
+        The lowest black level of the 2x2 positions, DN.
+    path
+        The file, for messages.
+    layout
+        Its checked TIFF structure: where its size matches ``raw_image``, each tile or strip that
+        decoded entirely to 0 (black above 0) is refused by its number.
+
+    Raises
+    ------
+    InputError
+        With the share found and the limit (:data:`MAX_ZERO_FRACTION`,
+        :data:`MAX_BELOW_BLACK_FRACTION`).
     """
-    import logging
-
-    import tifffile
-
-    camera = ""
-    log = logging.getLogger("tifffile")
-    level = log.level
-    log.setLevel(logging.CRITICAL)  # its complaints about damage become our one line
-    try:
-        with tifffile.TiffFile(path) as tif:
-            pages = list(tif.pages)
-            tags = getattr(pages[0], "tags", {}) if pages else {}
-            camera = " ".join(str(tags[k].value).strip() for k in ("Make", "Model") if k in tags)
-            if not camera and "UniqueCameraModel" in tags:
-                camera = str(tags["UniqueCameraModel"].value).strip()
-            for page in pages:
-                for sub in [page, *(getattr(page, "pages", None) or [])]:
-                    offsets = getattr(sub, "dataoffsets", ()) or ()
-                    counts = getattr(sub, "databytecounts", ()) or ()
-                    for offset, count in zip(offsets, counts):
-                        if offset + count > size:
-                            raise InputError(
-                                f"RAW file {path} is truncated: image data at byte {offset} + {count} "
-                                f"runs past its end ({size} bytes); copy the file again")
-    except InputError:
-        raise
-    except Exception as e:  # a TIFF structure tifffile cannot walk is left to LibRaw's own checks
-        if path.suffix.lower() == ".dng":
-            raise InputError(f"RAW file {path} is corrupt: its TIFF structure is unreadable ({e})") from None
-    finally:
-        log.setLevel(level)
-    return camera
+    y = np.asarray(raw_image)
+    if y.size == 0:
+        raise InputError(f"RAW file {path} decoded to an empty mosaic; the file is corrupt")
+    if black > 0:
+        zeros = float(np.count_nonzero(y == 0)) / y.size
+        if zeros > MAX_ZERO_FRACTION:
+            raise InputError(f"RAW file {path} is corrupt: {100 * zeros:.1f}% of its samples are 0 under a "
+                             f"black level of {black:g} DN (at most {100 * MAX_ZERO_FRACTION:g}% dead "
+                             f"pixels); parts of the image were not decoded")
+        if layout is not None and y.shape == (layout.height, layout.width):
+            for k, b in enumerate(layout.blocks):
+                if not y[b.row:b.row + b.rows, b.column:b.column + b.columns].any():
+                    raise InputError(f"RAW file {path} is corrupt: its tile/strip {k} (at byte {b.offset}) "
+                                     f"decoded to all zeros under a black level of {black:g} DN")
+    below = float(np.count_nonzero(y < black)) / y.size
+    if below > MAX_BELOW_BLACK_FRACTION:
+        raise InputError(f"RAW file {path}: {100 * below:.1f}% of its samples lie below its black level "
+                         f"{black:g} DN (a real frame, even a dark one, has about half or fewer); its data "
+                         f"or its levels are wrong")
 
 
 def _exposure(raw: Any) -> dict[str, float]:
@@ -203,7 +226,7 @@ def _pattern(raw: Any, path: Path) -> str:
     return text
 
 
-def _frame(raw: Any, path: Path, data: bytes, camera: str) -> RawFrame:
+def _frame(raw: Any, path: Path, data: bytes, layout: RawLayout | None) -> RawFrame:
     """The :class:`RawFrame` of an opened LibRaw file (LibRaw errors pass to the caller)."""
     import rawpy
 
@@ -223,6 +246,12 @@ def _frame(raw: Any, path: Path, data: bytes, camera: str) -> RawFrame:
     black_by_colour = [float(b) for b in raw.black_level_per_channel]
     black = tuple(black_by_colour[i] for i in index)
     white = float(raw.white_level)
+    if layout is not None and layout.dng and (sizes.raw_height, sizes.raw_width) != (layout.height,
+                                                                                      layout.width):
+        raise InputError(f"RAW file {path}: LibRaw decodes {sizes.raw_height}x{sizes.raw_width} samples "
+                         f"but the DNG declares {layout.height}x{layout.width}; the file is corrupt")
+    check_mosaic(raw.raw_image, min(black), path, layout)
+    check_mosaic(mosaic, min(black), path)
     wb = [float(w) for w in raw.camera_whitebalance]
     if len(wb) < 4 or not all(np.isfinite(wb)):
         raise InputError(f"RAW file {path}: as-shot white balance {wb} is unusable")
@@ -244,7 +273,7 @@ def _frame(raw: Any, path: Path, data: bytes, camera: str) -> RawFrame:
         white_balance=balance,
         color_matrix=np.array(raw.color_matrix, dtype=float),
         rgb_xyz_matrix=np.array(raw.rgb_xyz_matrix, dtype=float), exposure=_exposure(raw),
-        camera=camera, source_name=path.name,
+        camera=layout.camera if layout else "", source_name=path.name,
         sha256=hashlib.sha256(data).hexdigest(), format=path.suffix.lstrip(".").upper(),
         white_balance_source=wb_source)
 
@@ -295,7 +324,13 @@ def read_raw(path: str | Path) -> RawFrame:
     if not path.is_file():
         raise InputError(f"RAW file {path} does not exist")
     data = path.read_bytes()
-    camera = _check_tiff(path, len(data)) if data[:4] in _TIFF_MAGIC else ""
+    if data[:4] in _TIFF_MAGIC:
+        layout: RawLayout | None = check_structure(data, str(path))
+    elif path.suffix.lower() in _TIFF_SUFFIXES:
+        raise InputError(f"RAW file {path} does not start with a TIFF header (a {path.suffix.upper()[1:]} "
+                         f"file is TIFF-based); it is corrupt or not a RAW file")
+    else:
+        layout = None
     with _libraw_stderr() as complaints:
         try:
             raw = rawpy.imread(str(path))
@@ -306,7 +341,7 @@ def read_raw(path: str | Path) -> RawFrame:
             raise InputError(f"RAW file {path} is corrupt or truncated: {type(e).__name__}: {e}") from None
         try:
             with raw:
-                frame = _frame(raw, path, data, camera)
+                frame = _frame(raw, path, data, layout)
         except (rawpy.LibRawError, OSError) as e:
             raise InputError(f"RAW file {path} is corrupt or truncated: {type(e).__name__}: {e}") from None
     if complaints:  # LibRaw reports damaged data on stderr and goes on decoding
