@@ -118,11 +118,19 @@ def linear_rgb(frame: RawFrame, white: np.ndarray | None = None, dark: np.ndarra
         the median of their same-colour neighbours (in the dark frame too).
     eps
         The small constant of ``X / (M + eps)``.
+
+    Raises
+    ------
+    InputError
+        For references of another size, a white mask with a dead region (:func:`check_white_mask`)
+        or a dark frame brighter than the capture (:func:`check_dark`).
     """
     if hot_pixels is not None:
         frame = repair_hot_pixels(frame, hot_pixels)
         if dark is not None:
             dark = _median_fill(np.asarray(dark, np.float32), np.asarray(hot_pixels, bool))
+    if dark is not None:
+        check_dark(np.asarray(dark), frame)
     rgb = demosaic(pack(frame, dark, wb_gains(frame)), frame)
     if white is not None:
         white = np.asarray(white, dtype=np.float32)
@@ -130,6 +138,7 @@ def linear_rgb(frame: RawFrame, white: np.ndarray | None = None, dark: np.ndarra
             raise InputError(f"white reference is {white.shape[0]}x{white.shape[1]} but the capture "
                              f"{frame.source_name} is {rgb.shape[1]}x{rgb.shape[2]}; use a white "
                              f"reference taken in the same camera mode")
+        check_white_mask(white, "white reference")
         rgb /= np.maximum(white, 0.0) + np.float32(eps)
     return np.minimum(rgb, 1.0, out=rgb)  # every value is already >= 0
 
@@ -211,6 +220,14 @@ def clipped(frame: RawFrame, fraction: float = 0.999) -> np.ndarray:
     return demosaic(planes, frame) > 0
 
 
+def floored(frame: RawFrame) -> np.ndarray:
+    """Which RGB pixels (3, H, W) draw on a raw sample at or below its black level (clipped to 0)."""
+    y = np.asarray(frame.mosaic)
+    black = dict(zip(((0, 0), (0, 1), (1, 0), (1, 1)), frame.black_level))
+    planes = np.stack([(y[r::2, c::2] <= black[(r, c)]).astype(np.float32) for r, c in _offsets(frame)])
+    return demosaic(planes, frame) > 0
+
+
 WHITE_MAX_CLIPPED = 1e-3
 """Largest share of a white reference's pixels that may sit at the white level (else its mask is false)."""
 
@@ -234,10 +251,91 @@ def white_reference(frame: RawFrame, clipped: int) -> tuple[np.ndarray, dict[str
     Raises
     ------
     InputError
-        If more than :data:`WHITE_MAX_CLIPPED` of the pixels are clipped: the mask would flatten there.
+        If more than :data:`WHITE_MAX_CLIPPED` of the pixels are clipped: the mask would flatten there;
+        if the mask has a dead region (:func:`check_white_mask`).
     """
     if clipped > WHITE_MAX_CLIPPED * frame.mosaic.size:
         raise InputError(f"white reference {frame.source_name} is clipped in {clipped} pixels; "
                          f"expose it below saturation so its shading mask is true")
     mask = shading_mask(frame)
+    check_white_mask(mask, f"white reference {frame.source_name}")
     return mask, {"mask_min": float(mask.min()), "mask_max": float(mask.max())}
+
+
+WHITE_DEAD_LEVEL = 0.2
+"""Lowest shading-mask value, relative to the mask's median, of a usable white reference.
+
+A lens's vignetting, even wide open, darkens the corners by at most about 2 EV (0.25 of the centre;
+cos^4 of a 30 degree field is 0.56), so a flat field below 0.2 of its median is not shading but a
+dead region (dust, an obstruction, a covered area) where dividing by the mask would amplify the
+capture five times or more, up to the clamp."""
+WHITE_DEAD_MAX_PIXELS = 16
+"""Pixels below :data:`WHITE_DEAD_LEVEL` a white reference may have (isolated dead pixels, not a region)."""
+
+
+def check_white_mask(mask: np.ndarray, what: str) -> None:
+    """Refuse a shading mask with a dead region (see :data:`WHITE_DEAD_LEVEL`).
+
+    Parameters
+    ----------
+    mask
+        Shading mask (H, W), unit mean, dimensionless.
+    what
+        The reference's name, for the message.
+
+    Raises
+    ------
+    InputError
+        When more than :data:`WHITE_DEAD_MAX_PIXELS` pixels lie below ``WHITE_DEAD_LEVEL`` times
+        its median, or the mask is not finite.
+    """
+    m = np.asarray(mask, np.float64)
+    median = float(np.median(m))
+    if not (np.all(np.isfinite(m)) and median > 0):
+        raise InputError(f"{what}: its shading mask is not finite and positive (median {median:g}); "
+                         f"ingest the white reference again")
+    dead = int(np.count_nonzero(m < WHITE_DEAD_LEVEL * median))
+    if dead > WHITE_DEAD_MAX_PIXELS:
+        share = 100 * dead / m.size
+        raise InputError(f"{what} has a dead region: {dead} pixels ({share:.2g}%) below "
+                         f"{WHITE_DEAD_LEVEL:g} of its median (lowest {float(m.min()) / median:.3g}); "
+                         f"lens shading never falls that far, so take a white reference of a uniform "
+                         f"target filling the frame")
+
+
+DARK_NOISE_SIGMAS = 3.0
+"""How many robust sigmas of the dark frame its median may lie above the capture's median."""
+
+
+def check_dark(dark: np.ndarray, frame: RawFrame) -> None:
+    """Refuse a dark frame brighter than the capture it is subtracted from.
+
+    A capture is the dark signal plus light, so its median is at or above the dark frame's median
+    except for noise. The dark frame's median may exceed the capture's by at most
+    :data:`DARK_NOISE_SIGMAS` robust sigmas of the dark frame's samples (1.4826 MAD: its read noise
+    and fixed pattern) and at least 1 DN; more means the frame is not this capture's dark (a lit
+    frame, another exposure or gain), and subtracting it would clip the capture to zero.
+
+    Parameters
+    ----------
+    dark
+        Dark frame (H, W), DN.
+    frame
+        The capture, DN.
+
+    Raises
+    ------
+    InputError
+        Naming both medians and the margin.
+    """
+    d = np.asarray(dark, np.float64)
+    step = max(1, d.size // 1_000_000)  # a regular subsample of a million samples gives the same medians
+    sample = d.ravel()[::step]
+    dark_median = float(np.median(sample))
+    capture_median = float(np.median(np.asarray(frame.mosaic).ravel()[::step]))
+    margin = max(DARK_NOISE_SIGMAS * robust_sigma(sample, dark_median), 1.0)
+    if dark_median > capture_median + margin:
+        raise InputError(f"dark frame is brighter than the capture {frame.source_name}: median "
+                         f"{dark_median:.1f} DN against {capture_median:.1f} DN (more than {margin:.1f} DN, "
+                         f"{DARK_NOISE_SIGMAS:g} sigma of the dark frame); use a dark frame taken with "
+                         f"the capture's exposure and gain, lens covered")

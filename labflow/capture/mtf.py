@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 from typing import Any
 
 import numpy as np
@@ -24,6 +25,13 @@ from labflow.errors import InputError
 
 LUMINANCE_WEIGHTS = (0.213, 0.715, 0.072)  # sfrmat5's default R, G, B weights
 MIN_ANGLE_DEG = 1.0
+CLIP_MIN_SHARE = 1e-3
+"""Share of an edge region's pixels at the saturation level (or at zero / black) that marks a side clipped.
+
+A clipped side of an edge is a plateau covering a large part of the region (tens of %); an exposure
+that only reaches a limit in noise touches it at isolated pixels (the real sfrmat5 edges reach their
+own maximum at 0.01-0.02 % of their pixels), so 0.1 % separates the two. A clipped side flattens the
+edge-spread function and raises the MTF (+83 % at MTF50 for a bright side cut at 60 % of its step)."""
 
 
 @dataclass(frozen=True)
@@ -165,6 +173,21 @@ class EdgeSfr:
     oversampling: int
     esf_sampling_px: float  # del2: ESF bin width normal to the edge, pixels
     rows_used: int
+    clipping: dict[str, dict[str, int]] = dataclass_field(default_factory=dict)
+    """Per clipped channel, pixels at the saturation level (``bright_px``) and at zero / black
+    (``dark_px``); only channels with a side clipped (:data:`CLIP_MIN_SHARE`)."""
+
+    @property
+    def warnings(self) -> list[str]:
+        """One line per clipped channel: which side, how many pixels, and what it does to the MTF."""
+        out = []
+        for name, c in self.clipping.items():
+            sides = [f"{side} side at {level} in {c[key]} px" for side, level, key in
+                     (("bright", "the saturation level", "bright_px"), ("dark", "zero/black", "dark_px"))
+                     if c[key]]
+            out.append(f"channel {name}: edge clipped ({'; '.join(sides)}): its MTF is biased high; "
+                       f"expose the edge so neither side reaches a limit")
+        return out
 
     def as_dict(self, pitch_m: float | None = None) -> dict[str, Any]:
         """The JSON shape of ``labflow capture edge-mtf``."""
@@ -174,7 +197,8 @@ class EdgeSfr:
             d["edge_angle_deg"] = float(ch.edge_angle_deg)
             channels[name] = d
         out: dict[str, Any] = {"channels": channels, "esf_sampling_px": self.esf_sampling_px,
-                                  "rows_used": self.rows_used, "oversampling": self.oversampling}
+                                  "rows_used": self.rows_used, "oversampling": self.oversampling,
+                                  "clipping": self.clipping, "warnings": self.warnings}
         if pitch_m is not None:
             out["pitch_m"] = pitch_m
         return out
@@ -306,8 +330,47 @@ def _centre(c: np.ndarray, centre: float) -> np.ndarray:
     return out
 
 
+def edge_clipping(saturated: np.ndarray | None, floored: np.ndarray | None) -> dict[str, dict[str, int]]:
+    """Channels of an edge image with a side clipped: pixels at saturation and at zero / black.
+
+    Parameters
+    ----------
+    saturated, floored
+        Boolean maps, (rows, columns) or (rows, columns, 3), of pixels at the saturation level and at
+        zero / the black level; ``None`` where unknown. ``L`` of a colour image counts a pixel where
+        any of R, G, B is at the limit.
+
+    Returns
+    -------
+    dict
+        ``{channel: {"bright_px": n, "dark_px": m}}`` for channels where either count reaches
+        :data:`CLIP_MIN_SHARE` of the pixels.
+    """
+    maps = [np.asarray(m, bool) for m in (saturated, floored) if m is not None]
+    if not maps:
+        return {}
+    shape = maps[0].shape
+    empty = np.zeros(shape, bool)
+    hi = empty if saturated is None else np.asarray(saturated, bool)
+    lo = empty if floored is None else np.asarray(floored, bool)
+    if len(shape) == 3:
+        planes = {"R": (hi[..., 0], lo[..., 0]), "G": (hi[..., 1], lo[..., 1]), "B": (hi[..., 2], lo[..., 2]),
+                  "L": (hi.any(axis=2), lo.any(axis=2))}
+    else:
+        planes = {"L": (hi, lo)}
+    out = {}
+    for name, (h, low) in planes.items():
+        counts = {"bright_px": int(h.sum()), "dark_px": int(low.sum())}
+        limit = CLIP_MIN_SHARE * h.size
+        counts = {k: (v if v >= limit else 0) for k, v in counts.items()}
+        if any(counts.values()):
+            out[name] = counts
+    return out
+
+
 def edge_sfr(image: np.ndarray, npol: int = 5, nbin: int = 4, alpha: float = 1.0,
-             weights: tuple[float, float, float] = LUMINANCE_WEIGHTS) -> EdgeSfr:
+             weights: tuple[float, float, float] = LUMINANCE_WEIGHTS, saturated: np.ndarray | None = None,
+             floored: np.ndarray | None = None) -> EdgeSfr:
     """ISO 12233 slanted-edge SFR of an edge region, as sfrmat5 computes it.
 
     Parameters
@@ -323,12 +386,15 @@ def edge_sfr(image: np.ndarray, npol: int = 5, nbin: int = 4, alpha: float = 1.0
         Tukey window parameter (1 = Hann).
     weights
         R, G, B weights of the luminance channel ``L`` of a colour image.
+    saturated, floored
+        Optional boolean maps of ``image``'s shape: pixels at the saturation level and at zero /
+        black (:func:`edge_clipping`); a clipped side is reported in ``clipping`` and ``warnings``.
 
     Returns
     -------
     EdgeSfr
         Per channel the SFR from 0 to about 1 cycle/pixel (sfrmat5's output range), MTF50 and MTF10
-        (first crossings, linearly interpolated) and the edge angle.
+        (first crossings, linearly interpolated) and the edge angle; the channels with a clipped side.
 
     Raises
     ------
@@ -337,6 +403,10 @@ def edge_sfr(image: np.ndarray, npol: int = 5, nbin: int = 4, alpha: float = 1.0
         edge within 1 degree of the pixel axes.
     """
     a = np.asarray(image, dtype=np.float64)
+    for what, m in (("saturated", saturated), ("floored", floored)):
+        if m is not None and np.shape(m) != a.shape:
+            raise InputError(f"{what}-pixel map {np.shape(m)} does not match the edge image {a.shape}")
+    clipping = edge_clipping(saturated, floored)
     names: tuple[str, ...]
     if a.ndim == 3 and a.shape[2] == 3:
         lum = a @ np.asarray(weights, dtype=np.float64)
@@ -407,4 +477,4 @@ def edge_sfr(image: np.ndarray, npol: int = 5, nbin: int = 4, alpha: float = 1.0
         f, m = freq[:nn2out], mtf[:nn2out]
         ch_angle = float(np.degrees(np.arctan(-line[0]))) + (90.0 if rotated else 0.0)
         channels[name] = EdgeChannel(_curve(f, m), ch_angle, fit, float(np.polyval(fit, (nlin - 1) / 2)))
-    return EdgeSfr(channels, rotated, nbin, del2, nlin1)
+    return EdgeSfr(channels, rotated, nbin, del2, nlin1, clipping)

@@ -45,17 +45,27 @@ def capture_ingest(files: Annotated[list[Path], typer.Argument(
 def capture_edge_mtf(file: Annotated[Path, typer.Argument(help="Slanted-edge image: TIFF, PNG or RAW.")],
                      pitch: Annotated[Optional[str], typer.Option(
                          help="Sensor pixel pitch, e.g. 5um, to add cycles/mm.")] = None,
+                     strict: Annotated[bool, typer.Option(
+                         "--strict", help="Refuse an edge clipped on either side, not warn.")] = False,
                      as_json: JsonOpt = False) -> None:
     """ISO 12233 slanted-edge SFR (as sfrmat5) of the whole image, per channel and luminance.
 
+    A side of the edge at the saturation level or at zero/black (RAW white and black levels, an
+    integer image's largest value and 0) is a warning in the output, an error with --strict.
+
     Example: labflow capture edge-mtf edge.tif --pitch 5um --json
     """
-    from labflow.capture.images import read_image
+    from labflow.capture.images import read_image_limits
     from labflow.capture.mtf import edge_sfr
+    from labflow.errors import InputError
     from labflow.units import parse_length
 
     pitch_m = parse_length(pitch, "--pitch") if pitch else None
-    result = edge_sfr(read_image(file)).as_dict(pitch_m)
+    image, saturated, floored = read_image_limits(file)
+    sfr = edge_sfr(image, saturated=saturated, floored=floored)
+    if strict and sfr.warnings:
+        raise InputError(f"{file}: {sfr.warnings[0]} (--strict)")
+    result = sfr.as_dict(pitch_m)
     if as_json:
         print_json(result)
         return
@@ -63,6 +73,8 @@ def capture_edge_mtf(file: Annotated[Path, typer.Argument(help="Slanted-edge ima
         mm = (f"  ({c['mtf50_cy_per_mm']:.1f} cy/mm)" if pitch_m and c.get("mtf50_cy_per_mm") else "")
         typer.echo(f"{channel}  MTF50 {_fmt(c['mtf50_cy_per_px'])} cy/px{mm}  MTF10 "
                    f"{_fmt(c['mtf10_cy_per_px'])} cy/px  edge {c['edge_angle_deg']:.2f} deg")
+    for text in result["warnings"]:
+        typer.echo(f"warning: {text}")
 
 
 def _fmt(value: float | None) -> str:

@@ -122,6 +122,58 @@ def test_edge_mtf_of_a_raw_capture(tmp_path):
     assert 0.05 < lum["mtf50_cy_per_px"] < np.sqrt(np.log(2) / 2) / (np.pi * 1.5)  # demosaicing blurs
 
 
+def _edge_tiff(path, exposure: float, offset: float = 0.1):
+    """A 16-bit TIFF of a 5 deg edge with a Gaussian LSF (sigma 1.5 px, MTF50 0.1249 cy/px), values
+    ``offset + 0.8 step`` of full scale times ``exposure``, cut at 0 and full scale as a sensor does."""
+    import tifffile
+    from scipy.special import erf
+
+    y, x = np.indices((120, 100)).astype(float)
+    a = np.radians(5.0)
+    d = (x - 50 - (y - 60) * np.tan(a)) * np.cos(a)
+    step = 0.5 * (1 + erf(d / (np.sqrt(2) * 1.5)))
+    values = np.clip(exposure * (offset + 0.8 * step), 0, 1)
+    tifffile.imwrite(path, np.round(values * 65535).astype(np.uint16))
+    return path
+
+
+MTF50_TRUE = np.sqrt(np.log(2) / 2) / (np.pi * 1.5)
+
+
+def test_edge_mtf_warns_of_a_clipped_side_and_refuses_it_with_strict(tmp_path):
+    """Before, a clipped side gave no warning: MTF50 0.19 against the true 0.125 cy/px for the bright side."""
+    good = json.loads(invoke("capture", "edge-mtf", _edge_tiff(tmp_path / "ok.tif", 1.0), "--json").stdout)
+    assert good["warnings"] == [] and good["clipping"] == {}
+    assert good["channels"]["L"]["mtf50_cy_per_px"] == pytest.approx(MTF50_TRUE, rel=5e-3)
+    for name, exposure, offset, side in (("bright.tif", 1.6, 0.1, "bright_px"),
+                                         ("dark.tif", 1.0, -0.3, "dark_px")):
+        path = _edge_tiff(tmp_path / name, exposure, offset)
+        out = invoke("capture", "edge-mtf", path, "--json")
+        assert out.exit_code == 0, out.output
+        data = json.loads(out.stdout)
+        assert data["clipping"]["L"][side] > 1000 and "edge clipped" in data["warnings"][0]
+        assert data["channels"]["L"]["mtf50_cy_per_px"] > 1.3 * MTF50_TRUE  # what the warning is for
+        text = invoke("capture", "edge-mtf", path)
+        assert text.exit_code == 0 and "warning: channel L: edge clipped" in text.output
+        strict = invoke("capture", "edge-mtf", path, "--strict")
+        assert strict.exit_code == 2 and "Traceback" not in strict.output
+        assert strict.output.splitlines() == [f"labflow: error: {path}: {data['warnings'][0]} (--strict)"]
+
+
+def test_edge_mtf_of_a_raw_edge_clipped_at_the_white_level(tmp_path):
+    from scipy.special import erf
+
+    y, x = np.indices((160, 128)).astype(float)
+    a = np.radians(6.0)
+    d = (x - 64 - (y - 80) * np.tan(a)) * np.cos(a)
+    scene = np.repeat((0.1 + 1.4 * 0.5 * (1 + erf(d / (np.sqrt(2) * 1.5))))[None], 3, axis=0)
+    sensor = SensorModel(vignetting=0.0, read_noise_e=1.0)
+    dng = synthetic(tmp_path, "hot-edge.dng", np.clip(scene, 0, 1), 5, sensor)
+    data = json.loads(invoke("capture", "edge-mtf", dng, "--json").stdout)
+    assert data["clipping"]["G"]["bright_px"] > 1000 and data["clipping"]["L"]["bright_px"] > 1000
+    assert invoke("capture", "edge-mtf", dng, "--strict").exit_code == 2
+
+
 def test_recipe_file_runs(shared_data, tmp_path, monkeypatch):
     from pathlib import Path
 
