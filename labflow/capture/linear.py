@@ -310,11 +310,11 @@ DARK_NOISE_SIGMAS = 3.0
 def check_dark(dark: np.ndarray, frame: RawFrame) -> None:
     """Refuse a dark frame brighter than the capture it is subtracted from.
 
-    A capture is the dark signal plus light, so its median is at or above the dark frame's median
-    except for noise. The dark frame's median may exceed the capture's by at most
-    :data:`DARK_NOISE_SIGMAS` robust sigmas of the dark frame's samples (1.4826 MAD: its read noise
-    and fixed pattern) and at least 1 DN; more means the frame is not this capture's dark (a lit
-    frame, another exposure or gain), and subtracting it would clip the capture to zero.
+    A capture is the dark signal plus light, so in each Bayer plane its median is at or above the
+    dark frame's median except for noise. The dark frame's median may exceed the capture's by at
+    most :data:`DARK_NOISE_SIGMAS` robust sigmas of that plane of the dark frame (1.4826 MAD: its
+    read noise and fixed pattern) and at least 1 DN; more means the frame is not this capture's dark
+    (a lit frame, another exposure or gain), and subtracting it would clip the capture to zero.
 
     Parameters
     ----------
@@ -326,16 +326,18 @@ def check_dark(dark: np.ndarray, frame: RawFrame) -> None:
     Raises
     ------
     InputError
-        Naming both medians and the margin.
+        Naming the plane, both medians and the margin.
     """
-    d = np.asarray(dark, np.float64)
-    step = max(1, d.size // 1_000_000)  # a regular subsample of a million samples gives the same medians
-    sample = d.ravel()[::step]
-    dark_median = float(np.median(sample))
-    capture_median = float(np.median(np.asarray(frame.mosaic).ravel()[::step]))
-    margin = max(DARK_NOISE_SIGMAS * robust_sigma(sample, dark_median), 1.0)
-    if dark_median > capture_median + margin:
-        raise InputError(f"dark frame is brighter than the capture {frame.source_name}: median "
-                         f"{dark_median:.1f} DN against {capture_median:.1f} DN (more than {margin:.1f} DN, "
-                         f"{DARK_NOISE_SIGMAS:g} sigma of the dark frame); use a dark frame taken with "
-                         f"the capture's exposure and gain, lens covered")
+    d, y = np.asarray(dark, np.float64), np.asarray(frame.mosaic)
+    for (r, c), name in zip(_offsets(frame), PLANES):
+        plane = d[r::2, c::2].ravel()
+        step = max(1, plane.size // 250_000)  # a regular subsample gives the same medians
+        sample = plane[::step]
+        dark_median = float(np.median(sample))
+        capture_median = float(np.median(y[r::2, c::2].ravel()[::step]))
+        margin = max(DARK_NOISE_SIGMAS * robust_sigma(sample, dark_median), 1.0)
+        if dark_median > capture_median + margin:
+            raise InputError(f"dark frame is brighter than the capture {frame.source_name}: its {name} "
+                             f"median is {dark_median:.1f} DN against {capture_median:.1f} DN (more than "
+                             f"{margin:.1f} DN, {DARK_NOISE_SIGMAS:g} sigma of the dark frame); use a dark "
+                             f"frame taken with the capture's exposure and gain, lens covered")

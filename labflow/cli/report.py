@@ -31,8 +31,12 @@ def report_psf(measured: Annotated[str, typer.Option(help="psf_capture record of
                    help="psf_capture of a scene to inverse-filter with both PSFs (Fig. S6).")] = "",
                white: Annotated[str, typer.Option(help="White-reference calibration (vignetting).")] = "",
                dark: Annotated[str, typer.Option(help="Dark-reference calibration.")] = "",
+               strict: Annotated[bool, typer.Option(
+                   "--strict", help="Refuse a PSF core clipped at the white level, not warn.")] = False,
                set_: SetOpt = None, store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
     """Compare a measured PSF with its simulation: a report record, its HTML page and JSON metrics.
+
+    A PSF core at the white level is a warning in the JSON and on the page, an error with --strict.
 
     Example: labflow report psf --measured psf_capture:spot --simulated simulation:lens -o report.html
     """
@@ -44,7 +48,7 @@ def report_psf(measured: Annotated[str, typer.Option(help="psf_capture record of
     s = open_store(store)
     with progress_bar("report.psf") as progress:
         result = run_recipe(s, "report.psf", {"measured": measured, "simulated": simulated, "scene": scene,
-                                              "white": white, "dark": dark},
+                                              "white": white, "dark": dark, "strict": strict},
                             parse_overrides(set_ or []), progress=progress)
     (rec,) = result.outputs
     page, data = save(rec, output)

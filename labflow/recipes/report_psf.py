@@ -30,7 +30,8 @@ if TYPE_CHECKING:
 @dataclass(frozen=True)
 class Params:
     """Parameters (SI units). ``scene`` empty: no restoration; ``white``/``dark``: calibration records
-    (``capture ingest --as white|dark``) applied to both captures; ``crop_px`` the PSF crop's side."""
+    (``capture ingest --as white|dark``) applied to both captures; ``crop_px`` the PSF crop's side;
+    ``strict``: refuse a PSF core clipped at the white level instead of flagging it."""
 
     measured: str
     simulated: str
@@ -41,6 +42,7 @@ class Params:
     min_snr: float = 10.0
     wiener_nsr: float = 1e-3
     name: str = ""
+    strict: bool = False
 
 
 def _references(ctx: RunContext, p: Params) -> dict[str, np.ndarray]:
@@ -118,6 +120,8 @@ def run(ctx: RunContext, p: Params) -> None:
     warnings = [f"channel {c}: {n} pixel(s) of the PSF crop at the white level (saturated core): its peak "
                 f"ratio and MTF are biased; capture again with a shorter exposure"
                 for c, n in zip(psf.channels, psf.saturated) if n]
+    if p.strict and warnings:
+        raise InputError(f"{measured.ref}: {warnings[0]} (strict)")
     ctx.progress("PSF extracted", 0.3)
     info = sim.arrays["intensity"]  # read in tiles and where the sensor window falls, never whole
     sim_pitch = info.pitch or tuple(sim.metadata["pitch_m"])

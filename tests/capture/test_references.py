@@ -79,3 +79,37 @@ def test_psf_centroids_in_crop_coordinates_are_where_the_crop_has_its_spot():
     (cy, cx) = psf.centroids_in_crop["G"]
     assert (cy + psf.origin_px[0], cx + psf.origin_px[1]) == pytest.approx(truth, abs=1e-3)
     assert centroid(psf.channel("G")) == pytest.approx((cy, cx), abs=1e-2)
+
+
+def test_a_white_reference_with_a_dead_region_is_refused_at_ingest_and_at_use():
+    """Before, a flat field with a black quadrant gave a mask near 0 there and the capture was divided
+    by eps (NCC 0.11, exit 0, no warning)."""
+    from labflow.capture.linear import WHITE_DEAD_LEVEL, check_white_mask, linear_rgb
+
+    rows, cols = np.mgrid[0:64, 0:80]
+    vignette = 1 - 0.6 * ((rows - 32) ** 2 + (cols - 40) ** 2) / (32**2 + 40**2)  # 0.4 at the corners
+    white = 64 + 1500 * vignette
+    mask, _ = white_reference(_frame(white), clipped=0)  # strong but real shading passes
+    white[:32, :40] = 64  # a black quadrant
+    with pytest.raises(InputError, match=r"white reference ref.dng has a dead region: \d+ pixels"):
+        white_reference(_frame(white), clipped=0)
+    dead = mask.copy()
+    dead[:32, :40] = 1e-3
+    capture = _frame(64 + 800 * np.ones((64, 80)))
+    with pytest.raises(InputError, match=f"below {WHITE_DEAD_LEVEL:g} of its median"):
+        linear_rgb(capture, white=dead)
+    few = mask.copy()
+    few[5, 5:9] = 0  # four dead pixels are not a region
+    check_white_mask(few, "few")
+    assert linear_rgb(capture, white=mask).shape == (3, 64, 80)
+
+
+def test_a_dark_frame_brighter_than_the_capture_is_refused():
+    from labflow.capture.linear import linear_rgb
+
+    rng = np.random.default_rng(2)
+    dark = 64 + rng.normal(0, 2, (64, 80))
+    capture = _frame(64 + rng.normal(0, 2, (64, 80)))  # an empty capture: as dark as its dark frame
+    assert linear_rgb(capture, dark=dark).max() < 0.01
+    with pytest.raises(InputError, match=r"dark frame is brighter than the capture ref.dng: its R median"):
+        linear_rgb(capture, dark=dark + 40)

@@ -81,6 +81,17 @@ def test_user_errors_are_one_line(tmp_path):
     assert Store.open(s).log(kind="psf_capture") == []  # nothing stored by a refused ingest
 
 
+def test_a_white_reference_with_a_black_quadrant_is_refused_and_not_stored(tmp_path):
+    s = tmp_path / "labstore"
+    Store.create(s)
+    scene = np.full((3, 64, 80), 0.4)
+    scene[:, :32, :40] = 0.0
+    flat = synthetic(tmp_path, "flat.dng", scene, 9)
+    out = invoke("capture", "ingest", flat, "--as", "white", "--store", s)
+    assert out.exit_code == 2 and "has a dead region" in out.output and len(out.output.splitlines()) == 1
+    assert Store.open(s).log(kind="calibration") == []
+
+
 def test_edge_mtf_json_shape(shared_data):
     out = invoke("capture", "edge-mtf", shared_data / "mtf" / "Test_edge1.tif", "--pitch", "5um", "--json")
     assert out.exit_code == 0, out.output

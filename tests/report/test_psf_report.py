@@ -61,3 +61,72 @@ def test_the_cli_does_not_import_matplotlib():
     code = "import sys, labflow.cli; print('matplotlib' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+# ---- measurements that know their limits: a clipped core, a dark frame brighter than the capture ------
+
+@pytest.fixture(scope="module")
+def small_lab(tmp_path_factory):
+    """A store with a Gaussian simulation and two point-source captures of it: one exposed, one clipped."""
+    from labflow.capture.synthetic import SensorModel, psf_scene, render_mosaic, write_dng
+    from labflow.recipes.runner import run_recipe
+    from labflow.store import Array, Store
+    from tests.recipes.test_report_psf import PIXEL, SIGMA, SIM_PITCH, simulated, truth_on_sensor
+
+    root = tmp_path_factory.mktemp("lab")
+    store = Store.create(root / "labstore")
+    sim = simulated()
+    store.put("simulation", "gauss", {
+        "method": "analytic Gaussians", "wavelengths_m": list(SIGMA), "distance_m": 10e-3,
+        "pitch_m": [SIM_PITCH, SIM_PITCH]}, {"intensity": Array(sim, "1", pitch=(SIM_PITCH, SIM_PITCH))})
+    sensor = SensorModel(vignetting=0.0)
+    truth = truth_on_sensor(sim)
+    for name, peak, seed in (("spot", 0.8, 1), ("hot", 3.0, 3)):
+        write_dng(root / f"{name}.dng", render_mosaic(psf_scene(truth, (128, 128), (64, 64), peak=peak),
+                                                      sensor, seed=seed), sensor)
+        run_recipe(store, "capture.ingest", {"files": [str(root / f"{name}.dng")], "pitch_m": PIXEL,
+                                             "name": name})
+    write_dng(root / "lit.dng", render_mosaic(np.full((3, 128, 128), 0.3), sensor, seed=4), sensor)
+    run_recipe(store, "capture.ingest", {"files": [str(root / "lit.dng")], "role": "dark", "name": "lit"})
+    return root, store
+
+
+def _report(root, store, measured, *extra):
+    from typer.testing import CliRunner
+
+    from labflow.cli import app
+
+    out = root / f"{measured}-{len(extra)}.html"
+    return out, CliRunner().invoke(app, ["report", "psf", "--measured", f"psf_capture:{measured}",
+                                         "--simulated", "simulation:gauss", "-o", str(out), "--store",
+                                         str(store.root), "--set", "crop_px=40", "--json", *extra])
+
+
+@pytest.mark.slow
+def test_a_clipped_psf_core_is_flagged_in_json_and_page_and_refused_with_strict(small_lab):
+    root, store = small_lab
+    page, result = _report(root, store, "hot")
+    assert result.exit_code == 0, result.output
+    flagged = [w for w in json.loads(result.stdout)["metrics"]["warnings"] if "saturated core" in w]
+    beside = json.loads(page.with_suffix(".json").read_text())
+    assert flagged and set(flagged) <= set(beside["warnings"])
+    assert "saturated core" in page.read_text(encoding="utf-8")
+    before = len(store.log())
+    page, strict = _report(root, store, "hot", "--strict")
+    lines = [line for line in strict.stderr.splitlines() if line.strip()]
+    assert strict.exit_code == 2 and len(lines) == 1
+    assert "saturated core" in lines[0] and "(strict)" in lines[0]
+    assert not page.exists() and len(store.log()) == before
+    page, fine = _report(root, store, "spot", "--strict")
+    assert fine.exit_code == 0 and not json.loads(fine.stdout)["metrics"]["warnings"], fine.output
+
+
+@pytest.mark.slow
+def test_a_dark_frame_brighter_than_the_capture_is_refused(small_lab):
+    """Before, a lit frame used as the dark reference clipped the capture and still gave a report (exit 0)."""
+    root, store = small_lab
+    before = len(store.log())
+    page, result = _report(root, store, "spot", "--dark", "calibration:lit")
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert result.exit_code == 2 and len(lines) == 1 and "dark frame is brighter than the capture" in lines[0]
+    assert not page.exists() and len(store.log()) == before
