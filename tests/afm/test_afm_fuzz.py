@@ -19,7 +19,8 @@ REAL = ["PTO_110_Virgin0001.gwy", "gwyfile_test.gwy", "GwiddionReader_chip.gsf",
         "IgorIBWReader_P0089OP0027.ibw", "10x10-one_channel_without_name.ibw", "di-3.di",
         "example_ps.tiff", "nid-1.nid", "gwyddion-export-english.txt", "xyz-1.txt",
         "matrix-5.txt"]
-FUZZ = settings(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+# derandomize: the same examples on every run (a seeded sample in CI, reproducible when it fails)
+FUZZ = settings(deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
 @pytest.fixture(scope="module")

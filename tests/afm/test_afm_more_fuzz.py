@@ -161,7 +161,7 @@ NEW_MAGICS = [b":NANONIS_VERSION:\n2\n:SCANIT_END:\n\x1a\x04", b'Grid dim="2 x 2
               b"(a gzipped Anasys document)"]
 
 
-@settings(deadline=None, max_examples=200,
+@settings(deadline=None, max_examples=200, derandomize=True,  # the same examples every run
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(magic=st.sampled_from(NEW_MAGICS), body=st.binary(max_size=1024))
 def test_arbitrary_bytes_after_new_magics(tmp_path, magic, body):
