@@ -6,28 +6,33 @@ line naming the tag:
 
 - the container: byte order (``II``/``MM``), magic (42, or Olympus ``RO`` / Panasonic ``U``), the IFD
   chain and SubIFDs, with loops, out-of-file offsets, more than :data:`MAX_IFDS` IFDs or more than
-  :data:`MAX_ENTRIES` entries in one IFD refused; every tag's out-of-line value must lie in the file;
-- every main image (NewSubFileType 0) of a DNG: width and height (2 to :data:`MAX_SIDE` px), one
-  sample per pixel, BitsPerSample 8 to 16 of unsigned integers, tile or strip tables of the count
-  the geometry needs, each block inside the file, not overlapping another block nor the file's
-  tags; an uncompressed block holds exactly ``rows x ceil(columns x bits / 8)`` bytes, a lossless
-  JPEG block (compression 7) starts with a JPEG SOI marker and holds between one bit and four bytes
-  per sample (a Huffman code is at least one bit; a code and its magnitude bits at most 32), a
-  deflate block (8) at most the raw size plus its block overhead and at least 1/1032 of it (the
-  deflate format's largest ratio);
-- levels: WhiteLevel above every BlackLevel, and not above the largest ``bits``-bit value unless a
-  LinearizationTable maps the samples (then not above 65535); a LinearizationTable must be
-  non-decreasing;
-- colour: the largest main image must be a CFA image (PhotometricInterpretation 32803) with
-  CFARepeatPatternDim and CFAPattern of matching length; a LinearRaw (34892, demosaiced) DNG and a
-  plain TIFF are refused with their reason.
+  :data:`MAX_ENTRIES` entries in one IFD refused; every tag's out-of-line value must lie in the file,
+  a tag must not repeat, and (DNG) the entries must be sorted by tag number as TIFF 6.0 requires, so a
+  changed tag number shows;
+- the image LibRaw decodes (a DNG's largest main image, NewSubFileType 0; another vendor's largest
+  CFA image): width and height (2 to :data:`MAX_SIDE` px, at most :data:`MAX_PIXELS`), one sample per
+  pixel, BitsPerSample 8 to 16 of unsigned integers, tile or strip tables of exactly the count the
+  geometry needs, each block inside the file and overlapping neither another block nor the file's
+  header, IFDs or tag values. An uncompressed block of a DNG holds exactly ``rows x ceil(columns x
+  bits / 8)`` bytes (another vendor's: at least that, at most twice); a lossless-JPEG block
+  (compression 7) starts with a JPEG SOI marker and holds between one bit and four bytes per sample
+  (a Huffman code is at least one bit, a code with its magnitude bits at most 32); a deflate block (8)
+  at least 1/1032 of its raw size (deflate's largest ratio) and at most that size plus its block
+  overhead; any other compression at most four times the raw size. The data of every other IFD
+  (previews, masks) must lie inside the file;
+- levels: WhiteLevel above every BlackLevel and not above the largest ``bits``-bit value (65535 where
+  a LinearizationTable maps the samples); a LinearizationTable of 2 to 65536 SHORT values that never
+  falls;
+- colour: that image must be a CFA image (PhotometricInterpretation 32803) with CFARepeatPatternDim
+  and a CFAPattern of matching length; a LinearRaw (34892, demosaiced) DNG and a plain TIFF are
+  refused with their reason.
 
 Vendor formats: a DNG gets every check above. A non-DNG TIFF-based RAW (NEF, ARW, PEF, SRW, ...)
-gets the container checks, the block checks of each CFA image it declares and the CFA requirement,
-except Canon CR2 (signature ``CR`` at byte 8), whose raw IFD keeps its pattern in the maker data:
-it gets the container and block-inside-file checks only. Olympus ORF and Panasonic RW2 (own magic
-numbers, vendor tags for their raw data) get the container checks only. Non-TIFF formats (CR3, RAF,
-...) are not walked here; :mod:`labflow.capture.raw` applies its decoded-mosaic checks to them all.
+gets the container checks, the CFA requirement and the checks of its largest CFA image, except Canon
+CR2 (signature ``CR`` at byte 8), whose raw IFD keeps its pattern in the maker data: it gets the
+container checks and every IFD's data inside the file. Olympus ORF and Panasonic RW2 (their own magic
+numbers, vendor tags for the raw data) get the container checks only. Non-TIFF formats (CR3, RAF, ...)
+are not walked here; :func:`labflow.capture.raw.check_mosaic` checks the decoded mosaic of them all.
 """
 
 from __future__ import annotations
@@ -271,10 +276,10 @@ def check_structure(data: bytes, name: str) -> RawLayout:
             _blocks(r, ifd, exact=False, dng=False)
         return RawLayout(camera, False)
     if dng:
-        mains = [i for i in ifds if (i.one(254, 0) or 0) & 1 == 0]  # bit 0 set: a reduced preview
+        mains = [i for i in ifds if i.one(254, 0) == 0]  # NewSubFileType 0: the main image
         if not mains:
-            raise InputError(f"RAW file {name} is a DNG without a main image (every IFD has "
-                             f"NewSubFileType marking a preview); it is not a camera RAW")
+            raise InputError(f"RAW file {name} is a DNG without a main image (no IFD has NewSubFileType "
+                             f"0; previews and masks only); it is not a camera RAW")
     else:
         mains = [i for i in ifds if i.one(262) == CFA]
         if not mains:
@@ -291,11 +296,11 @@ def check_structure(data: bytes, name: str) -> RawLayout:
         raise InputError(f"RAW file {name}: its main image ({main.where}) has PhotometricInterpretation "
                          f"{photometric}, not a colour-filter-array mosaic (32803); it is not a camera RAW")
     _cfa(r, main)
-    blocks: tuple[Block, ...] = ()
-    for ifd in mains:
-        _levels(r, ifd)
-        checked = tuple(_blocks(r, ifd, exact=True, dng=dng))
-        blocks = checked if ifd is main else blocks
+    _levels(r, main)
+    blocks = tuple(_blocks(r, main, exact=True, dng=dng))
+    for ifd in ifds:  # previews, masks, other images: their data inside the file
+        if ifd is not main:
+            _blocks(r, ifd, exact=False, dng=dng)
     _overlaps(r)
     return RawLayout(camera, dng, main.one(256, 0) or 0, main.one(257, 0) or 0, _bits(r, main), blocks)
 
