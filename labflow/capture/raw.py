@@ -146,6 +146,10 @@ MAX_ZERO_FRACTION = 0.01
 
 A sensor with a black level (pedestal) above 0 reads 0 only at dead pixels, parts per million
 (0.05 % in the real Blackmagic DNG); a larger share means blocks of the image were not decoded."""
+MAX_ZERO_FRACTION_NO_BLACK = 0.99
+"""Largest share of zero samples when the black level is 0 (black already subtracted and clipped).
+
+Read noise still lifts about half the samples of even a dark frame above 0; 99 % zeros is no image."""
 MAX_BELOW_BLACK_FRACTION = 0.99
 """Largest share of samples that may lie below the black level.
 
@@ -172,13 +176,17 @@ def check_mosaic(raw_image: np.ndarray, black: float, path: Path, layout: RawLay
     ------
     InputError
         With the share found and the limit (:data:`MAX_ZERO_FRACTION`,
-        :data:`MAX_BELOW_BLACK_FRACTION`).
+        :data:`MAX_ZERO_FRACTION_NO_BLACK`, :data:`MAX_BELOW_BLACK_FRACTION`).
     """
     y = np.asarray(raw_image)
     if y.size == 0:
         raise InputError(f"RAW file {path} decoded to an empty mosaic; the file is corrupt")
+    zeros = float(np.count_nonzero(y == 0)) / y.size
+    if black <= 0 and zeros > MAX_ZERO_FRACTION_NO_BLACK:
+        raise InputError(f"RAW file {path} holds no image: {100 * zeros:.1f}% of its samples are 0 (more "
+                         f"than {100 * MAX_ZERO_FRACTION_NO_BLACK:g}%, even a dark frame's noise lifts about "
+                         f"half above 0); the file is corrupt or the exposure empty")
     if black > 0:
-        zeros = float(np.count_nonzero(y == 0)) / y.size
         if zeros > MAX_ZERO_FRACTION:
             raise InputError(f"RAW file {path} is corrupt: {100 * zeros:.1f}% of its samples are 0 under a "
                              f"black level of {black:g} DN (at most {100 * MAX_ZERO_FRACTION:g}% dead "

@@ -127,7 +127,11 @@ def test_a_mosaic_of_zeros_or_below_black_is_refused(tmp_path):
     y[:1, :1] = 0
     with pytest.raises(InputError, match="1.6% of its samples are 0"):
         check_mosaic(y, 200, Path("x"))
-    check_mosaic(np.zeros((8, 8), np.uint16), 0, Path("black zero"))  # black 0: zeros are signal
+    half = np.zeros((8, 8), np.uint16)
+    half[::2] = 3
+    check_mosaic(half, 0, Path("black zero"))  # black 0: a dark frame is about half zeros
+    with pytest.raises(InputError, match="holds no image: 100.0% of its samples are 0"):
+        check_mosaic(np.zeros((8, 8), np.uint16), 0, Path("x"))
     with pytest.raises(InputError, match="100.0% of its samples lie below its black level"):
         check_mosaic(np.full((8, 8), 100, np.uint16), 200, Path("x"))
 
