@@ -14,9 +14,11 @@ line naming the tag:
   pixel, BitsPerSample 8 to 16 of unsigned integers, tile or strip tables of exactly the count the
   geometry needs, each block inside the file and overlapping neither another block nor the file's
   header, IFDs or tag values. An uncompressed block of a DNG holds exactly ``rows x ceil(columns x
-  bits / 8)`` bytes (another vendor's: at least that, at most twice); a lossless-JPEG block
-  (compression 7) starts with a JPEG SOI marker and holds between one bit and four bytes per sample
-  (a Huffman code is at least one bit, a code with its magnitude bits at most 32); a deflate block (8)
+  bits / 8)`` bytes (another vendor's: at least that, at most twice); a JPEG block (compression 7,
+  lossless or DCT) starts with a SOI marker, its frame header (SOFn) declares the block's number of
+  samples and (DNG) BitsPerSample as its precision, and it holds between one bit per 8x8 block (a DCT
+  block's shortest code) and four bytes per sample (a Huffman code with its magnitude bits); a DNG's
+  ActiveArea lies inside the image and its DefaultCrop inside the ActiveArea; a deflate block (8)
   at least 1/1032 of its raw size (deflate's largest ratio) and at most that size plus its block
   overhead; any other compression at most four times the raw size. The data of every other IFD
   (previews, masks) must lie inside the file;
@@ -298,6 +300,8 @@ def check_structure(data: bytes, name: str) -> RawLayout:
     _cfa(r, main)
     _levels(r, main)
     blocks = tuple(_blocks(r, main, exact=True, dng=dng))
+    if dng:
+        _crop(r, main, main.one(256, 0) or 0, main.one(257, 0) or 0)
     for ifd in ifds:  # previews, masks, other images: their data inside the file
         if ifd is not main:
             _blocks(r, ifd, exact=False, dng=dng)
@@ -407,11 +411,13 @@ def _blocks(r: _Reader, ifd: Ifd, exact: bool, dng: bool) -> list[Block]:
         if compression == 1 and (c != full if dng else not full <= c <= 2 * full + 65536):
             raise r.fail(f"{what} holds {c} bytes; uncompressed {rows}x{cols} px of {bits} bits is {full}")
         elif compression == 7:
-            if r.data[o:o + 2] != b"\xff\xd8":
-                raise r.fail(f"{what} does not start with a JPEG SOI marker (lossless JPEG, compression 7)")
-            if not rows * cols / 8 <= c <= 4 * rows * cols + 65536:
-                raise r.fail(f"{what} holds {c} bytes, outside 1 bit to 4 bytes per sample for its "
-                             f"{rows}x{cols} px (lossless JPEG)")
+            precision, samples = _jpeg_frame(r, o, c, what)
+            if samples != rows * cols or (dng and precision != bits):
+                raise r.fail(f"{what}: its JPEG frame holds {samples} samples of {precision} bits, the "
+                             f"{rows}x{cols} px block {rows * cols} of {bits} bits")
+            if not rows * cols / 512 <= c <= 4 * rows * cols + 65536:
+                raise r.fail(f"{what} holds {c} bytes, outside one bit per 8x8 block to 4 bytes per "
+                             f"sample for its {rows}x{cols} px (JPEG)")
         elif compression == 8 and not full / 1032 <= c <= full + 5 * (full // 65535 + 1) + 65536:
             raise r.fail(f"{what} holds {c} bytes, outside what deflate makes of {full} bytes")
         elif compression not in (1, 7, 8) and not c <= 4 * full + 65536:
@@ -419,6 +425,50 @@ def _blocks(r: _Reader, ifd: Ifd, exact: bool, dng: bool) -> list[Block]:
         r.used.append((o, o + c, "image " + what))
         out.append(Block(o, c, row, col, min(rows, height - row), min(cols, width - col)))
     return out
+
+
+_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def _jpeg_frame(r: _Reader, offset: int, count: int, what: str) -> tuple[int, int]:
+    """Precision (bits) and samples (lines x samples per line x components) of the JPEG at ``offset``.
+
+    The markers from SOI to the frame header (SOFn) are walked within the block's ``count`` bytes.
+    """
+    end = offset + count
+    if r.data[offset:offset + 2] != b"\xff\xd8":
+        raise r.fail(f"{what} does not start with a JPEG SOI marker (compression 7)")
+    at = offset + 2
+    for _ in range(64):
+        if at + 4 > end or r.data[at] != 0xFF:
+            break
+        marker = r.data[at + 1]
+        (length,) = struct.unpack_from(">H", r.data, at + 2)
+        if marker in _SOF and length >= 8 and at + 10 <= end:
+            precision, lines, per_line, components = struct.unpack_from(">BHHB", r.data, at + 4)
+            return precision, lines * per_line * components
+        if marker == 0xDA or length < 2:
+            break
+        at += 2 + length
+    raise r.fail(f"{what}: no JPEG frame header (SOF) before its scan data")
+
+
+def _crop(r: _Reader, ifd: Ifd, width: int, height: int) -> None:
+    """A DNG's ActiveArea inside the image and its DefaultCrop inside the ActiveArea."""
+    area = ifd.get(50829, (0, 0, height, width))
+    assert area is not None
+    if len(area) != 4 or not (0 <= area[0] < area[2] <= height and 0 <= area[1] < area[3] <= width):
+        raise r.fail(f"{ifd.where} ActiveArea {[int(a) for a in area]} is not inside the "
+                     f"{width}x{height} image")
+    origin, size = ifd.get(50719, (0, 0)), ifd.get(50720)
+    assert origin is not None
+    if size is None:
+        return
+    aw, ah = area[3] - area[1], area[2] - area[0]
+    if len(origin) != 2 or len(size) != 2 or not (min(origin) >= 0 and min(size) > 0 and
+                                                  origin[0] + size[0] <= aw and origin[1] + size[1] <= ah):
+        raise r.fail(f"{ifd.where} DefaultCropOrigin {list(origin)} + DefaultCropSize {list(size)} does not "
+                     f"fit the {aw:g}x{ah:g} active area")
 
 
 def _overlaps(r: _Reader) -> None:

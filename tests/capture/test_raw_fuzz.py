@@ -48,6 +48,7 @@ def _read(path: Path) -> RawFrame | None:
         return None
 
 
+@pytest.mark.slow
 def test_header_and_ifd_byte_flips(blackmagic, base, tmp_path):
     """80 seeded flips in bytes 0-10240 (header, IFD, tag values): refused, the same mosaic with at most
     free fields changed, or a LinearizationTable still non-decreasing whose changed entries explain
@@ -97,3 +98,38 @@ def test_pixel_data_byte_flips_keep_the_structure(blackmagic, base, tmp_path):
         if frame is not None:
             assert frame.mosaic.shape == base.mosaic.shape and not _changed_fields(frame, base)
         path.unlink()
+
+
+@pytest.mark.slow
+def test_structural_bytes_of_the_real_dng(blackmagic, base, tmp_path):
+    """Half of the bytes (seeded) of the entries of the tags that lay out the mosaic (size, bits,
+    compression, tiles, CFA, levels, linearisation) and of the tile tables' values, each XORed with a
+    seeded random value: refused in one line, or the same mosaic with at most a free field changed."""
+    import tifffile
+
+    from labflow.capture.raw_structure import TYPE_SIZES
+
+    layout = (254, 256, 257, 258, 259, 262, 277, 284, 322, 323, 324, 325, 33421, 33422, 50706, 50712,
+              50713, 50714, 50717)
+    with tifffile.TiffFile(blackmagic) as t:
+        tags = {tg.code: tg for tg in t.pages[0].tags}
+    spots = {at for code in layout for at in range(tags[code].offset, tags[code].offset + 12)}
+    for code in (324, 325):
+        tag = tags[code]
+        spots |= set(range(tag.valueoffset, tag.valueoffset + TYPE_SIZES[int(tag.dtype)] * tag.count))
+    data = blackmagic.read_bytes()
+    rng = random.Random(24)
+    refused = 0
+    spots = set(rng.sample(sorted(spots), len(spots) // 2))
+    for at in sorted(spots):
+        blob = bytearray(data)
+        blob[at] ^= rng.randrange(1, 256)
+        path = tmp_path / "structural.dng"
+        path.write_bytes(bytes(blob))
+        frame = _read(path)
+        if frame is None:
+            refused += 1
+            continue
+        assert np.array_equal(frame.mosaic, base.mosaic), at
+        assert _changed_fields(frame, base) <= FREE_FIELDS, at
+    assert refused > len(spots) // 2

@@ -100,6 +100,19 @@ def test_doubled_image_width_is_refused(blackmagic, tmp_path):
     refused(tmp_path / "wide.dng", "4 TileOffsets for a 8256x2176 image that needs 8")
 
 
+@pytest.mark.parametrize("tag, value, match", [
+    (322, 1040, "its JPEG frame holds 2245632 samples of 12 bits, the 2176x1040 px block 2263040"),
+    (257, 2166, r"DefaultCropOrigin \[16, 8\] \+ DefaultCropSize \[4096, 2160\] does not fit the 4128x2166")])
+def test_a_tile_or_image_size_that_disagrees_with_the_file_is_refused(blackmagic, tmp_path, tag, value,
+                                                                     match):
+    """TileWidth is checked against the JPEG frame of each tile, ImageLength against the default crop."""
+    _, at, _ = tags_of(blackmagic)[tag]
+    data = bytearray(blackmagic.read_bytes())
+    struct.pack_into("<I", data, at, value)
+    (tmp_path / "size.dng").write_bytes(bytes(data))
+    refused(tmp_path / "size.dng", match)
+
+
 def test_one_bit_per_sample_dng_is_refused(tmp_path):
     """BitsPerSample 1 stored a mosaic of 0/1 under a black level of 512 before."""
     sensor = SensorModel(black_level=512, bits=12)
