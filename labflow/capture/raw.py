@@ -323,8 +323,9 @@ def read_raw(path: str | Path) -> RawFrame:
     Raises
     ------
     InputError
-        For a missing, non-RAW, corrupt or truncated file and for non-Bayer sensors (X-Trans, Foveon,
-        linear DNG/sRAW), in one line.
+        For a missing, non-RAW (a plain TIFF among them), corrupt or truncated file (its TIFF structure
+        by :func:`labflow.capture.raw_structure.check_structure`, its decoded mosaic by
+        :func:`check_mosaic`) and for non-Bayer sensors (X-Trans, Foveon, linear DNG/sRAW), in one line.
     """
     import rawpy
 
