@@ -254,7 +254,7 @@ def check_structure(data: bytes, name: str) -> RawLayout:
     (magic,) = r.unpack("H", 2)
     if magic == 43:
         raise InputError(f"RAW file {name} is a BigTIFF; camera RAW files are classic TIFF (DNG, NEF, ...)")
-    if magic not in (42, 0x4F52, 0x5352, 0x55):
+    if magic not in (42, 0x4F52, 0x55):
         raise r.fail(f"TIFF magic number {magic} (42 expected)")
     (first,) = r.unpack("I", 4)
     ifds = r.walk(first)
