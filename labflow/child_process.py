@@ -88,6 +88,12 @@ def _gib(n: float) -> str:
     return f"{n / GIB:.3g} GiB"
 
 
+def gigabytes(n: float) -> str:
+    """``n`` bytes in GB (10^9 B), three significant digits, never an exponent: ``"57.6 GB"``."""
+    gb = n / 1e9
+    return f"{gb:,.0f} GB" if gb >= 100 else f"{gb:.3g} GB"
+
+
 def _limited(command: list[str], memory_bytes: int, cpu_s: int) -> list[str]:
     """``command`` run under the wrapper that sets the limits (see :func:`_apply_limits`)."""
     return [sys.executable, "-m", "labflow.child_process", str(os.getpid()), str(memory_bytes), str(cpu_s),

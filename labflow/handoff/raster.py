@@ -241,7 +241,7 @@ def crossing_edges(polys: Polygons) -> int:
     """
     if polys.rectangles is not None:
         return -1
-    a, b, owner = polys.edges()
+    a, b, _ = polys.edges()
     nv = polys.n_vertices
     rect = (nv == 4) & (polys.signed_area2() != 0)
     if rect.any():  # an axis-parallel 4-gon with area is a rectangle iff opposite corners differ
@@ -251,17 +251,22 @@ def crossing_edges(polys: Polygons) -> int:
               | ((p[:, 0, 1] == p[:, 1, 1]) & (p[:, 1, 0] == p[:, 2, 0]) & (p[:, 2, 1] == p[:, 3, 1])
                  & (p[:, 3, 0] == p[:, 0, 0])))
         rect[np.flatnonzero(rect)[~ok]] = False
-    for k in np.flatnonzero(~rect):
-        sel = owner == k
+    area2 = polys.signed_area2()
+    for k in np.flatnonzero(~rect):  # a polygon's edges are its contiguous run of vertices
+        sel = slice(polys.offsets[k], polys.offsets[k + 1])
         pa, pb = a[sel], b[sel]
         horiz = pa[:, 1] == pb[:, 1]
         hx0, hx1 = np.minimum(pa[horiz, 0], pb[horiz, 0]), np.maximum(pa[horiz, 0], pb[horiz, 0])
         hy = pa[horiz, 1]
         vx = pa[~horiz, 0]
         vy0, vy1 = np.minimum(pa[~horiz, 1], pb[~horiz, 1]), np.maximum(pa[~horiz, 1], pb[~horiz, 1])
-        cross = ((hx0[:, None] < vx) & (vx < hx1[:, None]) & (vy0 < hy[:, None]) & (hy[:, None] < vy1))
-        if cross.any() or polys.signed_area2()[k] == 0:
+        if area2[k] == 0:
             return int(k)
+        step = max(1, (1 << 22) // max(vx.size, 1))  # horizontal edges at a time: 4 M pairs, bounded memory
+        for i in range(0, hy.size, step):
+            h0, h1, y = hx0[i:i + step, None], hx1[i:i + step, None], hy[i:i + step, None]
+            if ((h0 < vx) & (vx < h1) & (vy0 < y) & (y < vy1)).any():
+                return int(k)
     return -1
 
 
