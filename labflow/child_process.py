@@ -17,7 +17,12 @@ The child is limited by the kernel, not only by its parent: a small wrapper (thi
 - on Linux, the parent-death signal ``SIGKILL`` (``prctl(PR_SET_PDEATHSIG)``), then a check that
   its parent is still the one that started it, so a child whose parent dies (a SIGKILL, a closed
   terminal) dies with it. Other systems have no parent-death signal: there a child whose parent
-  died runs on until it finishes, or until its CPU limit ends it if it spins.
+  died runs on until it finishes, or until its CPU limit ends it if it spins (macOS does not
+  enforce ``RLIMIT_AS``; a system without POSIX resource limits runs the reader unwrapped, limited
+  only by the parent's timeout).
+
+One BLAS/OpenMP thread is asked of the reader (unless the environment says otherwise): the
+reserved memory of each thread counts against ``RLIMIT_AS``.
 """
 
 from __future__ import annotations
@@ -95,7 +100,10 @@ def gigabytes(n: float) -> str:
 
 
 def _limited(command: list[str], memory_bytes: int, cpu_s: int) -> list[str]:
-    """``command`` run under the wrapper that sets the limits (see :func:`_apply_limits`)."""
+    """``command`` run under the wrapper that sets the limits (see :func:`_apply_limits`); as it is
+    where the system has no resource limits (not POSIX)."""
+    if os.name != "posix":
+        return command
     return [sys.executable, "-m", "labflow.child_process", str(os.getpid()), str(memory_bytes), str(cpu_s),
             "--", *command]
 
@@ -203,7 +211,11 @@ def _apply_limits(parent: int, memory_bytes: int, cpu_s: int) -> None:
         _, cap = resource.getrlimit(which)
         if cap != resource.RLIM_INFINITY:
             soft, hard = min(soft, cap), min(hard, cap)
-        resource.setrlimit(which, (soft, hard))
+        try:
+            resource.setrlimit(which, (soft, hard))
+        except (OSError, ValueError):  # a system that does not support this limit (RLIMIT_AS on macOS)
+            if sys.platform.startswith("linux"):
+                raise
 
     limit(resource.RLIMIT_AS, memory_bytes, memory_bytes)
     limit(resource.RLIMIT_CPU, cpu_s, cpu_s + 2)  # SIGXCPU at the soft limit, SIGKILL 2 s later
@@ -216,6 +228,8 @@ def _apply_limits(parent: int, memory_bytes: int, cpu_s: int) -> None:
             raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
     if os.getppid() != parent:  # the parent died before the signal was armed
         os._exit(1)
+    for threads in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):  # a reader needs one; each thread's
+        os.environ.setdefault(threads, "1")  # reserved stack and buffers count against RLIMIT_AS
 
 
 if __name__ == "__main__":

@@ -104,15 +104,15 @@ def rasterise_here(path: Path, pitch_m: float, levels: int, layer_map: tuple[str
 
     vf = read_vector(path, budget_bytes=budget_bytes)
     if len(vf.top_cells) != 1:
-        raise InputError(f"{path} has {len(vf.top_cells)} top cells ({', '.join(vf.top_cells[:5])}); "
-                         f"a layout needs exactly one")
+        raise InputError(f"{path} has {len(vf.top_cells)} top cells ({', '.join(map(repr, vf.top_cells[:5]))}"
+                         f"); a layout needs exactly one")
     if vf.undefined:
         raise InputError(f"{path} references cell {vf.undefined[0]!r}, which it does not define"
                          f"{f' (and {len(vf.undefined) - 1} more)' if len(vf.undefined) > 1 else ''}; the "
                          f"file is incomplete, export it again with all its cells")
     points, sizes, layer, datatype = vf.flat(str(path), budget_bytes)
     if not sizes.size:
-        raise InputError(f"{path} holds no polygons in its top cell {vf.top_cells[0]}")
+        raise InputError(f"{path} holds no polygons in its top cell {vf.top_cells[0]!r}")
     if layer_map:
         table = {v: g for g, v in parse_layer_map(layer_map, "--layer-map").items()}
         keys = list(zip(layer.tolist(), datatype.tolist()))

@@ -477,7 +477,8 @@ def read_vector(path: Path | str, fmt: str | None = None, budget_bytes: int | No
     except InputError:
         raise
     except Exception as e:  # noqa: BLE001  (gdstk raises plain errors for damaged files)
-        raise InputError(f"{path}: gdstk cannot read it as {fmt.upper()} ({e})") from e
+        detail = " ".join(str(e).split())  # one line, whatever the file's bytes put in it
+        raise InputError(f"{path}: gdstk cannot read it as {fmt.upper()} ({detail})") from e
     cells = [c for c in lib.cells if isinstance(c, gdstk.Cell)]  # a library read from a file has no RawCell
     tops = [c for c in lib.top_level() if isinstance(c, gdstk.Cell)]
     h = hierarchy({c.name: cell_counts(c) for c in cells}, [t.name for t in tops], str(path))
