@@ -84,10 +84,11 @@ def rasterise_here(path: Path, pitch_m: float, levels: int, layer_map: tuple[str
     (else refused naming the vertex, unless ``snap`` rounds it to the nearest grid point; a polygon
     snapping collapses to no area writes nothing and does not widen the layout). Polygons of one
     gray may overlap (their union is written); polygons of different grays may not. Refused by
-    name: references to undefined cells, polygons with no area or that cross themselves (the
-    DWL 66 rejects both), and before anything is allocated, a hierarchy past the DWL 66 rules, or
-    a flattening or raster that needs more memory than ``budget_bytes`` (default: what this
-    process may still allocate).
+    name: a GDSII record stream that breaks the format's grammar (before gdstk reads it,
+    :func:`labflow.io.gds_records.check_records`), references to undefined cells, polygons with
+    no area or that cross themselves (the DWL 66 rejects both), and before anything is allocated,
+    a hierarchy past the DWL 66 rules, or a flattening or raster that needs more memory than
+    ``budget_bytes`` (default: what this process may still allocate).
 
     Returns
     -------
@@ -101,7 +102,10 @@ def rasterise_here(path: Path, pitch_m: float, levels: int, layer_map: tuple[str
     from labflow.handoff.layers import parse_layer_map
     from labflow.handoff.raster import Polygons, crossing_edges, rasterise, require_manhattan
     from labflow.io.gds import read_vector
+    from labflow.io.gds_records import check_records
 
+    if path.suffix.lower() not in (".oas", ".oasis"):  # what gdstk would skip without a word
+        check_records(path)
     vf = read_vector(path, budget_bytes=budget_bytes)
     if len(vf.top_cells) != 1:
         raise InputError(f"{path} has {len(vf.top_cells)} top cells ({', '.join(map(repr, vf.top_cells[:5]))}"
