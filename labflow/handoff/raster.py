@@ -236,8 +236,8 @@ def crossing_edges(polys: Polygons) -> int:
     """Index of the first polygon with two edges crossing each other (self-crossing), else -1.
 
     Checks Manhattan polygons: a horizontal edge crossing a vertical one at interior points of
-    both, or two collinear edges overlapping. Rectangles (4 vertices with positive area) are
-    simple by construction and are passed without pairwise tests.
+    both, two collinear edges overlapping (a spike that doubles back), or no area. Rectangles (4
+    vertices with positive area) are simple by construction and are passed without pairwise tests.
     """
     if polys.rectangles is not None:
         return -1
@@ -260,7 +260,7 @@ def crossing_edges(polys: Polygons) -> int:
         hy = pa[horiz, 1]
         vx = pa[~horiz, 0]
         vy0, vy1 = np.minimum(pa[~horiz, 1], pb[~horiz, 1]), np.maximum(pa[~horiz, 1], pb[~horiz, 1])
-        if area2[k] == 0:
+        if area2[k] == 0 or _collinear_overlap(hy, hx0, hx1) or _collinear_overlap(vx, vy0, vy1):
             return int(k)
         step = max(1, (1 << 22) // max(vx.size, 1))  # horizontal edges at a time: 4 M pairs, bounded memory
         for i in range(0, hy.size, step):
@@ -268,6 +268,17 @@ def crossing_edges(polys: Polygons) -> int:
             if ((h0 < vx) & (vx < h1) & (vy0 < y) & (y < vy1)).any():
                 return int(k)
     return -1
+
+
+def _collinear_overlap(line: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+    """Whether two of the edges ``[lo, hi]`` on the lines ``line`` overlap (share more than a point).
+
+    Sorted by line, then start, two edges overlap somewhere iff some edge starts before the end of
+    the one just before it on the same line.
+    """
+    order = np.lexsort((lo, line))
+    line, lo, hi = line[order], lo[order], hi[order]
+    return bool(np.any((line[1:] == line[:-1]) & (lo[1:] < hi[:-1])))
 
 
 def doubled_vertices(polys: Polygons) -> int:

@@ -159,3 +159,12 @@ def test_layout_import_of_a_layout_no_machine_can_hold_says_so(tmp_path):
     assert "\n" not in line and "damaged" not in line and "MemoryError" not in line
     assert "the layout is 2,000,000 x 2,000,000 px at 1 µm" in line and "GB available" in line
     assert store.catalog.query("1=1", ()) == []
+
+
+def test_a_spike_that_doubles_back_along_an_edge_is_refused_and_never_widens_the_layout(tmp_path):
+    # a 2 x 2 square whose first vertex moved along its bottom edge to x = 9: what one flipped XY byte
+    # of a labflow export gave (the closing vertex keeps x = 0), a zero-width spike to x = 9
+    top = gdstk.Cell("TOP")
+    top.add(gdstk.Polygon([(9, 0), (2, 0), (2, 2), (0, 2), (0, 0)], layer=1))
+    with pytest.raises(InputError, match=r"the polygon on layer 1/0 starting at \(9, 0\) µm crosses itself"):
+        _read(_library(tmp_path, "spike", [top]))
