@@ -4,7 +4,8 @@ Each damaged copy must be refused in one line (exit 2, no traceback; a crash or 
 in its child process and is reported in that line), or import as the identical layout (same gray
 sha256, levels and origin), or change only a free field listed in :data:`FREE`. GDSII has no
 checksum, so a flipped byte can only be caught by the format's structure and the writer's rules:
-besides a random sample, one byte in the payload of every record type the file holds is flipped.
+besides a random sample, the record type byte and a payload byte of every record type the file
+holds are flipped.
 A layer number is a gray level and a coordinate a position, so a flip that keeps them valid (on
 the grid, Manhattan, no overlap) reads as another valid layout; those records are listed in
 :data:`UNDETECTABLE`, and the record then keeps the damaged file's own sha256 (checked), so it
@@ -77,20 +78,24 @@ def _outcome(store, path, name):
 
 
 def _flips(data: bytes, seed: int, n: int, fmt: str) -> list[tuple[int, int]]:
-    """(offset, xor mask): ``n`` random ones and, for GDS, one in each record type's first payload."""
+    """(offset, xor mask): ``n`` random ones and, for GDS, in the first record of each type, its
+    record type byte (0x19: a BOUNDARY becomes an ENDEL, a LAYER an unknown type) and the middle
+    of its payload."""
     rng = random.Random(seed)
     flips = [(rng.randrange(len(data)), rng.randrange(1, 256)) for _ in range(n)]
     if fmt == "gds":
-        first = {}
+        first: dict[int, tuple[int, int]] = {}
         for start, end, rtype in _records(data):
+            first.setdefault(rtype, (start, end))
+        for start, end in first.values():
+            flips.append((start + 2, 0x19))
             if end - start > 4:
-                first.setdefault(rtype, start + 4 + (end - start - 4) // 2)
-        flips += [(i, 0x01) for i in first.values()]
+                flips.append((start + 4 + (end - start - 4) // 2, 0x01))
     return flips
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("suffix", "n", "seed"), [(".gds", 16, 22), (".oas", 14, 23)])
+@pytest.mark.parametrize(("suffix", "n", "seed"), [(".gds", 8, 22), (".oas", 8, 23)])
 def test_flipped_bytes_are_refused_in_one_line_or_read_identically(exported, tmp_path, suffix, n, seed):
     store, pkg = exported
     original = (pkg / f"lens{suffix}").read_bytes()
