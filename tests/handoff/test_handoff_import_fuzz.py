@@ -9,8 +9,9 @@ holds are flipped.
 A layer number is a gray level and a coordinate a position, so a flip that keeps them valid (on
 the grid, Manhattan, no overlap) reads as another valid layout; those records are listed in
 :data:`UNDETECTABLE`, and the record then keeps the damaged file's own sha256 (checked), so it
-names the bytes it came from. The OASIS export carries a CRC32 validation signature: any flip is
-refused or reads identically.
+names the bytes it came from. The OASIS file here carries a CRC32 validation signature (gdstk
+writes it from the exported GDS): any flip is refused or reads identically. (The handoff export's
+own OASIS has no signature, so a flip in it can read as another layout, as in a GDS.)
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import json
 import random
 import struct
 
+import gdstk
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -41,16 +43,19 @@ def _invoke(*args):
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
-    """A 12 x 16 layout of 5 levels exported as a tiled GDS (cells and references) and an OASIS."""
+    """A 12 x 16 layout of 5 levels exported as a tiled GDS (cells and references), and that GDS
+    as an OASIS with a CRC32 signature."""
     root = tmp_path_factory.mktemp("fuzz")
     store = Store.create(root / "labstore")
     gray = np.random.default_rng(3).integers(1, 6, (12, 16)).astype(np.uint16)
     store.put("layout", "lens", {"pitch_m": [2e-6, 2e-6], "levels": 1024, "polarity": "depth"},
               {"gray": Array(gray, "1", pitch=(2e-6, 2e-6))})
-    out = _invoke("handoff", "export", "layout:lens", "--format", "gds", "--format", "oasis", "--tile-mm",
-                  "0.01", "-o", root / "pkg", "--store", store.root)
+    out = _invoke("handoff", "export", "layout:lens", "--format", "gds", "--tile-mm", "0.01", "-o",
+                  root / "pkg", "--store", store.root)
     assert out.exit_code == 0, out.output
-    return store, root / "pkg"
+    pkg = root / "pkg"
+    gdstk.read_gds(str(pkg / "lens.gds")).write_oas(str(pkg / "lens.oas"), validation="crc32")
+    return store, pkg
 
 
 def _records(data: bytes) -> list[tuple[int, int, int]]:
