@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from labflow.child_process import GIB, ask_child, default_memory_limit_bytes
+from labflow.child_process import GIB, MIN_MEMORY_LIMIT, ask_child
 from labflow.errors import InputError
 from labflow.store import Store
 
@@ -26,13 +26,16 @@ def _ask(code: str, **limits):
                      **limits)
 
 
-def test_a_child_gets_both_limits_by_default():
-    reply = _ask("import json, resource; print(json.dumps({'status': 'ok', 'as': resource.getrlimit("
-                 "resource.RLIMIT_AS), 'cpu': resource.getrlimit(resource.RLIMIT_CPU), 'core': "
-                 "resource.getrlimit(resource.RLIMIT_CORE)}))")
-    assert reply["as"][0] == pytest.approx(default_memory_limit_bytes(), rel=0.05)
-    assert reply["as"][0] >= 2 * GIB
+LIMITS = ("import json, resource as r; print(json.dumps({'status': 'ok', 'as': r.getrlimit(r.RLIMIT_AS), "
+          "'cpu': r.getrlimit(r.RLIMIT_CPU), 'core': r.getrlimit(r.RLIMIT_CORE)}))")
+
+
+def test_a_child_gets_every_limit_by_default():
+    reply = _ask(LIMITS)
+    physical = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    assert MIN_MEMORY_LIMIT <= reply["as"][0] <= max(physical // 2, MIN_MEMORY_LIMIT)  # half of what is free
     assert reply["cpu"][0] == 60 and reply["core"] == [0, 0]
+    assert _ask(LIMITS, memory_bytes=3 * GIB)["as"] == [3 * GIB, 3 * GIB]
 
 
 def test_a_child_over_its_memory_limit_is_named():
