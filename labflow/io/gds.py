@@ -4,7 +4,10 @@ Only the records a pixel layout needs are written: HEADER, BGNLIB, LIBNAME, UNIT
 BOUNDARY (LAYER, DATATYPE, XY with the closing vertex, ENDEL), SREF (SNAME, XY), ENDSTR, ENDLIB
 (GDSII Stream Format release 6). Each rectangle is one 64-byte BOUNDARY element built in a numpy
 structured array, so the cost is a few array passes per block, not a Python call per shape.
-Reading (:func:`read_vector`) goes through gdstk, a reader independent of this writer.
+Reading (:func:`read_vector`) goes through gdstk, a reader independent of this writer. Each cell's
+own elements are counted first (:func:`cell_counts`) and the hierarchy summed once per cell
+(:func:`hierarchy`), so that a file past the DWL 66 rules or the memory budget is refused before
+anything is flattened (:func:`check_hierarchy`).
 """
 
 from __future__ import annotations
