@@ -236,12 +236,12 @@ def crossing_edges(polys: Polygons) -> int:
     """Index of the first polygon with two edges crossing each other (self-crossing), else -1.
 
     Checks Manhattan polygons: a horizontal edge crossing a vertical one at interior points of
-    both, or two collinear edges overlapping. Rectangles (4 vertices with positive area) are
-    simple by construction and are passed without pairwise tests.
+    both, two collinear edges overlapping (a spike that doubles back), or no area. Rectangles (4
+    vertices with positive area) are simple by construction and are passed without pairwise tests.
     """
     if polys.rectangles is not None:
         return -1
-    a, b, owner = polys.edges()
+    a, b, _ = polys.edges()
     nv = polys.n_vertices
     rect = (nv == 4) & (polys.signed_area2() != 0)
     if rect.any():  # an axis-parallel 4-gon with area is a rectangle iff opposite corners differ
@@ -251,18 +251,34 @@ def crossing_edges(polys: Polygons) -> int:
               | ((p[:, 0, 1] == p[:, 1, 1]) & (p[:, 1, 0] == p[:, 2, 0]) & (p[:, 2, 1] == p[:, 3, 1])
                  & (p[:, 3, 0] == p[:, 0, 0])))
         rect[np.flatnonzero(rect)[~ok]] = False
-    for k in np.flatnonzero(~rect):
-        sel = owner == k
+    area2 = polys.signed_area2()
+    for k in np.flatnonzero(~rect):  # a polygon's edges are its contiguous run of vertices
+        sel = slice(polys.offsets[k], polys.offsets[k + 1])
         pa, pb = a[sel], b[sel]
         horiz = pa[:, 1] == pb[:, 1]
         hx0, hx1 = np.minimum(pa[horiz, 0], pb[horiz, 0]), np.maximum(pa[horiz, 0], pb[horiz, 0])
         hy = pa[horiz, 1]
         vx = pa[~horiz, 0]
         vy0, vy1 = np.minimum(pa[~horiz, 1], pb[~horiz, 1]), np.maximum(pa[~horiz, 1], pb[~horiz, 1])
-        cross = ((hx0[:, None] < vx) & (vx < hx1[:, None]) & (vy0 < hy[:, None]) & (hy[:, None] < vy1))
-        if cross.any() or polys.signed_area2()[k] == 0:
+        if area2[k] == 0 or _collinear_overlap(hy, hx0, hx1) or _collinear_overlap(vx, vy0, vy1):
             return int(k)
+        step = max(1, (1 << 22) // max(vx.size, 1))  # horizontal edges at a time: 4 M pairs, bounded memory
+        for i in range(0, hy.size, step):
+            h0, h1, y = hx0[i:i + step, None], hx1[i:i + step, None], hy[i:i + step, None]
+            if ((h0 < vx) & (vx < h1) & (vy0 < y) & (y < vy1)).any():
+                return int(k)
     return -1
+
+
+def _collinear_overlap(line: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+    """Whether two of the edges ``[lo, hi]`` on the lines ``line`` overlap (share more than a point).
+
+    Sorted by line, then start, two edges overlap somewhere iff some edge starts before the end of
+    the one just before it on the same line.
+    """
+    order = np.lexsort((lo, line))
+    line, lo, hi = line[order], lo[order], hi[order]
+    return bool(np.any((line[1:] == line[:-1]) & (lo[1:] < hi[:-1])))
 
 
 def doubled_vertices(polys: Polygons) -> int:
