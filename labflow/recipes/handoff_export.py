@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 from labflow.choices import ExportFormat
 from labflow.recipes.runner import RunContext
 from labflow.store import Record, Store
+from labflow.validate import Range
 
 
 @dataclass(frozen=True)
@@ -23,7 +24,7 @@ class Params:
     layout: str
     out: str
     formats: tuple[ExportFormat, ...] = ("gds",)
-    tile_mm: float = 1.0
+    tile_mm: Annotated[float, Range(0, 4000, unit="mm", what="a GDS cell size (0: one flat cell)")] = 1.0
     zip: bool = False
     force: bool = False
     write_zero: bool = False

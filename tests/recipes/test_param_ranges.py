@@ -225,7 +225,7 @@ def _recipe_file(tmp_path, name) -> Path:
     return path
 
 
-@pytest.mark.parametrize("name", [n for n in recipe_names() if n != "handoff.export"])
+@pytest.mark.parametrize("name", recipe_names())
 def test_every_numeric_parameter_at_an_absurd_value_is_refused_in_one_line_or_costs_nothing(
         tmp_path, memory, monkeypatch, name):
     """1e12, 2**70, -1 and nan for every numeric parameter of every recipe, through `labflow run`:
