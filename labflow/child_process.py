@@ -37,26 +37,12 @@ from collections.abc import Callable
 from typing import Any
 
 from labflow.errors import InputError, LabflowError
+from labflow.machine import available_memory_bytes
 
 GIB = 1 << 30
 MIN_MEMORY_LIMIT = 2 * GIB  # an interpreter with numpy and a reader library maps ~1 GiB before reading
 PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
 MEMORY_ERROR = "labflow-child: out of memory"  # what serve() writes when even a reply cannot be made
-
-
-def memory_available_bytes() -> int:
-    """Memory the system can give without swapping, bytes (``MemAvailable`` on Linux).
-
-    Elsewhere, the physical memory (``sysconf``), the best bound the standard library offers.
-    """
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
 
 def default_memory_limit_bytes() -> int:
@@ -65,13 +51,13 @@ def default_memory_limit_bytes() -> int:
     Half, so that a hostile file cannot take the memory other work needs; the floor, because the
     limit counts mapped (not only resident) memory and an interpreter maps about 1 GiB at start.
     """
-    return max(memory_available_bytes() // 2, MIN_MEMORY_LIMIT)
+    return max(available_memory_bytes() // 2, MIN_MEMORY_LIMIT)
 
 
 def memory_budget_bytes() -> int:
     """What this process may still allocate, bytes: the available memory, and, under an
     ``RLIMIT_AS``, that limit less what the process maps now (``VmSize``)."""
-    budget = memory_available_bytes()
+    budget = available_memory_bytes()
     try:
         import resource
 

@@ -38,6 +38,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from labflow.errors import InputError
+from labflow.machine import pid_alive
 
 MANIFEST = "manifest.json"
 PREVIEW = "preview.png"
@@ -55,16 +56,6 @@ def transaction_name(target: Path) -> str:
 
 def _pattern(target: Path) -> re.Pattern[str]:
     return re.compile(rf"^\.{re.escape(target.name)}\.part-(\d+)-[0-9a-f]{{8}}$")
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def _journal(t: Path) -> dict | None:
@@ -169,7 +160,7 @@ def _dead(t: Path, pid: int) -> bool:
     journal = _journal(t) or {}
     if journal.get("host") not in (None, socket.gethostname()):
         return False  # a process on another machine: its pid means nothing here
-    return pid != os.getpid() and not _alive(pid)
+    return pid != os.getpid() and not pid_alive(pid)
 
 
 def pending(target: Path) -> str | None:

@@ -25,30 +25,14 @@ A new recipe follows the idiom in its ``Params``:
 from __future__ import annotations
 
 import dataclasses
-import os
 from collections.abc import Mapping
 from typing import Any, TypeVar
 
 from labflow.errors import InputError
+from labflow.machine import available_memory_bytes  # tests replace it here to fix the figure
 from labflow.validate import fill
 
 P = TypeVar("P")
-
-
-def available_memory_bytes() -> int:
-    """Memory this machine can give a new computation now, bytes.
-
-    ``MemAvailable`` of ``/proc/meminfo`` (free memory plus caches the kernel can drop) where the
-    platform has it, else the physical memory. Tests replace this function to fix the figure.
-    """
-    try:
-        with open("/proc/meminfo", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
 
 
 def require_memory(what: str, need: float, hint: str = "choose a coarser pitch or a smaller size") -> None:

@@ -33,6 +33,7 @@ import numpy as np
 
 from labflow import __version__
 from labflow.errors import IntegrityError, NotFoundError, SchemaError, StoreError, article, reason
+from labflow.machine import pid_alive
 from labflow.store import audit, h5layout
 from labflow.store.catalog import Catalog
 from labflow.store.hashing import content_id, digest_blocks, row_bands
@@ -110,16 +111,6 @@ class VerifyReport:
 def now_utc() -> str:
     """The current time as an ISO 8601 string in UTC, to the microsecond."""
     return dt.datetime.now(dt.timezone.utc).isoformat(timespec="microseconds")
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def recompute_id(entry: h5py.Group, header: Mapping[str, Any]) -> tuple[str, dict[str, str]]:
@@ -441,7 +432,7 @@ class Store:
                 con.execute("DELETE FROM pending WHERE path=?", (rel,))
         for part in self.tmp_dir.glob("*.part"):
             pid = part.name.split("-", 1)[0]
-            if pid.isdigit() and not _pid_alive(int(pid)):
+            if pid.isdigit() and not pid_alive(int(pid)):
                 part.unlink(missing_ok=True)
 
     # -- reading ------------------------------------------------------------------------------
