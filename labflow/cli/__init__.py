@@ -4,7 +4,7 @@ Exit codes: 0 success; 1 ``verify`` found damage; 2 a user error (bad input, unk
 schema violation, unusable store), printed as one line on stderr without a traceback.
 """
 
-from labflow.cli import capture, design, handoff, lab, records, report, running  # noqa: F401  (each adds its commands)
+from labflow.cli import capture, design, handoff, lab, records, remote, report, running, serve  # noqa: F401  (each adds its commands)
 from labflow.cli.common import app
 
 

@@ -28,7 +28,7 @@ import math
 import os
 import re
 import sys
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -48,7 +48,7 @@ _ID = re.compile(r"^[0-9a-f]{64}$")
 
 
 def export_bundle(store: Store, refs: Sequence[str], path: Path, force: bool = False,
-                  portable: bool = False) -> list[str]:
+                  portable: bool = False, have: Collection[str] = ()) -> list[str]:
     """Write the records ``refs`` name, with all their ancestors, to the bundle file ``path``.
 
     Parameters
@@ -63,6 +63,9 @@ def export_bundle(store: Store, refs: Sequence[str], path: Path, force: bool = F
         Replace an existing file.
     portable
         Compress with gzip (readable by any HDF5 tool) instead of the store's codec.
+    have
+        Ids the receiving store holds: left out, and so are their ancestors (a store holds the
+        ancestors of every record it holds), so the bundle carries only what the receiver lacks.
 
     Returns
     -------
@@ -77,7 +80,7 @@ def export_bundle(store: Store, refs: Sequence[str], path: Path, force: bool = F
     order: list[str] = []
 
     def visit(rid: str) -> None:
-        if rid in order:
+        if rid in order or rid in have:
             return
         for parent in store.get(rid).parents:
             visit(parent)

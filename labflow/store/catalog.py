@@ -95,12 +95,17 @@ class Catalog:
                       metadata=json.loads(row[8]), arrays=arrays, parents=parents)
 
     def query(self, where: str = "1", args: tuple = (), order: str = "created, id",
-              limit: int | None = None) -> list[Record]:
+              limit: int | None = None, offset: int = 0) -> list[Record]:
         sql = f"SELECT {COLUMNS} FROM records WHERE {where} ORDER BY {order}"
         if limit is not None:
-            sql += f" LIMIT {int(limit)}"
+            sql += f" LIMIT {int(limit)} OFFSET {int(offset)}"
         with self.connect() as con:
             return [self._record(con, row) for row in con.execute(sql, args).fetchall()]
+
+    def count(self, where: str = "1", args: tuple = ()) -> int:
+        with self.connect() as con:
+            (n,) = con.execute(f"SELECT COUNT(*) FROM records WHERE {where}", args).fetchone()
+        return int(n)
 
     def ids_with_prefix(self, prefix: str) -> list[str]:
         with self.connect() as con:

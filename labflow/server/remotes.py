@@ -1,0 +1,245 @@
+"""The client's side: named remotes of a store, and push / pull of records through a server.
+
+A store's remotes are listed in ``remotes.json`` in its folder (name, URL, and the file that holds
+the token, never the token itself). Push and pull move a record and its ancestors as one bundle,
+and only the records the other side lacks: the sender learns which content ids the receiver
+holds, and leaves those out (:func:`labflow.store.bundle.export_bundle`'s ``have``). The receiver
+imports with :func:`labflow.store.bundle.import_bundle`, all or nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import urllib.error
+import urllib.request
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+from labflow.errors import InputError, NotFoundError, StoreError, reason
+from labflow.server import transfer
+from labflow.store import h5layout
+from labflow.store.bundle import export_bundle, import_bundle
+from labflow.store.store import Store
+
+REMOTES_FILE = "remotes.json"
+TIMEOUT_S = 600.0
+BLOCK = 1 << 20
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+_URL = re.compile(r"^https?://[^/?#\s]+(/[^?#\s]*)?$")
+
+Progress = Callable[[str, float], None]
+
+
+@dataclass(frozen=True)
+class Remote:
+    """A named server: its base URL and the file holding its token (``None``: no token sent)."""
+
+    name: str
+    url: str
+    token_file: str | None
+
+
+def load(root: Path) -> dict[str, Remote]:
+    """The remotes of the store at ``root``, by name."""
+    path = Path(root) / REMOTES_FILE
+    try:
+        data = json.loads(path.read_text())
+        return {n: Remote(n, r["url"], r["token_file"]) for n, r in data["remotes"].items()}
+    except FileNotFoundError:
+        return {}
+    except (OSError, ValueError, TypeError, KeyError, AttributeError) as e:
+        raise StoreError(f"{path} is not a list of remotes ({reason(e)}); remove it and add the "
+                         f"remotes again with `labflow remote add`") from None
+
+
+def _save(root: Path, remotes: dict[str, Remote]) -> None:
+    path = Path(root) / REMOTES_FILE
+    tmp = path.with_name(f".{REMOTES_FILE}.{os.getpid()}.tmp")
+    data = {"remotes": {n: {"url": r.url, "token_file": r.token_file} for n, r in sorted(remotes.items())}}
+    try:
+        tmp.write_text(json.dumps(data, indent=2) + "\n")
+        h5layout.fsync_file(tmp)
+        os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise StoreError(f"cannot write {path}: {reason(e)}; no remote was changed") from e
+
+
+def add(root: Path, name: str, url: str, token_file: Path | None) -> Remote:
+    """Add the remote ``name`` at ``url`` to the store at ``root``.
+
+    Raises
+    ------
+    InputError
+        For a malformed name or URL, a name in use, or a token file that cannot be read.
+    """
+    if not _NAME.match(name):
+        raise InputError(f"remote name {name[:70]!r} must be 1-64 letters, digits, '.', '_' or '-'")
+    if not _URL.match(url):
+        raise InputError(f"remote URL {url[:100]!r} must be http://HOST[:PORT][/PATH] or https://...")
+    remotes = load(root)
+    if name in remotes:
+        raise InputError(f"remote {name!r} exists ({remotes[name].url}); remove it first with "
+                         f"`labflow remote remove {name}`")
+    if token_file is not None:
+        _read_token(str(token_file.resolve()), name)
+    remote = Remote(name, url.rstrip("/"), None if token_file is None else str(token_file.resolve()))
+    _save(root, {**remotes, name: remote})
+    return remote
+
+
+def remove(root: Path, name: str) -> None:
+    remotes = load(root)
+    if name not in remotes:
+        raise NotFoundError(f"no remote named {name[:70]!r} (remotes: {', '.join(remotes) or 'none'})")
+    _save(root, {n: r for n, r in remotes.items() if n != name})
+
+
+def pick(root: Path, name: str | None) -> Remote:
+    """The remote ``name``, or the only remote when ``name`` is ``None``."""
+    remotes = load(root)
+    if name is None:
+        if len(remotes) == 1:
+            return next(iter(remotes.values()))
+        raise InputError(f"store {root} has {len(remotes)} remotes ({', '.join(remotes) or 'none'}); "
+                         f"name one (--to / --from), or add one with `labflow remote add NAME URL`")
+    if name not in remotes:
+        raise NotFoundError(f"no remote named {name[:70]!r} in store {root} "
+                            f"(remotes: {', '.join(remotes) or 'none'}); add it with `labflow remote add`")
+    return remotes[name]
+
+
+def _read_token(path: str, name: str) -> str:
+    try:
+        secret = Path(path).read_text().strip()
+    except OSError as e:
+        raise InputError(f"token file {path} of remote {name} is unreadable: {reason(e)}") from None
+    if not re.fullmatch(r"[0-9a-f]{64}", secret):
+        raise InputError(f"token file {path} of remote {name} does not hold a token (64 hex digits, "
+                         f"as `labflow serve token create` prints)")
+    return secret
+
+
+class _Counting:
+    """A file read by urllib in blocks, reporting the fraction sent."""
+
+    def __init__(self, f: IO[bytes], total: int, progress: Progress) -> None:
+        self.f, self.total, self.sent, self.progress = f, total, 0, progress
+
+    def read(self, n: int = -1) -> bytes:
+        block = self.f.read(BLOCK if n is None or n < 0 else n)
+        self.sent += len(block)
+        self.progress("sending", self.sent / self.total if self.total else 1.0)
+        return block
+
+
+class Client:
+    """Requests to one remote's server, with its token; every failure becomes one :class:`LabflowError`."""
+
+    def __init__(self, remote: Remote) -> None:
+        self.remote = remote
+
+    def _open(self, path: str, body: Any, content_type: str, length: int) -> Any:
+        headers = {"Content-Type": content_type, "Content-Length": str(length)}
+        if self.remote.token_file:
+            headers["Authorization"] = f"Bearer {_read_token(self.remote.token_file, self.remote.name)}"
+        request = urllib.request.Request(self.remote.url + path, data=body, headers=headers, method="POST")
+        where = f"remote {self.remote.name} ({self.remote.url})"
+        try:
+            return urllib.request.urlopen(request, timeout=TIMEOUT_S)
+        except urllib.error.HTTPError as e:
+            try:
+                message = json.loads(e.read()).get("error", "")
+            except (ValueError, AttributeError):
+                message = ""
+            error = NotFoundError if e.code == 404 else InputError if e.code in (400, 413) else StoreError
+            raise error(f"{where} refused the request ({e.code}): {message or e.reason}") from None
+        except (urllib.error.URLError, OSError) as e:
+            cause = e.reason if isinstance(e, urllib.error.URLError) else e
+            raise StoreError(f"cannot reach {where}: {cause}; is `labflow serve` running there?") from None
+
+    def post_json(self, path: str, data: dict[str, Any]) -> dict[str, Any]:
+        body = json.dumps(data).encode()
+        with self._open(path, body, "application/json", len(body)) as response:
+            try:
+                reply = json.loads(response.read())
+            except ValueError:
+                raise StoreError(f"remote {self.remote.name} answered {path} with something not JSON; "
+                                 f"is {self.remote.url} a labflow server?") from None
+        if not isinstance(reply, dict):
+            raise StoreError(f"remote {self.remote.name} answered {path} with an unexpected reply")
+        return reply
+
+    def upload(self, bundle: Path, progress: Progress) -> dict[str, Any]:
+        size = bundle.stat().st_size
+        with open(bundle, "rb") as f:
+            body = _Counting(f, size, progress)
+            with self._open("/api/bundles", body, "application/x-hdf5", size) as response:
+                return dict(json.loads(response.read()))
+
+    def download(self, data: dict[str, Any], dest: Path, progress: Progress) -> None:
+        body = json.dumps(data).encode()
+        with self._open("/api/bundle", body, "application/json", len(body)) as response, \
+                open(dest, "wb") as f:
+            total = int(response.headers.get("Content-Length") or 0)
+            got = 0
+            while block := response.read(BLOCK):
+                f.write(block)
+                got += len(block)
+                progress("receiving", got / total if total else 0.0)
+            if total and got != total:
+                raise StoreError(f"remote {self.remote.name} sent {got} of {total} bytes; "
+                                 f"nothing was imported; retry")
+
+
+@dataclass(frozen=True)
+class Moved:
+    """What a push or pull did: the ids of the records asked for with their ancestors, and those sent."""
+
+    wanted: list[str]
+    sent: list[str]
+    imported: list[str]
+
+
+def _none(message: str, fraction: float) -> None:
+    pass
+
+
+def push(store: Store, remote: Remote, refs: Sequence[str], progress: Progress = _none) -> Moved:
+    """Send the records ``refs`` name, with the ancestors the remote lacks, to the remote's store."""
+    client = Client(remote)
+    wanted = transfer.closure(store, refs)
+    lacking = set(transfer.id_list(client.post_json("/api/missing", {"ids": wanted}).get("missing"),
+                                   f"remote {remote.name}'s reply"))
+    if not lacking:
+        return Moved(wanted, [], [])
+    path = store.scratch_path()
+    try:
+        sent = export_bundle(store, refs, path, force=True, have=set(wanted) - lacking)
+        reply = client.upload(path, progress)
+    finally:
+        path.unlink(missing_ok=True)
+    return Moved(wanted, sent, list(reply.get("imported", [])))
+
+
+def pull(store: Store, remote: Remote, refs: Sequence[str], progress: Progress = _none) -> Moved:
+    """Fetch the records ``refs`` name on the remote, with the ancestors this store lacks, into ``store``."""
+    store._require_writable("pull records into it")
+    client = Client(remote)
+    wanted = transfer.id_list(client.post_json("/api/closure", {"refs": list(refs)}).get("ids"),
+                              f"remote {remote.name}'s reply")
+    lacking = transfer.missing(store, wanted)
+    if not lacking:
+        return Moved(wanted, [], [])
+    have = sorted(set(wanted) - set(lacking))
+    path = store.scratch_path()
+    try:
+        client.download({"refs": list(refs), "have": have}, path, progress)
+        imported, _ = import_bundle(store, path)
+    finally:
+        path.unlink(missing_ok=True)
+    return Moved(wanted, lacking, imported)
