@@ -8,6 +8,7 @@ only, so a page from elsewhere cannot make a browser push)::
     GET  /records/{id}/arrays/{name}   one array's image, a window of it (?y0&y1&x0&x1)
     GET  /records/{id}/bundle          the record and its ancestors as a bundle file
     GET  /colourbar.png                the colour map
+    GET  /api/access                   {"access": "read" | "write" | null, "max_push_bytes": N}
     POST /api/missing    {"ids": [...]}            -> {"missing": [...]}
     POST /api/closure    {"refs": [...]}           -> {"ids": [...]}  (ancestors first)
     POST /api/bundle     {"refs": [...], "have": [...]} -> bundle of what the caller lacks
@@ -36,7 +37,7 @@ from starlette.responses import FileResponse, HTMLResponse, JSONResponse, Redire
 from starlette.routing import Route
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from labflow.errors import InputError, LabflowError, NotFoundError, StoreError, reason
+from labflow.errors import InputError, IntegrityError, LabflowError, NotFoundError, StoreError, reason
 from labflow.server import images, listing, tokens, transfer, views
 from labflow.store.bundle import export_bundle, import_bundle
 from labflow.store.record import Record
@@ -78,7 +79,7 @@ class Refused(Exception):
         self.status = status
 
 
-_STATUS = {NotFoundError: 404, StoreError: 503}
+_STATUS = {NotFoundError: 404, StoreError: 503, IntegrityError: 500}
 
 
 def _error_response(request: Request, status: int, message: str) -> Response:
@@ -284,6 +285,9 @@ def create_app(settings: Settings) -> Starlette:
         rec = record(request.path_params["rid"])
         return await send_bundle([rec.id], set(), f"{rec.kind}-{rec.name}-v{rec.version}.h5")
 
+    async def api_access(request: Request) -> Response:
+        return JSONResponse({"access": request.state.access, "max_push_bytes": settings.max_push_bytes})
+
     async def api_missing(request: Request) -> Response:
         body = await _json(request, settings.max_request_bytes)
         ids = transfer.id_list(body.get("ids"), "ids")
@@ -346,6 +350,7 @@ def create_app(settings: Settings) -> Starlette:
         Route("/records/{rid}/arrays/{name}", one_array),
         Route("/records/{rid}/bundle", record_bundle),
         Route("/colourbar.png", colourbar),
+        Route("/api/access", api_access),
         Route("/api/missing", api_missing, methods=["POST"]),
         Route("/api/closure", api_closure, methods=["POST"]),
         Route("/api/bundle", api_bundle, methods=["POST"]),

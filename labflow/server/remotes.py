@@ -143,11 +143,12 @@ class Client:
     def __init__(self, remote: Remote) -> None:
         self.remote = remote
 
-    def _open(self, path: str, body: Any, content_type: str, length: int) -> Any:
-        headers = {"Content-Type": content_type, "Content-Length": str(length)}
+    def _open(self, path: str, body: Any = None, content_type: str = "", length: int = 0) -> Any:
+        headers = {"Content-Type": content_type, "Content-Length": str(length)} if body is not None else {}
         if self.remote.token_file:
             headers["Authorization"] = f"Bearer {_read_token(self.remote.token_file, self.remote.name)}"
-        request = urllib.request.Request(self.remote.url + path, data=body, headers=headers, method="POST")
+        request = urllib.request.Request(self.remote.url + path, data=body, headers=headers,
+                                         method="GET" if body is None else "POST")
         where = f"remote {self.remote.name} ({self.remote.url})"
         try:
             return urllib.request.urlopen(request, timeout=TIMEOUT_S)
@@ -158,13 +159,18 @@ class Client:
                 message = ""
             error = NotFoundError if e.code == 404 else InputError if e.code in (400, 413) else StoreError
             raise error(f"{where} refused the request ({e.code}): {message or e.reason}") from None
+        except (BrokenPipeError, ConnectionResetError):
+            raise StoreError(f"{where} closed the connection before the request was sent whole (it refuses "
+                             f"a request it cannot take before reading it: a revoked token, a bundle over "
+                             f"its limit); nothing was imported there") from None
         except (urllib.error.URLError, OSError) as e:
             cause = e.reason if isinstance(e, urllib.error.URLError) else e
             raise StoreError(f"cannot reach {where}: {cause}; is `labflow serve` running there?") from None
 
-    def post_json(self, path: str, data: dict[str, Any]) -> dict[str, Any]:
-        body = json.dumps(data).encode()
-        with self._open(path, body, "application/json", len(body)) as response:
+    def ask(self, path: str, data: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The JSON reply to a GET of ``path`` (``data`` ``None``) or a POST of ``data`` to it."""
+        body = None if data is None else json.dumps(data).encode()
+        with self._open(path, body, "application/json", len(body or b"")) as response:
             try:
                 reply = json.loads(response.read())
             except ValueError:
@@ -175,7 +181,19 @@ class Client:
         return reply
 
     def upload(self, bundle: Path, progress: Progress) -> dict[str, Any]:
+        """Push a bundle file; first asks whether this token may push it (the server refuses a push it
+        cannot take before reading it, which the sender sees only as a closed connection)."""
         size = bundle.stat().st_size
+        info = self.ask("/api/access")
+        where = f"remote {self.remote.name} ({self.remote.url})"
+        if info.get("access") != "write":
+            raise InputError(f"{where} takes pushes only with a write token, and this remote's token "
+                             f"{'may only read' if info.get('access') else 'is none'}; ask its keeper for "
+                             f"one (`labflow serve token create --write`) and give it with --token-file")
+        limit = info.get("max_push_bytes")
+        if isinstance(limit, int) and size > limit:
+            raise InputError(f"the bundle is {size} bytes, over the push limit of {where} ({limit} bytes); "
+                             f"push fewer records at a time, or serve with a larger --max-push-gib")
         with open(bundle, "rb") as f:
             body = _Counting(f, size, progress)
             with self._open("/api/bundles", body, "application/x-hdf5", size) as response:
@@ -213,7 +231,7 @@ def push(store: Store, remote: Remote, refs: Sequence[str], progress: Progress =
     """Send the records ``refs`` name, with the ancestors the remote lacks, to the remote's store."""
     client = Client(remote)
     wanted = transfer.closure(store, refs)
-    lacking = set(transfer.id_list(client.post_json("/api/missing", {"ids": wanted}).get("missing"),
+    lacking = set(transfer.id_list(client.ask("/api/missing", {"ids": wanted}).get("missing"),
                                    f"remote {remote.name}'s reply"))
     if not lacking:
         return Moved(wanted, [], [])
@@ -230,7 +248,7 @@ def pull(store: Store, remote: Remote, refs: Sequence[str], progress: Progress =
     """Fetch the records ``refs`` name on the remote, with the ancestors this store lacks, into ``store``."""
     store._require_writable("pull records into it")
     client = Client(remote)
-    wanted = transfer.id_list(client.post_json("/api/closure", {"refs": list(refs)}).get("ids"),
+    wanted = transfer.id_list(client.ask("/api/closure", {"refs": list(refs)}).get("ids"),
                               f"remote {remote.name}'s reply")
     lacking = transfer.missing(store, wanted)
     if not lacking:

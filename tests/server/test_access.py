@@ -1,4 +1,4 @@
-"""Every route needs a valid token; writing needs a write token; revoking acts at once; no URL leaves the store."""
+"""Every route needs a valid token, writing a write token; revoking acts at once; no URL leaves the store."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ def _routes(rid: str) -> list[tuple[str, str, bytes | None]]:
     body = json.dumps({"refs": [rid], "ids": [rid], "have": []}).encode()
     return [("GET", "/", None), ("GET", "/records", None), ("GET", f"/records/{rid}", None),
             ("GET", f"/records/{rid}/arrays/height", None), ("GET", f"/records/{rid}/bundle", None),
-            ("GET", "/colourbar.png", None), ("GET", "/no/such/route", None),
+            ("GET", "/colourbar.png", None), ("GET", "/no/such/route", None), ("GET", "/api/access", None),
             ("POST", "/api/missing", body), ("POST", "/api/closure", body), ("POST", "/api/bundle", body),
             ("POST", "/api/bundles", b"HDF5 bytes")]
 
@@ -34,7 +34,8 @@ def test_every_route_refuses_a_missing_or_wrong_token(store, served, keys):
     # and the same routes answer a valid token (the wrong route with 404)
     for method, path, body in _routes(a.id)[:-1]:
         r = server.request(method, path, keys["read"], body)
-        assert r.status == (404 if path == "/no/such/route" else 303 if path == "/" else 200), (path, r.body[:200])
+        expected = 404 if path == "/no/such/route" else 303 if path == "/" else 200
+        assert r.status == expected, (path, r.body[:200])
 
 
 def test_a_read_token_cannot_push_and_public_read_never_writes(store, served, keys, tmp_path):
@@ -81,7 +82,8 @@ def test_the_login_cookie_reads_but_never_writes(store, served, keys, tmp_path):
     assert "httponly" in r.headers["set-cookie"].lower()
     assert server.request("GET", "/records", headers={"Cookie": cookie}).status == 200
     export_bundle(store, [lay.id], tmp_path / "b.h5")
-    r = server.request("POST", "/api/bundles", body=(tmp_path / "b.h5").read_bytes(), headers={"Cookie": cookie})
+    r = server.request("POST", "/api/bundles", body=(tmp_path / "b.h5").read_bytes(),
+                       headers={"Cookie": cookie})
     assert r.status == 403
     bad = server.request("POST", "/login", body=b"token=" + b"1" * 64,
                          headers={"Content-Type": "application/x-www-form-urlencoded"})
@@ -89,8 +91,8 @@ def test_the_login_cookie_reads_but_never_writes(store, served, keys, tmp_path):
 
 
 TRAVERSALS = ["../../../../etc/passwd", "..%2F..%2F..%2Fetc%2Fpasswd", "%2Fetc%2Fpasswd", "/etc/passwd",
-              "..", "%2E%2E", "catalog.sqlite", "..%2Fcatalog.sqlite", "%00", "abc%00def", "..%5C..%5Cwin.ini",
-              "%252E%252E%252Fcatalog.sqlite"]
+              "..", "%2E%2E", "catalog.sqlite", "..%2Fcatalog.sqlite", "%00", "abc%00def",
+              "..%5C..%5Cwin.ini", "%252E%252E%252Fcatalog.sqlite"]
 
 
 @pytest.mark.parametrize("bad", TRAVERSALS)
@@ -122,10 +124,11 @@ def test_traversal_in_every_api_field_is_refused(store, served, keys, bad):
 def test_window_and_listing_parameters_are_checked(store, served, keys):
     a, _, _ = lineage(store)
     server = served(store)
-    for query in ("sort=id%3BDROP%20TABLE%20records", "order=sideways", "page=0", "page=x", "per=7", "kind=../x",
-                  "q=%00"):
+    for query in ("sort=id%3BDROP%20TABLE%20records", "order=sideways", "page=0", "page=x", "per=7",
+                  "kind=../x", "q=%00"):
         assert server.request("GET", f"/records?{query}", keys["read"]).status == 400, query
-    assert server.request("GET", f"/records/{a.id}/arrays/height?y0=1&y1=x&x0=0&x1=2", keys["read"]).status == 400
+    bad_window = f"/records/{a.id}/arrays/height?y0=1&y1=x&x0=0&x1=2"
+    assert server.request("GET", bad_window, keys["read"]).status == 400
     assert server.request("GET", f"/records/{a.id}/arrays/loss", keys["read"]).status == 404  # 1-D
     assert len(store.log()) == 3
 
