@@ -20,7 +20,7 @@ app.add_typer(serve_app, name="serve")
 def serve(ctx: typer.Context, store: StoreOpt = DEFAULT_STORE,
           host: Annotated[str, typer.Option(
               help="Address to listen on (a reverse proxy adds TLS).")] = "127.0.0.1",
-          port: Annotated[int, typer.Option(help="TCP port.")] = 8765,
+          port: Annotated[int, typer.Option(help="TCP port (0: any free one, printed).")] = 8765,
           public_read: Annotated[bool, typer.Option(
               "--public-read", help="Let requests without a token read (never write).")] = False,
           max_push_gib: Annotated[float, typer.Option(help="Largest bundle a push may send, GiB.")] = 4.0,
@@ -31,20 +31,20 @@ def serve(ctx: typer.Context, store: StoreOpt = DEFAULT_STORE,
     """
     if ctx.invoked_subcommand is not None:
         return
-    if not 0 < port < 65536:
-        raise InputError(f"--port {port} is not a TCP port (1-65535)")
+    if not 0 <= port < 65536:
+        raise InputError(f"--port {port} is not a TCP port (1-65535, or 0 for any free one)")
     if not max_push_gib > 0:
         raise InputError(f"--max-push-gib {max_push_gib} must be positive")
-    import uvicorn
-
-    from labflow.server.app import GiB, Settings, create_app
+    from labflow.server.app import GiB, Settings, serve_forever
 
     settings = Settings(open_store(store).root, public_read, int(max_push_gib * GiB))
-    web = create_app(settings)
     access = "anyone may read" if public_read else "a token is needed"
-    typer.echo(f"serving store {settings.root} at http://{host}:{port}/ ({access}; Ctrl-C stops it)",
-               err=True)
-    uvicorn.run(web, host=host, port=port, log_level="warning")
+
+    def announce(url: str) -> None:
+        typer.echo(f"serving store {settings.root} at {url} ({access}; Ctrl-C stops it)", err=True)
+
+    serve_forever(settings, host, port, announce)
+    typer.echo("server stopped", err=True)
 
 
 @token_app.command("create")

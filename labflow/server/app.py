@@ -21,8 +21,13 @@ into a file path.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
+import os
 import re
+import socket
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -44,6 +49,7 @@ from labflow.store.record import Record
 from labflow.store.store import Store
 
 GiB = 1 << 30
+SERVER_LOCK = "server.lock"
 COOKIE = "labflow_token"
 _ID = re.compile(r"^[0-9a-f]{64}$")
 _BEARER = re.compile(r"^Bearer ([0-9a-f]{64})$")
@@ -359,3 +365,43 @@ def create_app(settings: Settings) -> Starlette:
     app = Starlette(routes=routes, exception_handlers={Refused: _on_refused, LabflowError: _on_labflow_error})
     app.add_middleware(Access, settings=settings)
     return app
+
+
+def serve_forever(settings: Settings, host: str, port: int, announce: Callable[[str], None]) -> None:
+    """Serve until interrupted, holding ``server.lock`` in the store so that one server serves it.
+
+    ``announce(url)`` is called once the address is bound (port 0 picks a free port).
+
+    Raises
+    ------
+    StoreError
+        When another server holds the store, or the address cannot be listened on.
+    """
+    import uvicorn
+
+    web = create_app(settings)
+    fd = os.open(settings.root / SERVER_LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
+            raise StoreError(f"store {settings.root} is served already ({holder}); one server serves a "
+                             f"store: stop that one first, or push to it") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"labflow serve, pid {os.getpid()} on {socket.gethostname()}".encode(), 0)
+        sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((host, port))
+            sock.listen(2048)  # connections wait in the backlog from now on, until uvicorn takes them
+        except OSError as e:
+            sock.close()
+            raise StoreError(f"cannot listen on {host}:{port}: {reason(e)}; choose another --port "
+                             f"or --host") from None
+        announce(f"http://{host}:{sock.getsockname()[1]}/")
+        server = uvicorn.Server(uvicorn.Config(web, log_level="warning"))
+        with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C: uvicorn finishes what it serves, then here
+            server.run(sockets=[sock])
+    finally:
+        os.close(fd)

@@ -178,3 +178,54 @@ def test_push_over_the_servers_limit_is_refused_before_sending(tmp_path, served,
     r = invoke("push", a.id, "--store", source.root)
     assert r.exit_code == 2 and "over the push limit" in r.stderr and "1000 bytes" in r.stderr
     assert store.log() == [] and not list(source.tmp_dir.iterdir())
+
+
+def test_labflow_serve_runs_as_a_command_and_one_server_serves_a_store(tmp_path, store, keys):
+    """The command itself: it announces its address, serves, refuses a second server, stops on Ctrl-C."""
+    import signal
+    import subprocess
+    import sys
+    import urllib.request
+
+    command = [sys.executable, "-m", "labflow.cli", "serve", "--store", str(store.root), "--port", "0"]
+    proc = subprocess.Popen(command, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stderr.readline()
+        url = line.split(" at ")[1].split(" ")[0]
+        request = urllib.request.Request(url + "records", headers={"Authorization": f"Bearer {keys['read']}"})
+        with urllib.request.urlopen(request, timeout=30) as r:
+            assert r.status == 200 and b"0 record(s)" in r.read()
+        second = subprocess.run(command, capture_output=True, text=True, timeout=60)
+        assert second.returncode == 2 and "served already" in second.stderr
+        assert len(second.stderr.strip().splitlines()) == 1
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 0
+        assert "server stopped" in proc.stderr.read()
+    finally:
+        proc.kill()
+        proc.wait()
+        proc.stderr.close()
+
+
+def test_a_client_gone_mid_push_leaves_nothing(tmp_path, served, store, keys):
+    import socket
+    import time
+
+    source = Store.create(tmp_path / "source")
+    _, lay, _ = lineage(source)
+    data = _bundle(source, [lay.id], tmp_path / "b.h5").read_bytes()
+    server = served(store)
+    def wait_until(done) -> None:
+        deadline = time.monotonic() + 30
+        while not done() and time.monotonic() < deadline:
+            time.sleep(0.02)
+
+    with socket.create_connection(("127.0.0.1", server.port)) as sock:
+        sock.sendall(f"POST /api/bundles HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {keys['write']}\r\n"
+                     f"Content-Length: {len(data)}\r\n\r\n".encode() + data[:len(data) // 2])
+        wait_until(lambda: list(store.tmp_dir.iterdir()))  # the server is receiving it
+        assert list(store.tmp_dir.iterdir())
+    wait_until(lambda: not list(store.tmp_dir.iterdir()))  # it notices the closed connection
+    assert not list(store.tmp_dir.iterdir()) and store.log() == []
+    r = server.request("POST", "/api/bundles", keys["write"], data)
+    assert r.status == 200 and len(r.json()["imported"]) == 2 and store.verify()
