@@ -89,6 +89,9 @@ def page(store: Store, query: Query) -> Page:
     total = store.catalog.count(where, args)
     direction = "DESC" if query.descending else "ASC"
     order = f"{SORTS[query.sort]} {direction}, id {direction}"
-    records = store.catalog.query(where, args, order=order, limit=query.per_page,
-                                  offset=(query.page - 1) * query.per_page)
+    # the page's ids are chosen among narrow rows (id and the sort column), then only they are read
+    offset = (query.page - 1) * query.per_page
+    chosen = (f"id IN (SELECT id FROM records WHERE {where} ORDER BY {order} "
+              f"LIMIT {int(query.per_page)} OFFSET {int(offset)})")
+    records = store.catalog.query(chosen, args, order=order)
     return Page(records, total, max(1, math.ceil(total / query.per_page)))

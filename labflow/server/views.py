@@ -18,6 +18,7 @@ from labflow.store.record import ArrayInfo, Record
 from labflow.store.store import Store
 
 THUMB_SIDE = 512
+MAX_CHILDREN = 200  # children listed on a record's page; the rest are counted
 MIN_SIDE = 256  # images smaller than this are shown enlarged by a whole factor
 PROFILE_POINTS = 1000
 # units of metadata values, by the suffix of their key (pitch_m, wall_time_s, ...)
@@ -150,7 +151,8 @@ def shown(info: ArrayInfo) -> str:
 
 def record_context(store: Store, rec: Record) -> dict[str, Any]:
     """Everything the record page shows (its images drawn at :data:`THUMB_SIDE` pixels at most)."""
-    children = store.catalog.children(rec.id)
+    all_children = store.catalog.children(rec.id)
+    children = all_children[:MAX_CHILDREN]
     kin = {r.id: r for r in store.catalog.query(
         f"id IN ({','.join('?' * len(rec.parents + tuple(children)))})", (*rec.parents, *children))} \
         if rec.parents or children else {}
@@ -165,5 +167,6 @@ def record_context(store: Store, rec: Record) -> dict[str, Any]:
             "metadata": metadata_rows(rec.metadata),
             "parents": [(p, kin.get(p)) for p in rec.parents],
             "children": [(c, kin.get(c)) for c in children],
+            "more_children": len(all_children) - len(children),
             "runs": [{"rec": r, "config": metadata_rows(r.metadata.get("config", {}))} for r in runs],
             "arrays": arrays}

@@ -95,10 +95,10 @@ class Catalog:
                       metadata=json.loads(row[8]), arrays=arrays, parents=parents)
 
     def query(self, where: str = "1", args: tuple = (), order: str = "created, id",
-              limit: int | None = None, offset: int = 0) -> list[Record]:
+              limit: int | None = None) -> list[Record]:
         sql = f"SELECT {COLUMNS} FROM records WHERE {where} ORDER BY {order}"
         if limit is not None:
-            sql += f" LIMIT {int(limit)} OFFSET {int(offset)}"
+            sql += f" LIMIT {int(limit)}"
         with self.connect() as con:
             return [self._record(con, row) for row in con.execute(sql, args).fetchall()]
 

@@ -107,3 +107,16 @@ def test_views_and_scale_bars():
     assert images.scale_bar(1.0, 3) == (1.0, 1)  # never shorter than a pixel
     assert images.si_length(2e-5) == "20 µm" and images.si_length(3e-3) == "3 mm"
     assert images.si_length(0.0) == "0 m"
+
+
+def test_record_page_shows_the_run_that_made_it_with_its_parameters(store, served, keys):
+    a, _, _ = lineage(store)
+    run = store.put("run", "design.hologram", {
+        "recipe": "design.hologram", "config": {"pitch_m": 2e-6, "steps": 40, "optimiser": {"lr": 0.05}},
+        "inputs": [], "outputs": [a.id], "labflow_version": "0.1.0", "git_commit": None, "host": "gpu-1",
+        "started": "2026-12-01T10:00:00+00:00", "ended": "2026-12-01T10:00:03+00:00", "wall_time_s": 3.25,
+        "peak_memory_bytes": 1000})
+    text = served(store).request("GET", f"/records/{a.id}", keys["read"]).body.decode()
+    assert f'Made by <a href="/records/{run.id}">run:design.hologram@1</a>' in text
+    assert "<td>pitch_m</td><td><code>2e-06</code></td><td>m</td>" in text
+    assert "<td>optimiser.lr</td><td><code>0.05</code></td>" in text and "3.25 s" in text
