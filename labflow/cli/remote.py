@@ -53,6 +53,23 @@ def remote_list(store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> No
         typer.echo(f"{r.name}  {r.url}  token {r.token_file or 'none'}")
 
 
+@remote_app.command("check")
+def remote_check(name: Annotated[Optional[str], typer.Argument(
+                     help="The remote (default: the only one).")] = None,
+                 wait: Annotated[float, typer.Option(
+                     help="Seconds to wait for a server that is not up yet.")] = 0.0,
+                 store: StoreOpt = DEFAULT_STORE) -> None:
+    """Ask a remote's server what this remote's token may do (exit 2 when it cannot be reached or refuses).
+
+    Example: labflow remote check lab --wait 30
+    """
+    from labflow.server import remotes
+
+    r = remotes.pick(open_store(store).root, name)
+    access = remotes.check(r, wait)
+    typer.echo(f"remote {r.name} at {r.url}: this token may {access or 'read (public, no token)'}")
+
+
 def _report(verb: str, moved, as_json: bool) -> None:
     if as_json:
         print_json({"records": moved.wanted, "sent": moved.sent, "imported": moved.imported})

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import time
 import urllib.error
 import urllib.request
 from collections.abc import Callable, Sequence
@@ -32,6 +33,10 @@ _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 _URL = re.compile(r"^https?://[^/?#\s]+(/[^?#\s]*)?$")
 
 Progress = Callable[[str, float], None]
+
+
+class Unreachable(StoreError):
+    """No server answered at a remote's address."""
 
 
 @dataclass(frozen=True)
@@ -157,7 +162,8 @@ class Client:
                 message = json.loads(e.read()).get("error", "")
             except (ValueError, AttributeError):
                 message = ""
-            error = NotFoundError if e.code == 404 else InputError if e.code in (400, 413) else StoreError
+            error = NotFoundError if e.code == 404 else InputError if e.code in (400, 401, 403, 413) \
+                else StoreError
             raise error(f"{where} refused the request ({e.code}): {message or e.reason}") from None
         except (BrokenPipeError, ConnectionResetError):
             raise StoreError(f"{where} closed the connection before the request was sent whole (it refuses "
@@ -165,7 +171,7 @@ class Client:
                              f"its limit); nothing was imported there") from None
         except (urllib.error.URLError, OSError) as e:
             cause = e.reason if isinstance(e, urllib.error.URLError) else e
-            raise StoreError(f"cannot reach {where}: {cause}; is `labflow serve` running there?") from None
+            raise Unreachable(f"cannot reach {where}: {cause}; is `labflow serve` running there?") from None
 
     def ask(self, path: str, data: dict[str, Any] | None = None) -> dict[str, Any]:
         """The JSON reply to a GET of ``path`` (``data`` ``None``) or a POST of ``data`` to it."""
@@ -214,6 +220,20 @@ class Client:
                                  f"nothing was imported; retry")
 
 
+def check(remote: Remote, wait_s: float = 0.0) -> str | None:
+    """The access the remote's server grants this remote's token (``"read"``, ``"write"`` or ``None``
+    for public reading), waiting up to ``wait_s`` seconds for a server that is not up yet."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            access = Client(remote).ask("/api/access").get("access")
+            return access if access in ("read", "write") else None
+        except Unreachable:
+            if time.monotonic() >= deadline:
+                raise
+            time.sleep(0.2)
+
+
 @dataclass(frozen=True)
 class Moved:
     """What a push or pull did: the ids of the records asked for with their ancestors, and those sent."""
@@ -237,7 +257,7 @@ def push(store: Store, remote: Remote, refs: Sequence[str], progress: Progress =
         return Moved(wanted, [], [])
     path = store.scratch_path()
     try:
-        sent = export_bundle(store, refs, path, force=True, have=set(wanted) - lacking)
+        sent = export_bundle(store, wanted, path, force=True, have=set(wanted) - lacking)
         reply = client.upload(path, progress)
     finally:
         path.unlink(missing_ok=True)
@@ -256,7 +276,7 @@ def pull(store: Store, remote: Remote, refs: Sequence[str], progress: Progress =
     have = sorted(set(wanted) - set(lacking))
     path = store.scratch_path()
     try:
-        client.download({"refs": list(refs), "have": have}, path, progress)
+        client.download({"refs": wanted, "have": have}, path, progress)
         imported, _ = import_bundle(store, path)
     finally:
         path.unlink(missing_ok=True)

@@ -14,7 +14,9 @@ MAX_IDS = 100_000
 
 
 def closure(store: Store, refs: Sequence[str]) -> list[str]:
-    """The ids of the records ``refs`` name and all their ancestors, parents before children."""
+    """The ids of the records ``refs`` name, all their ancestors, and the ``run`` records that made any of
+    them (with the runs' own ancestors), parents before children: what a push or pull carries, so that
+    the other store shows each record's run and parameters as this one does."""
     order: list[str] = []
     seen: set[str] = set()
 
@@ -25,6 +27,8 @@ def closure(store: Store, refs: Sequence[str]) -> list[str]:
         for parent in store.get(rid).parents:
             visit(parent)
         order.append(rid)
+        for run in store.produced_by(rid):
+            visit(run.id)
 
     for ref in refs:
         visit(store.resolve(ref))

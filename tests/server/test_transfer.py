@@ -229,3 +229,24 @@ def test_a_client_gone_mid_push_leaves_nothing(tmp_path, served, store, keys):
     assert not list(store.tmp_dir.iterdir()) and store.log() == []
     r = server.request("POST", "/api/bundles", keys["write"], data)
     assert r.status == 200 and len(r.json()["imported"]) == 2 and store.verify()
+
+
+def test_the_run_that_made_a_record_travels_with_it(tmp_path, served, store, keys):
+    source = Store.create(tmp_path / "source")
+    a, lay, _ = lineage(source)
+    run = source.put("run", "layout.from-design", {
+        "recipe": "layout.from-design", "config": {"levels": 1024}, "inputs": [a.id], "outputs": [lay.id],
+        "labflow_version": "0.1.0", "git_commit": None, "host": "ws", "started": "2026-12-01T10:00:00+00:00",
+        "ended": "2026-12-01T10:00:01+00:00", "wall_time_s": 1.0, "peak_memory_bytes": 1}, parents=[a.id])
+    (tmp_path / "w.token").write_text(keys["write"])
+    server = served(store)
+    invoke("remote", "add", "lab", server.url, "--token-file", tmp_path / "w.token", "--store", source.root)
+    r = invoke("remote", "check", "--store", source.root)
+    assert r.exit_code == 0 and "this token may write" in r.stdout
+    moved = json.loads(invoke("push", lay.ref, "--store", source.root, "--json").stdout)
+    assert moved["sent"] == [a.id, lay.id, run.id]
+    page = server.request("GET", f"/records/{lay.id}", keys["read"]).body.decode()
+    assert f'Made by <a href="/records/{run.id}">run:layout.from-design@1</a>' in page
+    (tmp_path / "w.token").write_text("0" * 64)  # a token the server does not know: refused at once
+    r = invoke("remote", "check", "--wait", "30", "--store", source.root)
+    assert r.exit_code == 2 and "401" in r.stderr
