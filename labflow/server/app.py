@@ -7,6 +7,7 @@ only, so a page from elsewhere cannot make a browser push)::
     GET  /records/{id}                 one record: metadata, lineage, run, arrays drawn
     GET  /records/{id}/arrays/{name}   one array's image, a window of it (?y0&y1&x0&x1)
     GET  /records/{id}/bundle          the record and its ancestors as a bundle file
+    GET  /records/{id}/lineage         its ancestry as a clickable SVG graph
     GET  /colourbar.png                the colour map
     GET  /api/access                   {"access": "read" | "write" | null, "max_push_bytes": N}
     POST /api/missing    {"ids": [...]}            -> {"missing": [...]}
@@ -43,7 +44,7 @@ from starlette.routing import Route
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from labflow.errors import InputError, IntegrityError, LabflowError, NotFoundError, StoreError, reason
-from labflow.server import images, listing, tokens, transfer, views
+from labflow.server import images, lineage, listing, tokens, transfer, views
 from labflow.store.bundle import export_bundle, import_bundle
 from labflow.store.record import Record
 from labflow.store.store import Store
@@ -272,6 +273,11 @@ def create_app(settings: Settings) -> Starlette:
         out = at(max(0, my - dy), min(h, my + dy), max(0, mx - dx), min(w, mx + dx))
         return _html("array.html", rec=rec, name=name, img=img, zoom=zoom, zoom_out=out)
 
+    async def lineage_page(request: Request) -> Response:
+        rec = record(request.path_params["rid"])
+        graph = await run_in_threadpool(lineage.ancestry, store, rec.id)
+        return _html("lineage.html", rec=rec, graph=graph, box_w=lineage.BOX_W, box_h=lineage.BOX_H)
+
     async def colourbar(request: Request) -> Response:
         return Response(images.colour_bar(), media_type="image/png",
                         headers={"Cache-Control": "max-age=86400"})
@@ -355,6 +361,7 @@ def create_app(settings: Settings) -> Starlette:
         Route("/records/{rid}", one_record),
         Route("/records/{rid}/arrays/{name}", one_array),
         Route("/records/{rid}/bundle", record_bundle),
+        Route("/records/{rid}/lineage", lineage_page),
         Route("/colourbar.png", colourbar),
         Route("/api/access", api_access),
         Route("/api/missing", api_missing, methods=["POST"]),

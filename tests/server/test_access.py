@@ -16,6 +16,7 @@ def _routes(rid: str) -> list[tuple[str, str, bytes | None]]:
     body = json.dumps({"refs": [rid], "ids": [rid], "have": []}).encode()
     return [("GET", "/", None), ("GET", "/records", None), ("GET", f"/records/{rid}", None),
             ("GET", f"/records/{rid}/arrays/height", None), ("GET", f"/records/{rid}/bundle", None),
+            ("GET", f"/records/{rid}/lineage", None),
             ("GET", "/colourbar.png", None), ("GET", "/no/such/route", None), ("GET", "/api/access", None),
             ("POST", "/api/missing", body), ("POST", "/api/closure", body), ("POST", "/api/bundle", body),
             ("POST", "/api/bundles", b"HDF5 bytes")]
@@ -100,7 +101,8 @@ def test_traversal_in_every_path_parameter_is_refused(store, served, keys, bad):
     a, _, _ = lineage(store)
     (store.root.parent / "secret.txt").write_text("outside the store")
     server = served(store)
-    for path in (f"/records/{bad}", f"/records/{bad}/bundle", f"/records/{bad}/arrays/height",
+    for path in (f"/records/{bad}", f"/records/{bad}/bundle", f"/records/{bad}/lineage",
+                 f"/records/{bad}/arrays/height",
                  f"/records/{a.id}/arrays/{bad}", f"/records/{a.id}{bad}",
                  f"/records/{a.id}/arrays/height/{bad}"):
         r = server.request("GET", path, keys["read"])

@@ -120,3 +120,22 @@ def test_record_page_shows_the_run_that_made_it_with_its_parameters(store, serve
     assert f'Made by <a href="/records/{run.id}">run:design.hologram@1</a>' in text
     assert "<td>pitch_m</td><td><code>2e-06</code></td><td>m</td>" in text
     assert "<td>optimiser.lr</td><td><code>0.05</code></td>" in text and "3.25 s" in text
+
+
+def test_lineage_graph_links_every_ancestor_left_to_right(store, served, keys):
+    a, lay, other = lineage(store)
+    psf = store.put("design", "psf-report", design_meta(), {"height": Array(np.ones((2, 2)) * 1e-7, "m")},
+                    parents=[lay.id, other.id, a.id])
+    server = served(store)
+    text = server.request("GET", f"/records/{psf.id}/lineage", keys["read"]).body.decode()
+    boxes = dict(re.findall(r'<a href="/records/([0-9a-f]{64})"><g class="node"><rect x="(\d+)"', text))
+    assert set(boxes) == {a.id, lay.id, other.id, psf.id}
+    x = {rid: int(v) for rid, v in boxes.items()}
+    assert x[a.id] == x[other.id] < x[lay.id] < x[psf.id]  # raw inputs left, generation by generation
+    assert text.count('class="edge"') == 4  # psf <- lay, other, a; lay <- a
+    record_page = server.request("GET", f"/records/{psf.id}", keys["read"]).body.decode()
+    assert f'href="/records/{psf.id}/lineage"' in record_page
+    with store.catalog.connect() as con:  # a parent the store does not hold is drawn, marked, not linked
+        con.execute("DELETE FROM records WHERE id=?", (other.id,))
+    text = server.request("GET", f"/records/{psf.id}/lineage", keys["read"]).body.decode()
+    assert f"{other.id[:12]} (not in this store)" in text and f'href="/records/{other.id}"' not in text
