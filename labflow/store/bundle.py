@@ -151,10 +151,10 @@ def import_bundle(store: Store, path: Path) -> tuple[list[str], list[str]]:
     if not Path(path).is_file():
         raise InputError(f"bundle file {path} does not exist; give a file made by `labflow export-bundle`")
     staged = _stage_in_child(store, Path(path))
-    known = {h["id"] for h, _ in staged if store.catalog.query("id=?", (h["id"],))}
-    store._commit_many(staged)
+    stored: list[str] = []
+    store._commit_many(staged, stored)
     ids = [h["id"] for h, _ in staged]
-    return [i for i in ids if i not in known], [i for i in ids if i in known]
+    return [i for i in ids if i in stored], [i for i in ids if i not in stored]
 
 
 READER = [sys.executable, "-m", "labflow.store.bundle_reader"]

@@ -329,7 +329,8 @@ class Store:
             for w in writers:
                 w._done = True
 
-    def _commit_many(self, staged: Sequence[tuple[dict[str, Any], Path]]) -> list[Record]:
+    def _commit_many(self, staged: Sequence[tuple[dict[str, Any], Path]],
+                     stored: list[str] | None = None) -> list[Record]:
         """Move finished temporary record files into place and catalog them in one transaction.
 
         Parameters
@@ -340,7 +341,8 @@ class Store:
 
         All or nothing: a failure (or Ctrl-C) before the catalog transaction removes every file
         this call placed and every temporary file, and leaves no row in the catalog. Records the
-        store already holds are returned as they are.
+        store already holds are returned as they are; the ids of those this call stored are appended
+        to ``stored`` (decided under the lock, so a record another writer stored first is not among them).
         """
         placed: list[Path] = []
         try:
@@ -396,6 +398,8 @@ class Store:
             for _, tmp in staged:
                 tmp.unlink(missing_ok=True)
         _note_committed([h for h, _, _ in fresh])
+        if stored is not None:
+            stored += [h["id"] for h, _, _ in fresh]
         return [self.get(h["id"]) for h, _ in staged]
 
     def _undo(self, fresh: Sequence[tuple[dict[str, Any], Path, Path]], placed: Sequence[Path]) -> None:
