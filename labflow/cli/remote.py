@@ -74,8 +74,9 @@ def _report(verb: str, moved, as_json: bool) -> None:
     if as_json:
         print_json({"records": moved.wanted, "sent": moved.sent, "imported": moved.imported})
     else:
-        typer.echo(f"{verb} {len(moved.sent)} of {len(moved.wanted)} record(s) (the other side had the "
-                   f"rest); {len(moved.imported)} imported")
+        had = "" if len(moved.sent) == len(moved.wanted) else " (the other side had the rest)"
+        typer.echo(f"{verb} {len(moved.sent)} of {len(moved.wanted)} record(s){had}; "
+                   f"{len(moved.imported)} imported")
 
 
 @app.command()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import ssl
 import time
 import urllib.error
 import urllib.request
@@ -171,6 +172,10 @@ class Client:
                              f"its limit); nothing was imported there") from None
         except (urllib.error.URLError, OSError) as e:
             cause = e.reason if isinstance(e, urllib.error.URLError) else e
+            if isinstance(cause, ssl.SSLError):
+                raise StoreError(f"{where}: TLS failed ({getattr(cause, 'verify_message', None) or cause}); "
+                                 f"for a certificate of the lab's own CA give it with SSL_CERT_FILE=ca.pem") \
+                    from None
             raise Unreachable(f"cannot reach {where}: {cause}; is `labflow serve` running there?") from None
 
     def ask(self, path: str, data: dict[str, Any] | None = None) -> dict[str, Any]:
