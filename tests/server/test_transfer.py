@@ -250,3 +250,20 @@ def test_the_run_that_made_a_record_travels_with_it(tmp_path, served, store, key
     (tmp_path / "w.token").write_text("0" * 64)  # a token the server does not know: refused at once
     r = invoke("remote", "check", "--wait", "30", "--store", source.root)
     assert r.exit_code == 2 and "401" in r.stderr
+
+
+def test_a_download_abandoned_midway_leaves_no_file_behind(served, store, keys):
+    import socket
+    import time
+
+    noise = np.random.default_rng(1).random((1500, 1500))  # 18 MB that do not compress
+    rec = store.put("design", "noise", design_meta(), {"height": Array(noise * 1e-6, "m")})
+    server = served(store)
+    with socket.create_connection(("127.0.0.1", server.port)) as sock:
+        sock.sendall(f"GET /records/{rec.id}/bundle HTTP/1.1\r\nHost: x\r\n"
+                     f"Authorization: Bearer {keys['read']}\r\n\r\n".encode())
+        assert b"200 OK" in sock.recv(65536)  # the bundle is being sent; the client goes away
+    deadline = time.monotonic() + 20
+    while list(store.tmp_dir.iterdir()) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not list(store.tmp_dir.iterdir())
