@@ -1,7 +1,8 @@
 """``labflow serve``: the store's HTTP server, its browser view and the remotes that push and pull through it.
 
-Modules: :mod:`tokens` (access tokens, stored hashed in the store), :mod:`app` (the Starlette
-application: routes, authentication, size limits), :mod:`listing` (the records table from the
-catalog), :mod:`images` (arrays as PNG images, read only where shown), :mod:`remotes` (the client's
-side: named remotes, push and pull).
+Modules: :mod:`app` (the Starlette application: routes, tokens on every request, size limits),
+:mod:`tokens` (access tokens, kept hashed in the store folder), :mod:`listing` (the records table,
+from the catalog alone), :mod:`views` and :mod:`images` (record pages; arrays drawn from the
+samples shown), :mod:`lineage` (the ancestry graph), :mod:`transfer` (what push and pull carry) and
+:mod:`remotes` (the client's side: named remotes, push, pull).
 """
