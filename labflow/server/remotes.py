@@ -9,6 +9,8 @@ imports with :func:`labflow.store.bundle.import_bundle`, all or nothing.
 
 from __future__ import annotations
 
+import functools
+import http.client
 import json
 import os
 import re
@@ -130,6 +132,24 @@ def _read_token(path: str, name: str) -> str:
     return secret
 
 
+class _HTTP(urllib.request.HTTPHandler):
+    """Plain HTTP sending request bodies in :data:`BLOCK` pieces (http.client's default is 8 KiB)."""
+
+    def http_open(self, req: urllib.request.Request) -> Any:
+        return self.do_open(functools.partial(http.client.HTTPConnection, blocksize=BLOCK), req)
+
+
+class _HTTPS(urllib.request.HTTPSHandler):
+    """HTTPS (the system's trusted certificates, or ``SSL_CERT_FILE``), bodies in :data:`BLOCK` pieces."""
+
+    def https_open(self, req: urllib.request.Request) -> Any:
+        return self.do_open(functools.partial(http.client.HTTPSConnection, blocksize=BLOCK,
+                                              context=ssl.create_default_context()), req)
+
+
+_OPENER = urllib.request.build_opener(_HTTP(), _HTTPS())
+
+
 class _Counting:
     """A file read by urllib in blocks, reporting the fraction sent."""
 
@@ -157,7 +177,7 @@ class Client:
                                          method="GET" if body is None else "POST")
         where = f"remote {self.remote.name} ({self.remote.url})"
         try:
-            return urllib.request.urlopen(request, timeout=TIMEOUT_S)
+            return _OPENER.open(request, timeout=TIMEOUT_S)
         except urllib.error.HTTPError as e:
             try:
                 message = json.loads(e.read()).get("error", "")
