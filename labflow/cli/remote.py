@@ -33,7 +33,10 @@ def remote_add(name: Annotated[str, typer.Argument(help="What to call it.")],
 @remote_app.command("remove")
 def remote_remove(name: Annotated[str, typer.Argument(help="The remote's name.")],
                   store: StoreOpt = DEFAULT_STORE) -> None:
-    """Forget a remote."""
+    """Forget a remote (its token file is left as it is).
+
+    Example: labflow remote remove lab
+    """
     from labflow.server import remotes
 
     remotes.remove(open_store(store).root, name)
@@ -42,7 +45,10 @@ def remote_remove(name: Annotated[str, typer.Argument(help="The remote's name.")
 
 @remote_app.command("list")
 def remote_list(store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
-    """List the remotes."""
+    """List the remotes: name, URL and the file of each one's token.
+
+    Example: labflow remote list --store ./labstore
+    """
     from labflow.server import remotes
 
     found = remotes.load(open_store(store).root)

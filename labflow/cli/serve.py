@@ -83,7 +83,10 @@ def token_revoke(name: Annotated[str, typer.Argument(help="The token's name.")],
 
 @token_app.command("list")
 def token_list(store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
-    """List the tokens: name, access, when made (secrets are not stored, so never shown)."""
+    """List the tokens: name, access, when made (secrets are not stored, so never shown).
+
+    Example: labflow serve token list --store /data/labstore
+    """
     from labflow.server import tokens
 
     found = tokens.load(open_store(store).root)
