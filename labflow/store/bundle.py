@@ -28,7 +28,7 @@ import math
 import os
 import re
 import sys
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -48,7 +48,7 @@ _ID = re.compile(r"^[0-9a-f]{64}$")
 
 
 def export_bundle(store: Store, refs: Sequence[str], path: Path, force: bool = False,
-                  portable: bool = False) -> list[str]:
+                  portable: bool = False, have: Collection[str] = ()) -> list[str]:
     """Write the records ``refs`` name, with all their ancestors, to the bundle file ``path``.
 
     Parameters
@@ -64,6 +64,9 @@ def export_bundle(store: Store, refs: Sequence[str], path: Path, force: bool = F
         the store or anything inside it: :func:`labflow.outputs.check_output`).
     portable
         Compress with gzip (readable by any HDF5 tool) instead of the store's codec.
+    have
+        Ids the receiving store holds: left out, and so are their ancestors (a store holds the
+        ancestors of every record it holds), so the bundle carries only what the receiver lacks.
 
     Returns
     -------
@@ -77,7 +80,7 @@ def export_bundle(store: Store, refs: Sequence[str], path: Path, force: bool = F
     order: list[str] = []
 
     def visit(rid: str) -> None:
-        if rid in order:
+        if rid in order or rid in have:
             return
         for parent in store.get(rid).parents:
             visit(parent)
@@ -148,10 +151,10 @@ def import_bundle(store: Store, path: Path) -> tuple[list[str], list[str]]:
     if not Path(path).is_file():
         raise InputError(f"bundle file {path} does not exist; give a file made by `labflow export-bundle`")
     staged = _stage_in_child(store, Path(path))
-    known = {h["id"] for h, _ in staged if store.catalog.query("id=?", (h["id"],))}
-    store._commit_many(staged)
+    stored: list[str] = []
+    store._commit_many(staged, stored)
     ids = [h["id"] for h, _ in staged]
-    return [i for i in ids if i not in known], [i for i in ids if i in known]
+    return [i for i in ids if i in stored], [i for i in ids if i not in stored]
 
 
 READER = [sys.executable, "-m", "labflow.store.bundle_reader"]

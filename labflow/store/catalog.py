@@ -102,6 +102,11 @@ class Catalog:
         with self.connect() as con:
             return [self._record(con, row) for row in con.execute(sql, args).fetchall()]
 
+    def count(self, where: str = "1", args: tuple = ()) -> int:
+        with self.connect() as con:
+            (n,) = con.execute(f"SELECT COUNT(*) FROM records WHERE {where}", args).fetchone()
+        return int(n)
+
     def ids_with_prefix(self, prefix: str) -> list[str]:
         with self.connect() as con:
             return [r for (r,) in con.execute(
