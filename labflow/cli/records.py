@@ -195,9 +195,12 @@ def export_bundle(refs: Annotated[list[str], typer.Argument(help="Records to exp
 
     Example: labflow export-bundle layout:cat-hologram@2 -o cat.h5 --portable
     """
+    from labflow.outputs import BUNDLE, check_output
     from labflow.store.bundle import export_bundle as export
 
-    ids = export(open_store(store), refs, output, force=force, portable=portable)
+    s = open_store(store)
+    check_output(output, BUNDLE, store=s.root, force=force)  # a user's -o: never inside the store
+    ids = export(s, refs, output, force=force, portable=portable)
     if as_json:
         print_json({"bundle": str(output), "ids": ids})
     else:

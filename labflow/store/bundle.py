@@ -60,8 +60,10 @@ def export_bundle(store: Store, refs: Sequence[str], path: Path, force: bool = F
     path
         The bundle file; written under a temporary name and renamed, so it is whole or absent.
     force
-        Replace an existing file, only where it is a labflow bundle (never a folder, another file,
-        the store or anything inside it: :func:`labflow.outputs.check_output`).
+        Replace an existing file, only where it is a labflow bundle (never a folder or another file:
+        :func:`labflow.outputs.check_output`). Where ``path`` lies is the caller's to check: the
+        ``export-bundle`` command refuses the store and anything inside it, while labflow itself
+        stages bundles in the store's ``tmp/`` (``labflow serve``) and its ``demo/`` folder.
     portable
         Compress with gzip (readable by any HDF5 tool) instead of the store's codec.
     have
@@ -76,7 +78,7 @@ def export_bundle(store: Store, refs: Sequence[str], path: Path, force: bool = F
     from labflow.outputs import BUNDLE, check_output
 
     path = Path(path)
-    check_output(path, BUNDLE, store=store.root, force=force)
+    check_output(path, BUNDLE, force=force)
     order: list[str] = []
 
     def visit(rid: str) -> None:

@@ -133,12 +133,19 @@ def test_refusals_are_one_line_exit_2_and_store_nothing(store, litho, args, mess
     assert "Traceback" not in out.output and [r.id for r in store.log()] == before
 
 
-def test_the_paper_recipe_file_is_complete_and_valid():
+def test_the_paper_recipe_file_is_complete_and_valid(monkeypatch):
+    """Every key known and every value in range. Its 2 mm aperture at 250 nm is 8000² simulation px,
+    some 34 GB by the recipe's estimate: valid on a 128 GB machine, refused in one line on a 24 GB one."""
+    from labflow.recipes import params as recipe_params
     from labflow.recipes.design_imaging import Params
     from labflow.recipes.params import build_params
 
     name, params = load_recipe_file(ROOT / "recipes" / "imaging_lens.toml")
-    p = build_params(name, Params, params)  # every key known, every value in range, memory estimate fits
+    monkeypatch.setattr(recipe_params, "available_memory_bytes", lambda: 24 * 10**9)
+    with pytest.raises(InputError, match=r"would need 3\d\.\d GB of memory; this machine has 24(\.0)? GB"):
+        build_params(name, Params, params)
+    monkeypatch.setattr(recipe_params, "available_memory_bytes", lambda: 128 * 10**9)
+    p = build_params(name, Params, params)
     assert name == "design.imaging" and set(params) == set(Params.__dataclass_fields__)
     assert (p.design_pitch_m, p.simulation_pitch_m, p.fresnel_wavelength_m) == (2e-6, 250e-9, 550e-9)
     assert (p.wavelength_min_m, p.wavelength_max_m, p.material, p.optic) == (450e-9, 650e-9, "OrmoComp",
