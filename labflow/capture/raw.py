@@ -14,8 +14,7 @@ black level is refused, since LibRaw fills what it cannot decode with zeros.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ import numpy as np
 
 from labflow.capture.raw_structure import RawLayout, check_structure
 from labflow.errors import InputError
+from labflow.io.c_stderr import c_stderr
 
 BAYER_PATTERNS = ("RGGB", "BGGR", "GRBG", "GBRG")
 _TIFF_MAGIC = (b"II*\x00", b"MM\x00*", b"IIRO", b"IIU\x00")  # TIFF, Olympus ORF, Panasonic RW2
@@ -286,27 +286,6 @@ def _frame(raw: Any, path: Path, data: bytes, layout: RawLayout | None) -> RawFr
         white_balance_source=wb_source)
 
 
-@contextmanager
-def _libraw_stderr() -> Iterator[list[str]]:
-    """Collect what LibRaw writes to the C stderr (its data-error reports) while the block runs."""
-    import os
-    import sys
-    import tempfile
-
-    lines: list[str] = []
-    sys.stderr.flush()
-    saved = os.dup(2)
-    with tempfile.TemporaryFile(mode="w+b") as sink:
-        os.dup2(sink.fileno(), 2)
-        try:
-            yield lines
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-            sink.seek(0)
-            lines += [ln.strip() for ln in sink.read().decode("utf-8", "replace").splitlines() if ln.strip()]
-
-
 def read_raw(path: str | Path) -> RawFrame:
     """Read the Bayer mosaic and its metadata from a camera RAW file.
 
@@ -340,7 +319,7 @@ def read_raw(path: str | Path) -> RawFrame:
                          f"file is TIFF-based); it is corrupt or not a RAW file")
     else:
         layout = None
-    with _libraw_stderr() as complaints:
+    with c_stderr() as complaints:  # LibRaw reports data errors there
         try:
             raw = rawpy.imread(str(path))
         except rawpy.LibRawFileUnsupportedError:

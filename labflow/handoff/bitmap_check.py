@@ -11,10 +11,7 @@ worded into the one refusal line instead of being printed.
 from __future__ import annotations
 
 import logging
-import os
 import struct
-import sys
-import tempfile
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -23,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from labflow.io.bitmap import BMP_HEADER, bmp_palette_is_identity
+from labflow.io.c_stderr import c_stderr
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -67,21 +65,14 @@ def _reader_messages() -> Iterator[list[str]]:
     handler, propagate = Keep(), log.propagate
     log.addHandler(handler)
     log.propagate = False
-    sys.stderr.flush()
-    saved = os.dup(2)
-    with tempfile.TemporaryFile() as err, warnings.catch_warnings(record=True) as caught:
+    with c_stderr() as err, warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        os.dup2(err.fileno(), 2)
         try:
             yield said
         finally:
-            os.dup2(saved, 2)
-            os.close(saved)
             log.removeHandler(handler)
             log.propagate = propagate
-            err.seek(0)
-            said += [str(w.message) for w in caught]
-            said += [line for line in err.read(4096).decode("utf-8", "replace").splitlines() if line.strip()]
+    said += [str(w.message) for w in caught] + err
 
 
 def read_bitmap(path: Path, fmt: str, shape: tuple[int, int],
