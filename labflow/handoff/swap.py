@@ -39,7 +39,6 @@ from pathlib import Path
 
 from labflow.errors import InputError
 from labflow.machine import pid_alive
-from labflow.store.h5layout import fsync_file
 
 MANIFEST = "manifest.json"
 PREVIEW = "preview.png"
@@ -86,7 +85,11 @@ def begin(t: Path, target: Path) -> None:
 
 def _fsync_tree(path: Path) -> None:
     for p in [path] if path.is_file() else sorted(path.iterdir()):
-        fsync_file(p)  # a file's bytes, or a sub-folder's entries
+        fd = os.open(p, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
 
 def commit(t: Path) -> None:
