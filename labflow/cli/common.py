@@ -63,6 +63,8 @@ class _Group(TyperGroup):
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("default")
+                # a file left open (by an import that Ctrl-C cut short, say) is no news for the user
+                warnings.simplefilter("ignore", ResourceWarning)
                 warnings.showwarning = _show_warning
                 return super().invoke(ctx)
         except LabflowError as e:

@@ -135,3 +135,21 @@ def test_ctrl_c_while_a_bundle_is_read_leaves_nothing(tmp_path):
     assert "Traceback" not in err
     assert err.strip().splitlines()[-1] == "labflow: interrupted; nothing was stored"
     assert Store.open(root).log() == [] and not list((root / "tmp").glob("*.part"))
+
+
+def test_a_file_left_open_is_not_shown_as_a_warning(tmp_path):
+    """Ctrl-C inside an import can leave its .pyc open; that ResourceWarning is not the user's news,
+    while a warning about their data still reaches them as one line."""
+    script = (
+        "import warnings\n"
+        "from labflow.cli import app\n"
+        "@app.command('leak')\n"
+        "def leak():\n"
+        f"    open({str(tmp_path / 'f')!r}, 'w')\n"
+        "    import gc; gc.collect()\n"
+        "    warnings.warn('the data says so', UserWarning)\n"
+        "app(['leak'])\n")
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == "labflow: warning: the data says so\n"
