@@ -27,7 +27,8 @@ app.add_typer(design_app, name="design")
 
 @design_app.command("hologram")
 def design_hologram(
-    target: Annotated[str, typer.Option(help="Target image (PNG/TIFF of gray levels, .npy) or record.")],
+    target: Annotated[str, typer.Option(help="Target image (PNG/TIFF of gray levels, .npy) or record "
+                                             "(required but with --plan).")] = "",
     litho: Annotated[str, typer.Option(help="litho_model record to design through; omit: conventional.")
                      ] = "",
     method: Annotated[str, typer.Option(
@@ -37,11 +38,20 @@ def design_hologram(
     wavelength: Annotated[str, typer.Option(help="Design wavelength, e.g. 633nm.")] = "633nm",
     name: Annotated[str, typer.Option(help="Record name; default hologram-<target>.")] = "",
     resume: Annotated[str, typer.Option(help="Checkpoint record to continue, or 'latest'.")] = "",
-    set_: SetOpt = None, store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    set_: SetOpt = None, store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False,
+    plan: PlanOpt = "", device_memory: DeviceMemoryOpt = "80GB") -> None:
     """Design a far-field hologram DOE whose fabricated surface forms the target (supplement B.2).
 
     Example: labflow design hologram --target cat.png --litho litho_model:neural-r8 --steps 2000
+    (memory of a sharded run: labflow design hologram --plan 128640x85760 --device-memory 80GB)
     """
+    if plan:
+        return _print_plan("hologram", plan, device_memory, as_json)
+    if not target:  # required, but with --plan
+        import sys
+
+        click_errors = sys.modules[typer.BadParameter.__module__]  # click's, or typer's copy of click
+        raise click_errors.MissingParameter(param_hint="'--target'", param_type="option")
     from labflow.recipes.params import parse_overrides
     from labflow.recipes.runner import run_recipe
     from labflow.units import parse_length
@@ -93,6 +103,29 @@ def _cross_table(recipe_file: Path, recipe: str, key: str, set_: list[str] | Non
         typer.echo(f"{row:<{width}}" + "".join(f"{v:14.1f}" for v in values))
 
 
+PlanOpt = Annotated[str, typer.Option(
+    "--plan", help="Only print the memory per rank of a sharded run on ROWSxCOLS simulation samples "
+                   "(e.g. 128640x85760) for P = 1, 2, 4, ... and the smallest P that fits; start nothing.")]
+DeviceMemoryOpt = Annotated[str, typer.Option(help="Memory of one device (GPU) for --plan, e.g. 80GB.")]
+
+
+def _print_plan(kind: str, grid: str, device_memory: str, as_json: bool) -> None:
+    """The sharded memory plan of ``--plan``; refuses (one line, exit 2) a grid that no P fits."""
+    from labflow.distributed.plan import parse_bytes, parse_grid, plan
+    from labflow.errors import InputError
+
+    result = plan(kind, parse_grid(grid), parse_bytes(device_memory))
+    if as_json:
+        print_json({"kind": kind, "grid": list(result.grid), "device_memory_bytes": result.device_memory,
+                    "formula": result.formula, "bytes_per_rank": result.bytes_per_rank,
+                    "smallest_ranks": result.smallest_ranks})
+    else:
+        typer.echo(result.text())
+    if result.smallest_ranks is None:
+        raise InputError(f"no number of ranks fits a {kind} design on {grid} samples in {device_memory} "
+                         "per device; use a coarser grid or larger devices")
+
+
 RecipeArg = Annotated[Path, typer.Argument(help="Recipe TOML file.")]
 HtmlOpt = Annotated[Optional[Path], typer.Option("-o", "--output", help="Also write the report page (HTML).")]
 
@@ -128,12 +161,16 @@ def design_imaging(
     steps: Annotated[int, typer.Option(help="Adam steps.")] = 500,
     name: Annotated[str, typer.Option(help="Record name.")] = "imaging-lens",
     resume: Annotated[str, typer.Option(help="Checkpoint record to continue, or 'latest'.")] = "",
-    set_: SetOpt = None, store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+    set_: SetOpt = None, store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False,
+    plan: PlanOpt = "", device_memory: DeviceMemoryOpt = "80GB") -> None:
     """Design a broadband imaging DOE lens through a litho model (supplement B.3), with its report.
 
     Example: labflow design imaging --focal-length 50mm --aperture 2mm --litho litho_model:neural-r8
-    (then: labflow report write report:imaging-lens.report@latest -o lens.html)
+    (then: labflow report write report:imaging-lens.report@latest -o lens.html;
+    memory of a sharded run of 3 channels: labflow design imaging --plan 8000x8000 --device-memory 80GB)
     """
+    if plan:
+        return _print_plan("imaging", plan, device_memory, as_json)
     from labflow.recipes.params import parse_overrides
     from labflow.recipes.runner import run_recipe
     from labflow.units import parse_length
