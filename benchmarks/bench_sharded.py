@@ -198,8 +198,10 @@ def main() -> None:
         return
     data = json.loads(out.read_text()) if out.exists() else {"results": []}
     uptime = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+    command = "python " + " ".join(["benchmarks/bench_sharded.py", *sys.argv[1:]])
+    data["commands"] = sorted(set(data.get("commands", [])) | {command})  # every run merged into the file
     data.update({"benchmark": "sharded design iteration (forward + backward), labflow.distributed",
-                 "command": "python " + " ".join(["benchmarks/bench_sharded.py", *sys.argv[1:]]),
+                 "command": command,
                  "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                              "uptime_at_start": uptime}})
     for kind in args.kinds:
