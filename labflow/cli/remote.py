@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, ContextManager, Optional
 
 import typer
 
@@ -76,6 +78,11 @@ def remote_check(name: Annotated[Optional[str], typer.Argument(
     typer.echo(f"remote {r.name} at {r.url}: this token may {access or 'read (public, no token)'}")
 
 
+def _bar(verb: str, as_json: bool) -> ContextManager[Callable[[str, float], None]]:
+    """A per-record progress bar on a terminal's stderr; none off a terminal, nor with --json."""
+    return contextlib.nullcontext(lambda message, fraction: None) if as_json else progress_bar(verb)
+
+
 def _report(verb: str, moved, as_json: bool) -> None:
     if as_json:
         print_json({"records": moved.wanted, "sent": moved.sent, "imported": moved.imported})
@@ -96,7 +103,7 @@ def push(refs: Refs,
     from labflow.server import remotes
 
     s = open_store(store)
-    with progress_bar("push") as progress:
+    with _bar("push", as_json) as progress:
         moved = remotes.push(s, remotes.pick(s.root, to), refs, progress)
     _report("sent", moved, as_json)
 
@@ -113,6 +120,6 @@ def pull(refs: Refs,
     from labflow.server import remotes
 
     s = open_store(store)
-    with progress_bar("pull") as progress:
+    with _bar("pull", as_json) as progress:
         moved = remotes.pull(s, remotes.pick(s.root, from_), refs, progress)
     _report("received", moved, as_json)

@@ -11,8 +11,10 @@ only, so a page from elsewhere cannot make a browser push)::
     GET  /colourbar.png                the colour map
     GET  /api/access                   {"access": "read" | "write" | null, "max_push_bytes": N}
     POST /api/missing    {"ids": [...]}            -> {"missing": [...]}
-    POST /api/closure    {"refs": [...]}           -> {"ids": [...]}  (ancestors first)
+    POST /api/closure    {"refs": [...]}           -> {"ids": [...], "units": [[...], ...]}
+                         (ancestors first; the ids cut into the pieces that travel as one bundle each)
     POST /api/bundle     {"refs": [...], "have": [...]} -> bundle of what the caller lacks
+                         {"only": [...]}           -> bundle of exactly these records
     POST /api/bundles    a bundle file (write)     -> {"imported": [...], "already_present": [...]}
 
 Path parameters are checked against the catalog (an id must be 64 hex digits and a record the
@@ -308,10 +310,19 @@ def create_app(settings: Settings) -> Starlette:
     async def api_closure(request: Request) -> Response:
         body = await _json(request, settings.max_request_bytes)
         refs = transfer.ref_list(body.get("refs"), "refs")
-        return JSONResponse({"ids": await run_in_threadpool(transfer.closure, store, refs)})
+
+        def closure() -> dict[str, Any]:
+            ids = transfer.closure(store, refs)
+            return {"ids": ids, "units": transfer.units(store, ids)}
+
+        return JSONResponse(await run_in_threadpool(closure))
 
     async def api_bundle(request: Request) -> Response:
         body = await _json(request, settings.max_request_bytes)
+        if "only" in body:
+            only = transfer.id_list(body["only"], "only")
+            have = await run_in_threadpool(transfer.outside_parents, store, only)
+            return await send_bundle(only, have, "bundle.h5")
         refs = transfer.ref_list(body.get("refs"), "refs")
         have = set(transfer.id_list(body.get("have", []), "have"))
         return await send_bundle(refs, have, "bundle.h5")

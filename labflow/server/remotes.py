@@ -1,10 +1,12 @@
 """The client's side: named remotes of a store, and push / pull of records through a server.
 
 A store's remotes are listed in ``remotes.json`` in its folder (name, URL, and the file that holds
-the token, never the token itself). Push and pull move a record and its ancestors as one bundle,
-and only the records the other side lacks: the sender learns which content ids the receiver
-holds, and leaves those out (:func:`labflow.store.bundle.export_bundle`'s ``have``). The receiver
-imports with :func:`labflow.store.bundle.import_bundle`, all or nothing.
+the token, never the token itself). Push and pull move a record and its ancestors, and only the
+records the other side lacks: the sender learns which content ids the receiver holds, and leaves
+those out. What is sent travels in pieces of whole records (:func:`labflow.server.transfer.units`),
+one bundle each, which the receiver imports with :func:`labflow.store.bundle.import_bundle`, all or
+nothing; so a transfer cut short (a lost connection, a killed client) keeps the pieces that arrived,
+and the next one resumes with what is still lacking.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from labflow.errors import InputError, NotFoundError, StoreError, reason
+from labflow.errors import InputError, LabflowError, NotFoundError, StoreError, reason
 from labflow.server import transfer
 from labflow.store import h5layout
 from labflow.store.bundle import export_bundle, import_bundle
@@ -132,18 +134,34 @@ def _read_token(path: str, name: str) -> str:
     return secret
 
 
+class _Closing(http.client.HTTPConnection):
+    """A connection closed at once when sending a request fails in any way (an error, Ctrl-C), so
+    that the server sees the end of a body sent halfway and drops it, whoever still holds this."""
+
+    def request(self, *args: Any, **kwargs: Any) -> None:
+        try:
+            super().request(*args, **kwargs)
+        except BaseException:
+            self.close()
+            raise
+
+
+class _ClosingTLS(_Closing, http.client.HTTPSConnection):
+    pass
+
+
 class _HTTP(urllib.request.HTTPHandler):
     """Plain HTTP sending request bodies in :data:`BLOCK` pieces (http.client's default is 8 KiB)."""
 
     def http_open(self, req: urllib.request.Request) -> Any:
-        return self.do_open(functools.partial(http.client.HTTPConnection, blocksize=BLOCK), req)
+        return self.do_open(functools.partial(_Closing, blocksize=BLOCK), req)
 
 
 class _HTTPS(urllib.request.HTTPSHandler):
     """HTTPS (the system's trusted certificates, or ``SSL_CERT_FILE``), bodies in :data:`BLOCK` pieces."""
 
     def https_open(self, req: urllib.request.Request) -> Any:
-        return self.do_open(functools.partial(http.client.HTTPSConnection, blocksize=BLOCK,
+        return self.do_open(functools.partial(_ClosingTLS, blocksize=BLOCK,
                                               context=ssl.create_default_context()), req)
 
 
@@ -261,7 +279,8 @@ def check(remote: Remote, wait_s: float = 0.0) -> str | None:
 
 @dataclass(frozen=True)
 class Moved:
-    """What a push or pull did: the ids of the records asked for with their ancestors, and those sent."""
+    """What a push or pull did: the ids of the records asked for with their ancestors, those sent
+    (the ones the other side lacked) and those the receiver stored."""
 
     wanted: list[str]
     sent: list[str]
@@ -272,37 +291,88 @@ def _none(message: str, fraction: float) -> None:
     pass
 
 
+def _per_record(progress: Progress, done: int, piece: list[str], total: int, name: str) -> Progress:
+    """``progress`` of a transfer of ``total`` records, from that of the piece after ``done`` records."""
+    span = f"{done + 1}" if len(piece) == 1 else f"{done + 1}-{done + len(piece)}"
+
+    def update(message: str, fraction: float) -> None:
+        progress(f"record {span} of {total}, {name} ({message})", (done + fraction * len(piece)) / total)
+
+    return update
+
+
+def _cut_short(e: LabflowError, verb: str, done: int, total: int) -> LabflowError:
+    """``e`` with what of a transfer arrived before it (that stays; the next one sends only the rest)."""
+    if not done:
+        return e
+    return type(e)(f"{e} ({done} of {total} record(s) had arrived before and stay there; "
+                   f"{verb} again to send only the rest)")
+
+
 def push(store: Store, remote: Remote, refs: Sequence[str], progress: Progress = _none) -> Moved:
-    """Send the records ``refs`` name, with the ancestors the remote lacks, to the remote's store."""
+    """Send the records ``refs`` name, with the ancestors the remote lacks, to the remote's store.
+
+    They travel in pieces (:func:`labflow.server.transfer.units`, mostly one record each), each one
+    bundle that the server stores whole or not at all; a push cut short keeps the pieces that
+    arrived, and the next push sends only what the remote still lacks.
+    """
     client = Client(remote)
     wanted = transfer.closure(store, refs)
-    lacking = set(transfer.id_list(client.ask("/api/missing", {"ids": wanted}).get("missing"),
-                                   f"remote {remote.name}'s reply"))
-    if not lacking:
-        return Moved(wanted, [], [])
-    path = store.scratch_path()
-    try:
-        sent = export_bundle(store, wanted, path, force=True, have=set(wanted) - lacking)
-        reply = client.upload(path, progress)
-    finally:
-        path.unlink(missing_ok=True)
-    return Moved(wanted, sent, list(reply.get("imported", [])))
+    absent = set(transfer.id_list(client.ask("/api/missing", {"ids": wanted}).get("missing"),
+                                  f"remote {remote.name}'s reply"))
+    lacking = [i for i in wanted if i in absent]
+    sent: list[str] = []
+    imported: list[str] = []
+    for piece in transfer.units(store, lacking):
+        path = store.scratch_path()
+        step = _per_record(progress, len(sent), piece, len(lacking), store.get(piece[-1]).ref)
+        try:
+            export_bundle(store, piece, path, force=True, have=transfer.outside_parents(store, piece))
+            reply = client.upload(path, step)
+        except LabflowError as e:
+            raise _cut_short(e, "push", len(sent), len(lacking)) from e
+        finally:
+            path.unlink(missing_ok=True)
+        sent += piece
+        imported += [i for i in reply.get("imported", []) if isinstance(i, str)]
+    return Moved(wanted, sent, imported)
+
+
+def _pieces(reply: dict[str, Any], where: str) -> tuple[list[str], list[list[str]]]:
+    """The ids and pieces of a server's ``/api/closure`` reply, checked: the pieces, in order, are the ids."""
+    ids = transfer.id_list(reply.get("ids"), f"{where}'s reply")
+    pieces = reply.get("units")
+    if not isinstance(pieces, list) or not all(isinstance(p, list) and p for p in pieces) \
+            or [i for p in pieces for i in p] != ids:
+        raise StoreError(f"{where} answered with pieces that are not its list of records; "
+                         f"is it a labflow server of this version?")
+    return ids, pieces
 
 
 def pull(store: Store, remote: Remote, refs: Sequence[str], progress: Progress = _none) -> Moved:
-    """Fetch the records ``refs`` name on the remote, with the ancestors this store lacks, into ``store``."""
+    """Fetch the records ``refs`` name on the remote, with the ancestors this store lacks, into ``store``.
+
+    Piece by piece as :func:`push` sends them: a pull cut short keeps what arrived whole.
+    """
     store._require_writable("pull records into it")
     client = Client(remote)
-    wanted = transfer.id_list(client.ask("/api/closure", {"refs": list(refs)}).get("ids"),
-                              f"remote {remote.name}'s reply")
-    lacking = transfer.missing(store, wanted)
-    if not lacking:
-        return Moved(wanted, [], [])
-    have = sorted(set(wanted) - set(lacking))
-    path = store.scratch_path()
-    try:
-        client.download({"refs": wanted, "have": have}, path, progress)
-        imported, _ = import_bundle(store, path)
-    finally:
-        path.unlink(missing_ok=True)
-    return Moved(wanted, lacking, imported)
+    wanted, pieces = _pieces(client.ask("/api/closure", {"refs": list(refs)}),
+                             f"remote {remote.name}")
+    lacking = set(transfer.missing(store, wanted))
+    todo = [kept for p in pieces if (kept := [i for i in p if i in lacking])]
+    total = sum(len(p) for p in todo)
+    sent: list[str] = []
+    imported: list[str] = []
+    for piece in todo:
+        path = store.scratch_path()
+        step = _per_record(progress, len(sent), piece, total, piece[-1][:12])
+        try:
+            client.download({"only": piece}, path, step)
+            got, _ = import_bundle(store, path)
+        except LabflowError as e:
+            raise _cut_short(e, "pull", len(sent), total) from e
+        finally:
+            path.unlink(missing_ok=True)
+        sent += piece
+        imported += got
+    return Moved(wanted, sent, imported)

@@ -31,7 +31,8 @@ class Reply:
 class Running:
     """A server of ``settings`` running in a thread until :meth:`stop`."""
 
-    def __init__(self, settings) -> None:
+    def __init__(self, settings, wrap=None) -> None:
+        """``wrap(app)``, when given, is served instead of the app itself (a test's own middleware)."""
         import uvicorn
 
         from labflow.server.app import create_app
@@ -40,7 +41,8 @@ class Running:
         self.sock.bind(("127.0.0.1", 0))
         self.port = self.sock.getsockname()[1]
         self.url = f"http://127.0.0.1:{self.port}"
-        config = uvicorn.Config(create_app(settings), log_level="error", lifespan="off")
+        web = create_app(settings)
+        config = uvicorn.Config(web if wrap is None else wrap(web), log_level="error", lifespan="off")
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.sock]}, daemon=True)
         self.thread.start()
@@ -89,13 +91,13 @@ def lineage(store: Store) -> tuple:
 
 @pytest.fixture()
 def served(tmp_path: Path):
-    """``start(store, **settings)`` runs a server of ``store``; each is stopped after the test."""
+    """``start(store, wrap=None, **settings)`` runs a server of ``store``; each is stopped after the test."""
     from labflow.server.app import Settings
 
     running: list[Running] = []
 
-    def start(store: Store, **settings: Any) -> Running:
-        r = Running(Settings(store.root, **settings))
+    def start(store: Store, wrap=None, **settings: Any) -> Running:
+        r = Running(Settings(store.root, **settings), wrap)
         running.append(r)
         return r
 
