@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import threading
 
@@ -14,7 +15,7 @@ from labflow.store import Array, Store
 from labflow.store.bundle import export_bundle, import_bundle
 from tests.conftest import design_meta
 from tests.server.conftest import lineage
-from tests.server.test_transfer import _damage_a_chunk, _state
+from tests.server.test_transfer import _damage_a_chunk, _state, invoke
 
 
 def _external_link(b, rid, tmp_path):
@@ -73,9 +74,12 @@ def test_hostile_bundles_pushed_are_refused_with_the_store_unchanged(tmp_path, s
     assert store.verify() and store.log() == []
 
 
-@pytest.mark.slow  # ~10-20 s: eight imports, each read in its own child process
+@pytest.mark.slow  # ~15-25 s: two rounds of eight imports, each read in its own child process
 def test_eight_concurrent_pushers_of_overlapping_records(tmp_path, served, store, keys):
-    """Each pusher holds the same two records and one of its own made from them; all push at once."""
+    """Two rounds, eight pushers at once in each, of overlapping records: in the first each pushes the
+    same two records and one of its own made from them; in the second each pushes the same new record
+    (equal content, so one id) and another of its own. After each round `labflow verify` passes on the
+    server's store, and it holds every record once, each with its parents, and no file besides."""
     common = Store.create(tmp_path / "common")
     a, lay, _ = lineage(common)
     shared = tmp_path / "shared.h5"
@@ -83,32 +87,50 @@ def test_eight_concurrent_pushers_of_overlapping_records(tmp_path, served, store
     (tmp_path / "w.token").write_text(keys["write"])
     server = served(store)
     remote = remotes.Remote("lab", server.url, str(tmp_path / "w.token"))
-    pushers, own = [], []
+    pushers = []
     for i in range(8):
         s = Store.create(tmp_path / f"pc{i}")
         import_bundle(s, shared)
-        own.append(s.put("design", f"pc{i}-design", design_meta(),
-                         {"height": Array(np.full((3, 3), i * 1e-8), "m")}, parents=[lay.id]).id)
         pushers.append(s)
-    barrier = threading.Barrier(8)
-    outcome: dict[int, object] = {}
+    expected = {a.id, lay.id}
+    imported = 0
 
-    def push(i: int) -> None:
-        barrier.wait()
-        try:
-            outcome[i] = remotes.push(pushers[i], remote, [own[i]])
-        except Exception as e:  # noqa: BLE001 - reported by the assertion below
-            outcome[i] = e
+    def all_at_once(make) -> None:
+        """Each pusher ``i`` makes its records with ``make(i, store)`` (the ids to push); all push at once."""
+        nonlocal imported
+        refs = [make(i, s) for i, s in enumerate(pushers)]
+        expected.update(i for r in refs for i in r)
+        barrier = threading.Barrier(8)
+        outcome: dict[int, object] = {}
 
-    threads = [threading.Thread(target=push, args=(i,)) for i in range(8)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(300)
-    assert all(isinstance(m, remotes.Moved) for m in outcome.values()) and len(outcome) == 8, outcome
-    ids = [r.id for r in store.log()]
-    assert sorted(ids) == sorted({a.id, lay.id, *own})  # nothing lost, nothing twice
-    assert len(list(store.records_dir.rglob("*.h5"))) == len(ids)  # no orphan file
-    assert all(set(r.parents) <= set(ids) for r in store.log())  # no record without its parents
-    assert store.verify() and not list(store.tmp_dir.iterdir())
-    assert sum(len(m.imported) for m in outcome.values()) == len(ids)  # each record imported once
+        def push(i: int) -> None:
+            barrier.wait()
+            try:
+                outcome[i] = remotes.push(pushers[i], remote, refs[i])
+            except Exception as e:  # noqa: BLE001 - reported by the assertion below
+                outcome[i] = e
+
+        threads = [threading.Thread(target=push, args=(i,)) for i in range(8)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(300)
+        assert all(isinstance(m, remotes.Moved) for m in outcome.values()) and len(outcome) == 8, outcome
+        r = invoke("verify", "--store", store.root, "--json")
+        assert r.exit_code == 0 and json.loads(r.stdout)["untracked"] == [], r.output
+        ids = [r.id for r in store.log()]
+        assert sorted(ids) == sorted(expected)  # nothing lost, nothing twice
+        assert len(list(store.records_dir.rglob("*.h5"))) == len(ids)  # no orphan file
+        assert all(set(r.parents) <= set(ids) for r in store.log())  # no record without its parents
+        assert not list(store.tmp_dir.iterdir())
+        imported += sum(len(m.imported) for m in outcome.values())  # type: ignore[union-attr]
+        assert imported == len(ids)  # each record imported once
+
+    own = [s.put("design", f"pc{i}-design", design_meta(), {"height": Array(np.full((3, 3), i * 1e-8), "m")},
+                 parents=[lay.id]).id for i, s in enumerate(pushers)]
+    all_at_once(lambda i, s: [own[i]])
+    all_at_once(lambda i, s: [s.put("design", "second", design_meta(),
+                                    {"height": Array(np.ones((4, 4)) * 1e-7, "m")}, parents=[lay.id]).id,
+                              s.put("design", f"pc{i}-second", design_meta(),
+                                    {"height": Array(np.full((2, 2), i * 1e-9), "m")}, parents=[own[i]]).id])
+    assert len(expected) == 2 + 8 + 1 + 8
