@@ -92,7 +92,12 @@ _STATUS = {NotFoundError: 404, StoreError: 503, IntegrityError: 500}
 
 
 def _error_response(request: Request, status: int, message: str) -> Response:
+    """The refusal as JSON (``/api/``) or a page. A refused request with a body closes its connection
+    after the reply: the server reads no more of a body it will not take (a 2 GB upload over the
+    limit is cut off at once, not read to its end and thrown away)."""
     headers = {"WWW-Authenticate": "Bearer"} if status == 401 else {}
+    if status == 413 or request.method == "POST":
+        headers["Connection"] = "close"
     if request.url.path.startswith("/api/"):
         return JSONResponse({"error": message}, status, headers=headers)
     page = _templates().get_template("error.html").render(status=status, message=message)
