@@ -8,6 +8,9 @@ only, so a page from elsewhere cannot make a browser push)::
     GET  /records/{id}/arrays/{name}   one array's image, a window of it (?y0&y1&x0&x1)
     GET  /records/{id}/bundle          the record and its ancestors as a bundle file
     GET  /records/{id}/lineage         its ancestry as a clickable SVG graph
+    GET  /records/{id}/page            a report record's stored page (in a sandbox of its own)
+    GET  /records/{id}/package         a handoff record's package (files and manifest) as a zip
+    GET  /records/{id}/package/manifest.json   its manifest
     GET  /colourbar.png                the colour map
     GET  /api/access                   {"access": "read" | "write" | null, "max_push_bytes": N}
     POST /api/missing    {"ids": [...]}            -> {"missing": [...]}
@@ -46,7 +49,7 @@ from starlette.routing import Route
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from labflow.errors import InputError, IntegrityError, LabflowError, NotFoundError, StoreError, reason
-from labflow.server import images, lineage, listing, tokens, transfer, views
+from labflow.server import images, lineage, listing, packages, tokens, transfer, views
 from labflow.store.bundle import export_bundle, import_bundle
 from labflow.store.record import Record
 from labflow.store.store import Store
@@ -304,6 +307,27 @@ def create_app(settings: Settings) -> Starlette:
         rec = record(request.path_params["rid"])
         return await send_bundle([rec.id], set(), f"{rec.kind}-{rec.name}-v{rec.version}.h5")
 
+    async def report_page(request: Request) -> Response:
+        rec = record(request.path_params["rid"])
+        page = await run_in_threadpool(packages.report_page, rec)
+        return Response(page, media_type="text/html; charset=utf-8",
+                        headers={"Content-Security-Policy": packages.REPORT_POLICY})
+
+    async def package(request: Request) -> Response:
+        rec = record(request.path_params["rid"])
+        path = store.scratch_path()
+        try:
+            name = await run_in_threadpool(packages.package_zip, rec, path)
+        except BaseException:
+            path.unlink(missing_ok=True)
+            raise
+        return FileResponse(path, media_type="application/zip", filename=name,
+                            background=BackgroundTask(path.unlink, missing_ok=True))
+
+    async def package_manifest(request: Request) -> Response:
+        rec = record(request.path_params["rid"])
+        return Response(await run_in_threadpool(packages.manifest, rec), media_type="application/json")
+
     async def api_access(request: Request) -> Response:
         return JSONResponse({"access": request.state.access, "max_push_bytes": settings.max_push_bytes})
 
@@ -378,6 +402,9 @@ def create_app(settings: Settings) -> Starlette:
         Route("/records/{rid}/arrays/{name}", one_array),
         Route("/records/{rid}/bundle", record_bundle),
         Route("/records/{rid}/lineage", lineage_page),
+        Route("/records/{rid}/page", report_page),
+        Route("/records/{rid}/package", package),
+        Route("/records/{rid}/package/manifest.json", package_manifest),
         Route("/colourbar.png", colourbar),
         Route("/api/access", api_access),
         Route("/api/missing", api_missing, methods=["POST"]),

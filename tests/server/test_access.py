@@ -16,7 +16,8 @@ def _routes(rid: str) -> list[tuple[str, str, bytes | None]]:
     body = json.dumps({"refs": [rid], "ids": [rid], "have": []}).encode()
     return [("GET", "/", None), ("GET", "/records", None), ("GET", f"/records/{rid}", None),
             ("GET", f"/records/{rid}/arrays/height", None), ("GET", f"/records/{rid}/bundle", None),
-            ("GET", f"/records/{rid}/lineage", None),
+            ("GET", f"/records/{rid}/lineage", None), ("GET", f"/records/{rid}/page", None),
+            ("GET", f"/records/{rid}/package", None), ("GET", f"/records/{rid}/package/manifest.json", None),
             ("GET", "/colourbar.png", None), ("GET", "/no/such/route", None), ("GET", "/api/access", None),
             ("POST", "/api/missing", body), ("POST", "/api/closure", body), ("POST", "/api/bundle", body),
             ("POST", "/api/bundles", b"HDF5 bytes")]
@@ -35,7 +36,8 @@ def test_every_route_refuses_a_missing_or_wrong_token(store, served, keys):
     # and the same routes answer a valid token (the wrong route with 404)
     for method, path, body in _routes(a.id)[:-1]:
         r = server.request(method, path, keys["read"], body)
-        expected = 404 if path == "/no/such/route" else 303 if path == "/" else 200
+        not_here = path == "/no/such/route" or path.endswith(("/page", "/package", "/manifest.json"))
+        expected = 404 if not_here else 303 if path == "/" else 200  # a design is no report nor handoff
         assert r.status == expected, (path, r.body[:200])
 
 
@@ -102,6 +104,7 @@ def test_traversal_in_every_path_parameter_is_refused(store, served, keys, bad):
     (store.root.parent / "secret.txt").write_text("outside the store")
     server = served(store)
     for path in (f"/records/{bad}", f"/records/{bad}/bundle", f"/records/{bad}/lineage",
+                 f"/records/{bad}/page", f"/records/{bad}/package", f"/records/{bad}/package/manifest.json",
                  f"/records/{bad}/arrays/height",
                  f"/records/{a.id}/arrays/{bad}", f"/records/{a.id}{bad}",
                  f"/records/{a.id}/arrays/height/{bad}"):

@@ -1,9 +1,10 @@
 """The server's pages in a real headless chromium (over the DevTools pipe of the report's browser test).
 
-Logged in through the form, the records page, a record page with its images, an array's zoom page
-and the lineage page load with no console error and every image decoded; the filter narrows the
-table; the scale bar's length in screen pixels times the image's pixel size is the length its text
-states; a box of the lineage graph is a link that opens its record.
+Logged in through the form, the records page, a record page with its images, an array's zoom page,
+a report record's page (opened from its record's page) and the lineage page load with no console
+error and every image decoded; the filter narrows the table; the scale bar's length in screen
+pixels times the image's pixel size is the length its text states; a box of the lineage graph is a
+link that opens its record.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import pytest
 
 from tests.report.test_report_browser import IMAGES_JS, DevTools, _chromium
 from tests.server.conftest import lineage
+from tests.server.test_packages import put_report
 
 
 def _wait_for_load(browser: DevTools) -> None:
@@ -42,6 +44,7 @@ def _clean(browser: DevTools) -> None:
 @pytest.mark.slow  # ~10 s: a browser and six page loads
 def test_pages_in_a_real_browser(store, served, keys, tmp_path):
     a, lay, _ = lineage(store)
+    report = put_report(store, a.id)
     server = served(store)
     browser = DevTools(_chromium(), tmp_path / "profile")
     try:
@@ -53,7 +56,7 @@ def test_pages_in_a_real_browser(store, served, keys, tmp_path):
         assert browser.evaluate("location.pathname") == "/records"
         assert browser.errors() == []
         rows = "document.querySelectorAll('#records tbody tr').length"
-        assert browser.evaluate(rows) == 3
+        assert browser.evaluate(rows) == 4
         _act(browser, "document.querySelector('input[name=q]').value = 'unrelated'; "
                       "document.querySelector('form').submit()")
         assert browser.evaluate(rows) == 1 and browser.errors() == []
@@ -69,6 +72,12 @@ def test_pages_in_a_real_browser(store, served, keys, tmp_path):
         assert bar_px * pixel_m == pytest.approx(stated, rel=1e-9)
 
         _go(browser, f"{server.url}/records/{a.id}/arrays/height?y0=0&y1=150&x0=0&x1=100")
+        _clean(browser)
+
+        _go(browser, f"{server.url}/records/{report.id}")
+        _act(browser, "document.querySelector('#report-page').click()")
+        assert browser.evaluate("location.pathname") == f"/records/{report.id}/page"
+        assert browser.evaluate("document.querySelector('h1').textContent") == "Step wedge: contrast"
         _clean(browser)
 
         _go(browser, f"{server.url}/records/{lay.id}/lineage")
