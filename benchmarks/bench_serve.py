@@ -7,7 +7,8 @@ Writes benchmarks/results/serve.json.
 - ``transfer``: one record of ``--gib`` GiB of float32 noise (it does not compress). ``export-bundle``
   then ``import-bundle`` into a new store (the by-hand way, ``by_hand_s``), against ``labflow push``
   to a server (a ``labflow serve`` process on 127.0.0.1, into its new store) and ``labflow pull``
-  from it into another new store. Push and pull each export, send and import one bundle, so
+  from it into another new store. Push and pull each export, send and import one bundle (a record
+  over 64 MiB travels as a piece of its own), so
   ``push_over_by_hand`` = by_hand_s / push_s (target >= 0.7, issue 26).
 - ``records_page``: ``--records`` rows entered into a catalog (the page reads only the catalog, so
   the rows' files are not made), then GET /records newest first, GET page 1000 sorted by name, and
@@ -213,6 +214,11 @@ def concurrent_push(work: Path, gib: float, pushers: int) -> dict:
             "throughput_ratio": (pushers * recs[0].nbytes() / all_s) / (recs[-1].nbytes() / one_s)}
 
 
+def _uptime() -> str:
+    """What ``uptime`` prints (the load of the shared machine as its users see it)."""
+    return subprocess.run(["uptime"], capture_output=True, text=True, check=False).stdout.strip()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--gib", type=float, default=1.0)
@@ -224,12 +230,13 @@ def main() -> None:
         work = Path(tmp)
         result = {"command": " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]]),
                   "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-                              "load_average_at_start": os.getloadavg()},
+                              "load_average_at_start": os.getloadavg(), "uptime_at_start": _uptime(),
+                              "note": "a machine shared with other jobs: the load is theirs and ours"},
                   "transfer": transfer(work, args.gib),
                   "records_page": records_page(work, args.records, args.repeats),
                   "first_view": first_view(work),
                   "concurrent_push": concurrent_push(work, args.gib, args.pushers)}
-    result["machine"]["load_average_at_end"] = os.getloadavg()
+    result["machine"].update(load_average_at_end=os.getloadavg(), uptime_at_end=_uptime())
     OUT.write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))
 
