@@ -178,6 +178,10 @@ def test_an_interrupted_push_and_pull_resume_sending_only_what_is_lacking(tmp_pa
     moved = remotes.pull(desk, remote, refs)
     assert moved.sent == moved.imported == wanted[3:] and desk.verify()
     assert remotes.pull(desk, remote, refs).sent == []
+    reader = tokens.create(server_store.root, "read")[1]
+    for only, status in ((["../../etc/passwd"], 400), ("x" * 64, 400), ([7], 400), (["0" * 64], 404)):
+        r = server.post_json("/api/bundle", {"only": only}, reader)
+        assert r.status == status and "\n" not in r.json()["error"], (only, r.body)
     _wait_until(lambda: not list(server_store.tmp_dir.iterdir()))
     assert not list(server_store.tmp_dir.iterdir())
 
