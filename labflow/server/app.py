@@ -14,8 +14,9 @@ only, so a page from elsewhere cannot make a browser push)::
     GET  /colourbar.png                the colour map
     GET  /api/access                   {"access": "read" | "write" | null, "max_push_bytes": N}
     POST /api/missing    {"ids": [...]}            -> {"missing": [...]}
-    POST /api/closure    {"refs": [...]}           -> {"ids": [...], "units": [[...], ...]}
-                         (ancestors first; the ids cut into the pieces that travel as one bundle each)
+    POST /api/closure    {"refs": [...]}           -> {"ids": [...], "units": [[...], ...], "refs": [...]}
+                         (ancestors first; the ids cut into the pieces that travel as one bundle each;
+                         each id's kind:name@version)
     POST /api/bundle     {"refs": [...], "have": [...]} -> bundle of what the caller lacks
                          {"only": [...]}           -> bundle of exactly these records
     POST /api/bundles    a bundle file (write)     -> {"imported": [...], "already_present": [...]}
@@ -342,7 +343,7 @@ def create_app(settings: Settings) -> Starlette:
 
         def closure() -> dict[str, Any]:
             ids = transfer.closure(store, refs)
-            return {"ids": ids, "units": transfer.units(store, ids)}
+            return {"ids": ids, "units": transfer.units(store, ids), "refs": [store.get(i).ref for i in ids]}
 
         return JSONResponse(await run_in_threadpool(closure))
 

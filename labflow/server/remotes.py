@@ -35,6 +35,7 @@ REMOTES_FILE = "remotes.json"
 TIMEOUT_S = 600.0
 BLOCK = 1 << 20
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+_SHOWN = re.compile(r"[\w.:@+-]{1,200}", re.ASCII)  # a remote's name of a record, safe to show
 _URL = re.compile(r"^https?://[^/?#\s]+(/[^?#\s]*)?$")
 
 Progress = Callable[[str, float], None]
@@ -338,15 +339,21 @@ def push(store: Store, remote: Remote, refs: Sequence[str], progress: Progress =
     return Moved(wanted, sent, imported)
 
 
-def _pieces(reply: dict[str, Any], where: str) -> tuple[list[str], list[list[str]]]:
-    """The ids and pieces of a server's ``/api/closure`` reply, checked: the pieces, in order, are the ids."""
+def _pieces(reply: dict[str, Any], where: str) -> tuple[list[str], list[list[str]], dict[str, str]]:
+    """The ids, pieces and names of a server's ``/api/closure`` reply, checked: the pieces, in order,
+    are the ids; a name (only shown, on a terminal) is ``kind:name@version`` in plain characters, or
+    the id's first digits stand for it."""
     ids = transfer.id_list(reply.get("ids"), f"{where}'s reply")
     pieces = reply.get("units")
     if not isinstance(pieces, list) or not all(isinstance(p, list) and p for p in pieces) \
             or [i for p in pieces for i in p] != ids:
         raise StoreError(f"{where} answered with pieces that are not its list of records; "
                          f"is it a labflow server of this version?")
-    return ids, pieces
+    refs = reply.get("refs")
+    if not isinstance(refs, list) or len(refs) != len(ids):
+        refs = [None] * len(ids)
+    names = {i: r if isinstance(r, str) and _SHOWN.fullmatch(r) else i[:12] for i, r in zip(ids, refs)}
+    return ids, pieces, names
 
 
 def pull(store: Store, remote: Remote, refs: Sequence[str], progress: Progress = _none) -> Moved:
@@ -356,8 +363,8 @@ def pull(store: Store, remote: Remote, refs: Sequence[str], progress: Progress =
     """
     store._require_writable("pull records into it")
     client = Client(remote)
-    wanted, pieces = _pieces(client.ask("/api/closure", {"refs": list(refs)}),
-                             f"remote {remote.name}")
+    wanted, pieces, names = _pieces(client.ask("/api/closure", {"refs": list(refs)}),
+                                    f"remote {remote.name}")
     lacking = set(transfer.missing(store, wanted))
     todo = [kept for p in pieces if (kept := [i for i in p if i in lacking])]
     total = sum(len(p) for p in todo)
@@ -365,7 +372,7 @@ def pull(store: Store, remote: Remote, refs: Sequence[str], progress: Progress =
     imported: list[str] = []
     for piece in todo:
         path = store.scratch_path()
-        step = _per_record(progress, len(sent), piece, total, piece[-1][:12])
+        step = _per_record(progress, len(sent), piece, total, names[piece[-1]])
         try:
             client.download({"only": piece}, path, step)
             got, _ = import_bundle(store, path)

@@ -15,7 +15,7 @@ import pytest
 from typer.testing import CliRunner
 
 from labflow.cli import app
-from labflow.errors import InputError
+from labflow.errors import InputError, StoreError
 from labflow.server import remotes, tokens, transfer
 from labflow.store import Array, Store
 from tests.conftest import design_meta
@@ -175,8 +175,10 @@ def test_an_interrupted_push_and_pull_resume_sending_only_what_is_lacking(tmp_pa
         remotes.pull(desk, remote, refs, _interrupt_at(4, "receiving"))
     assert {r.id for r in desk.log()} == set(wanted[:3]) and not list(desk.tmp_dir.iterdir())
     assert desk.verify()
-    moved = remotes.pull(desk, remote, refs)
+    seen.clear()
+    moved = remotes.pull(desk, remote, refs, lambda m, f: seen.append((m, f)))
     assert moved.sent == moved.imported == wanted[3:] and desk.verify()
+    assert seen[0][0].startswith("record 1-2 of 4, design:noise-1@1 (receiving")  # named by the server
     assert remotes.pull(desk, remote, refs).sent == []
     reader = tokens.create(server_store.root, "read")[1]
     for only, status in ((["../../etc/passwd"], 400), ("x" * 64, 400), ([7], 400), (["0" * 64], 404)):
@@ -246,3 +248,13 @@ def test_no_progress_is_drawn_with_json(tmp_path, served, store, keys, monkeypat
     assert r.exit_code == 0 and bars == []
     r = invoke("push", *refs, "--store", source.root)
     assert r.exit_code == 0 and bars[0] == "push" and bars[1].startswith("record 1-3 of 3, design:unrelated")
+
+
+def test_a_servers_closure_reply_is_checked_and_its_names_shown_only_when_plain():
+    a, b = "a" * 64, "b" * 64
+    reply = {"ids": [a, b], "units": [[a], [b]], "refs": ["design:lens@1", "[link=http://x]\x1b[2Jhi"]}
+    assert remotes._pieces(reply, "remote lab") == ([a, b], [[a], [b]], {a: "design:lens@1", b: b[:12]})
+    assert remotes._pieces({**reply, "refs": None}, "lab")[2] == {a: a[:12], b: b[:12]}
+    for units in ([[a]], [[b], [a]], [[a, b], []], [a, b], None, [[a], [b, b]]):
+        with pytest.raises(StoreError, match="pieces that are not its list of records"):
+            remotes._pieces({**reply, "units": units}, "remote lab")
