@@ -8,11 +8,17 @@ only, so a page from elsewhere cannot make a browser push)::
     GET  /records/{id}/arrays/{name}   one array's image, a window of it (?y0&y1&x0&x1)
     GET  /records/{id}/bundle          the record and its ancestors as a bundle file
     GET  /records/{id}/lineage         its ancestry as a clickable SVG graph
+    GET  /records/{id}/page            a report record's stored page (in a sandbox of its own)
+    GET  /records/{id}/package         a handoff record's package (files and manifest) as a zip
+    GET  /records/{id}/package/manifest.json   its manifest
     GET  /colourbar.png                the colour map
     GET  /api/access                   {"access": "read" | "write" | null, "max_push_bytes": N}
     POST /api/missing    {"ids": [...]}            -> {"missing": [...]}
-    POST /api/closure    {"refs": [...]}           -> {"ids": [...]}  (ancestors first)
+    POST /api/closure    {"refs": [...]}           -> {"ids": [...], "units": [[...], ...], "refs": [...]}
+                         (ancestors first; the ids cut into the pieces that travel as one bundle each;
+                         each id's kind:name@version)
     POST /api/bundle     {"refs": [...], "have": [...]} -> bundle of what the caller lacks
+                         {"only": [...]}           -> bundle of exactly these records
     POST /api/bundles    a bundle file (write)     -> {"imported": [...], "already_present": [...]}
 
 Path parameters are checked against the catalog (an id must be 64 hex digits and a record the
@@ -44,7 +50,7 @@ from starlette.routing import Route
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from labflow.errors import InputError, IntegrityError, LabflowError, NotFoundError, StoreError, reason
-from labflow.server import images, lineage, listing, tokens, transfer, views
+from labflow.server import images, lineage, listing, packages, tokens, transfer, views
 from labflow.store.bundle import export_bundle, import_bundle
 from labflow.store.record import Record
 from labflow.store.store import Store
@@ -90,7 +96,12 @@ _STATUS = {NotFoundError: 404, StoreError: 503, IntegrityError: 500}
 
 
 def _error_response(request: Request, status: int, message: str) -> Response:
+    """The refusal as JSON (``/api/``) or a page. A refused request with a body closes its connection
+    after the reply: the server reads no more of a body it will not take (a 2 GB upload over the
+    limit is cut off at once, not read to its end and thrown away)."""
     headers = {"WWW-Authenticate": "Bearer"} if status == 401 else {}
+    if status == 413 or request.method == "POST":
+        headers["Connection"] = "close"
     if request.url.path.startswith("/api/"):
         return JSONResponse({"error": message}, status, headers=headers)
     page = _templates().get_template("error.html").render(status=status, message=message)
@@ -297,6 +308,27 @@ def create_app(settings: Settings) -> Starlette:
         rec = record(request.path_params["rid"])
         return await send_bundle([rec.id], set(), f"{rec.kind}-{rec.name}-v{rec.version}.h5")
 
+    async def report_page(request: Request) -> Response:
+        rec = record(request.path_params["rid"])
+        page = await run_in_threadpool(packages.report_page, rec)
+        return Response(page, media_type="text/html; charset=utf-8",
+                        headers={"Content-Security-Policy": packages.REPORT_POLICY})
+
+    async def package(request: Request) -> Response:
+        rec = record(request.path_params["rid"])
+        path = store.scratch_path()
+        try:
+            name = await run_in_threadpool(packages.package_zip, rec, path)
+        except BaseException:
+            path.unlink(missing_ok=True)
+            raise
+        return FileResponse(path, media_type="application/zip", filename=name,
+                            background=BackgroundTask(path.unlink, missing_ok=True))
+
+    async def package_manifest(request: Request) -> Response:
+        rec = record(request.path_params["rid"])
+        return Response(await run_in_threadpool(packages.manifest, rec), media_type="application/json")
+
     async def api_access(request: Request) -> Response:
         return JSONResponse({"access": request.state.access, "max_push_bytes": settings.max_push_bytes})
 
@@ -308,10 +340,19 @@ def create_app(settings: Settings) -> Starlette:
     async def api_closure(request: Request) -> Response:
         body = await _json(request, settings.max_request_bytes)
         refs = transfer.ref_list(body.get("refs"), "refs")
-        return JSONResponse({"ids": await run_in_threadpool(transfer.closure, store, refs)})
+
+        def closure() -> dict[str, Any]:
+            ids = transfer.closure(store, refs)
+            return {"ids": ids, "units": transfer.units(store, ids), "refs": [store.get(i).ref for i in ids]}
+
+        return JSONResponse(await run_in_threadpool(closure))
 
     async def api_bundle(request: Request) -> Response:
         body = await _json(request, settings.max_request_bytes)
+        if "only" in body:
+            only = transfer.id_list(body["only"], "only")
+            have = await run_in_threadpool(transfer.outside_parents, store, only)
+            return await send_bundle(only, have, "bundle.h5")
         refs = transfer.ref_list(body.get("refs"), "refs")
         have = set(transfer.id_list(body.get("have", []), "have"))
         return await send_bundle(refs, have, "bundle.h5")
@@ -362,6 +403,9 @@ def create_app(settings: Settings) -> Starlette:
         Route("/records/{rid}/arrays/{name}", one_array),
         Route("/records/{rid}/bundle", record_bundle),
         Route("/records/{rid}/lineage", lineage_page),
+        Route("/records/{rid}/page", report_page),
+        Route("/records/{rid}/package", package),
+        Route("/records/{rid}/package/manifest.json", package_manifest),
         Route("/colourbar.png", colourbar),
         Route("/api/access", api_access),
         Route("/api/missing", api_missing, methods=["POST"]),
