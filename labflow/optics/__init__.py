@@ -3,7 +3,8 @@
 Pure numpy/torch: no file I/O, no store. SI units throughout (metres, radians).
 """
 
-from labflow.optics.dispersion_fit import DispersionFit, fit_cauchy, fit_sellmeier, parse_index_csv
+from labflow.io.index_csv import parse_index_csv
+from labflow.optics.dispersion_fit import DispersionFit, fit_cauchy, fit_sellmeier
 from labflow.optics.grid import Grid, integer_ratio, resample
 from labflow.optics.materials import (
     AZ_4562,

@@ -1,21 +1,18 @@
 """Fit Cauchy or Sellmeier coefficients to measured (wavelength, index) pairs.
 
-The fit is pure: arrays in, a :class:`DispersionFit` out. :func:`parse_index_csv` turns the text of a
-measurement CSV into arrays; opening the file and storing the calibration record is the recipe's job.
+The fit is pure: arrays in, a :class:`DispersionFit` out. :func:`labflow.io.index_csv.parse_index_csv`
+turns the text of a measurement CSV into arrays; storing the calibration record is the recipe's job.
 """
 
 from __future__ import annotations
 
-import csv
-import io
 from dataclasses import dataclass
 
 import numpy as np
 
 from labflow.errors import InputError
+from labflow.io.index_csv import checked_index_table as _validated
 from labflow.optics.materials import MICROMETRE, Cauchy, Material, Sellmeier
-
-_WAVELENGTH_UNITS = {"m": 1.0, "um": 1e-6, "µm": 1e-6, "nm": 1e-9}
 
 
 @dataclass(frozen=True)
@@ -135,72 +132,6 @@ def fit_sellmeier(
     model = Sellmeier(name, tuple(map(float, b)), tuple(map(float, c)), reference=f"labflow {method}",
                       valid_range=(float(lam.min()), float(lam.max())))
     return _result(model, lam, n, method)
-
-
-def parse_index_csv(text: str) -> tuple[np.ndarray, np.ndarray]:
-    """Parse a measured-index CSV into ``(wavelength, n)`` arrays.
-
-    The header must name the wavelength column with its unit, ``wavelength_nm``, ``wavelength_um`` or
-    ``wavelength_m``, and the index column ``n``. Blank lines and lines starting with ``#`` are
-    skipped; extra columns are ignored.
-
-    Parameters
-    ----------
-    text : str
-        The CSV file's content.
-
-    Returns
-    -------
-    wavelength : numpy.ndarray
-        Vacuum wavelengths, metres (float64).
-    n : numpy.ndarray
-        Refractive indices (float64).
-
-    Raises
-    ------
-    InputError
-        On a missing or unit-less wavelength column, a missing ``n`` column, or a value that is not a
-        number (the message gives the line).
-    """
-    lines = [(i, line) for i, line in enumerate(text.splitlines(), 1)
-             if line.strip() and not line.lstrip().startswith("#")]
-    if not lines:
-        raise InputError("index CSV is empty; expected a header 'wavelength_nm,n' and rows")
-    header_line, header = lines[0]
-    columns = [c.strip().lower() for c in next(csv.reader([header]))]
-    units = {c: c.split("_", 1)[1] for c in columns if c.startswith("wavelength_")}
-    if len(units) != 1 or next(iter(units.values())) not in _WAVELENGTH_UNITS or "n" not in columns:
-        raise InputError(
-            f"index CSV header (line {header_line}) is {columns}; expected a 'wavelength_nm', "
-            "'wavelength_um' or 'wavelength_m' column and an 'n' column"
-        )
-    (lam_column, unit), = units.items()
-    lam_index, n_index = columns.index(lam_column), columns.index("n")
-    rows = csv.reader(io.StringIO("\n".join(line for _, line in lines[1:])))
-    lam, n = [], []
-    for (number, _), row in zip(lines[1:], rows):
-        try:
-            lam.append(float(row[lam_index]) * _WAVELENGTH_UNITS[unit])
-            n.append(float(row[n_index]))
-        except (ValueError, IndexError):
-            raise InputError(
-                f"index CSV line {number}: {row} is not two numbers under {lam_column}, n") from None
-    return _validated(np.array(lam), np.array(n))
-
-
-def _validated(wavelength: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    lam = np.asarray(wavelength, dtype=np.float64).ravel()
-    n = np.asarray(n, dtype=np.float64).ravel()
-    if lam.shape != n.shape:
-        raise InputError(f"{lam.size} wavelengths but {n.size} indices; give one index per wavelength")
-    if lam.size and not (np.all(np.isfinite(lam)) and np.all(lam > 0) and np.all(lam < 1e-3)):
-        raise InputError(
-            f"wavelengths must be in metres, between 0 and 1 mm; got {lam.min():.6g} to {lam.max():.6g} "
-            "(convert nm or um to metres)"
-        )
-    if n.size and not (np.all(np.isfinite(n)) and np.all(n >= 1)):
-        raise InputError(f"refractive indices must be finite and >= 1; got {n.min():.6g} to {n.max():.6g}")
-    return lam, n
 
 
 def _result(model: Material, lam: np.ndarray, n: np.ndarray, method: str) -> DispersionFit:

@@ -30,13 +30,14 @@ def run(ctx: RunContext, p: Params) -> None:
     """Fit a measured refractive-index table and store the material as a calibration record."""
     import numpy as np
 
-    from labflow.optics import fit_cauchy, fit_sellmeier, parse_index_csv
-    from labflow.optics.materials import material_to_dict
+    from labflow.io.index_csv import read_index_csv
 
     path = Path(p.file)
-    if not path.is_file():
-        raise InputError(f"index CSV {path} does not exist")
-    wavelength, n = parse_index_csv(path.read_text())
+    wavelength, n = read_index_csv(path)  # checked before torch is imported (through optics)
+
+    from labflow.optics import fit_cauchy, fit_sellmeier
+    from labflow.optics.materials import material_to_dict
+
     fit = (fit_cauchy if p.model == "cauchy" else fit_sellmeier)(wavelength, n, p.terms, name=p.name)
     if not fit or fit.model is None:
         raise InputError(f"{p.model} fit of {path.name} failed: {fit.message}")

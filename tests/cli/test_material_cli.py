@@ -55,3 +55,17 @@ def test_bad_csv_is_refused(tmp_path):
     recipe.write_text(f'recipe = "calibrate.material"\n[params]\nfile = "{csv}"\nname = "x"\n')
     out = CliRunner().invoke(app, ["run", str(recipe), "--store", str(store.root)])
     assert out.exit_code == 2 and "wavelength" in out.stderr and store.log() == []
+
+
+@pytest.mark.parametrize("content", [b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\xff\xfe",
+                                     b"wavelength_nm,n\n\x00\x00\n"], ids=["png", "nul-bytes"])
+def test_a_binary_file_given_as_the_csv_is_one_line_exit_2(tmp_path, content):
+    image = tmp_path / "design.png"
+    image.write_bytes(content)
+    store = Store.create(tmp_path / "labstore")
+    out = CliRunner().invoke(app, ["calibrate", "material", str(image), "--name", "x",
+                                   "--store", str(store.root)])
+    assert out.exit_code == 2, out.output
+    assert out.stderr.count("\n") == 1 and "is not a text file" in out.stderr
+    assert "wavelength_nm,n" in out.stderr
+    assert "Traceback" not in out.output and store.log() == []
