@@ -21,8 +21,8 @@ The child is limited by the kernel, not only by its parent: a small wrapper (thi
   enforce ``RLIMIT_AS``; a system without POSIX resource limits runs the reader unwrapped, limited
   only by the parent's timeout).
 
-One BLAS/OpenMP thread is asked of the reader (unless the environment says otherwise): the
-reserved memory of each thread counts against ``RLIMIT_AS``.
+One BLAS/OpenMP thread is given to the reader, whatever the parent uses (:mod:`labflow.threads`):
+the reserved memory of each thread counts against ``RLIMIT_AS``.
 """
 
 from __future__ import annotations
@@ -214,8 +214,9 @@ def _apply_limits(parent: int, memory_bytes: int, cpu_s: int) -> None:
             raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
     if os.getppid() != parent:  # the parent died before the signal was armed
         os._exit(1)
-    for threads in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):  # a reader needs one; each thread's
-        os.environ.setdefault(threads, "1")  # reserved stack and buffers count against RLIMIT_AS
+    os.environ.pop("LABFLOW_THREADS", None)  # a reader needs one thread; each thread's reserved
+    for threads in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # stack and buffers
+        os.environ[threads] = "1"  # count against RLIMIT_AS
 
 
 if __name__ == "__main__":

@@ -30,6 +30,15 @@ LIMITS = ("import json, resource as r; print(json.dumps({'status': 'ok', 'as': r
           "'cpu': r.getrlimit(r.RLIMIT_CPU), 'core': r.getrlimit(r.RLIMIT_CORE)}))")
 
 
+def test_a_child_reader_gets_one_thread_whatever_its_parent_uses(monkeypatch):
+    """Each thread's reserved memory counts against RLIMIT_AS: one thread, even with LABFLOW_THREADS."""
+    monkeypatch.setenv("LABFLOW_THREADS", "4")
+    monkeypatch.setenv("OMP_NUM_THREADS", "4")
+    code = ("import json, os, labflow; print(json.dumps({'status': 'ok', 'threads': "
+            "[os.environ[k] for k in ('OMP_NUM_THREADS', 'MKL_NUM_THREADS', 'OPENBLAS_NUM_THREADS')]}))")
+    assert _ask(code)["threads"] == ["1", "1", "1"]
+
+
 def test_a_child_gets_every_limit_by_default():
     reply = _ask(LIMITS)
     physical = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
