@@ -127,8 +127,22 @@ def read_target(ctx: RunContext, target: str) -> Target:
     return Target(image, path.name.split(".")[0][:100], source=source)
 
 
+def check_inputs(ctx: RunContext, p: Params) -> None:
+    """Refuse a target that is neither a file nor a target record, and a litho model that is not
+    stored, before torch is imported; nothing is read or noted."""
+    if not Path(p.target).is_file():
+        try:
+            ctx.store.get(p.target, "target")
+        except NotFoundError as e:
+            raise InputError(f"target {p.target!r} is neither an image file nor a target record "
+                             f"({e})") from None
+    if p.litho:
+        ctx.store.get(p.litho, "litho_model")
+
+
 def run(ctx: RunContext, p: Params) -> None:
     """Design a hologram DOE: Adam through the litho model (B.2 loss, checkpoints), or Gerchberg–Saxton."""
+    check_inputs(ctx, p)
     import hashlib
     import math
 

@@ -111,8 +111,37 @@ def _spectrum(p: Params):
     return Spectrum(band.wavelengths, p.channel_weights, names)
 
 
+def refuse_aliasing_zones(p: Params) -> None:
+    """Refuse a lens whose zones plainly alias at the design pitch, before torch is imported.
+
+    At the rim of a lens of aperture D and focal length f the phase −π r² / (λ f) steps by
+    π d (2 r − d) / (λ f) between pixels of pitch d at r − d and r; on the design grid of the aperture
+    (``ceil(D / d)`` pixels a side) the row through the centre has such a pair inside the aperture
+    with r >= D/2 − 3 d/2, so the step is at least π d (D − 4 d) / (λ f). Where that is over π
+    at the shortest wavelength, the exact check on the design grid
+    (:func:`labflow.design.imaging.check_lens_sampling`) refuses the lens too; a lens nearer the
+    limit is left to that check.
+
+    Raises
+    ------
+    InputError
+        Naming the largest aperture (λ f / d) and the shortest focal length (D d / λ) that would work.
+    """
+    d, f, aperture = p.design_pitch_m, p.focal_length_m, p.aperture_m
+    lam = min(p.wavelengths_m) if p.wavelengths_m else p.wavelength_min_m
+    if not (d > 0 and f > 0 and aperture > 0 and lam > 0) or d * (aperture - 4 * d) <= lam * f:
+        return
+    raise InputError(
+        f"the zones of a lens of f = {f * 1e3:.4g} mm and D = {aperture * 1e3:.4g} mm alias at the "
+        f"{d * 1e6:.4g} µm design pitch at {lam * 1e9:.4g} nm (the phase steps by about "
+        f"{math.pi * aperture * d / (lam * f):.4g} rad between pixels at the rim; the limit is pi); at this "
+        f"pitch use an aperture D <= {lam * f / d * 1e3:.4g} mm or a focal length "
+        f"f >= {aperture * d / lam * 1e3:.4g} mm")
+
+
 def run(ctx: RunContext, p: Params) -> None:
     """Design a broadband imaging DOE lens through a litho model; compare it with Fresnel and conventional."""
+    refuse_aliasing_zones(p)
     import json
     import warnings
 

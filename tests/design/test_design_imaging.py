@@ -154,6 +154,32 @@ def test_aliasing_zones_name_the_largest_aperture_and_shortest_focal_length():
                                   Lens(1e-3, 2e-3), 4e-6, 15)
 
 
+def test_the_check_before_torch_refuses_only_lenses_the_grid_check_refuses():
+    """design.imaging refuses plainly aliasing zones before importing torch; each such lens, on its
+    design grid, is refused by check_lens_sampling too, with the same remedies."""
+    from labflow.recipes.design_imaging import Params, refuse_aliasing_zones
+
+    rng = np.random.default_rng(25)
+    refused = 0
+    for _ in range(40):
+        d = float(rng.choice([1e-6, 2e-6, 4e-6]))
+        aperture, f = float(rng.uniform(20, 400)) * d, float(10 ** rng.uniform(-4.3, -2))
+        lam = float(rng.uniform(400e-9, 700e-9))
+        p = Params(design_pitch_m=d, aperture_m=aperture, focal_length_m=f, wavelengths_m=(lam,))
+        n = math.ceil(aperture / d - 1e-9)
+        try:
+            refuse_aliasing_zones(p)
+        except InputError as e:
+            refused += 1
+            with pytest.raises(SamplingError) as exact:
+                check_lens_sampling(Lens(f, aperture), Grid.centered((n, n), d), lam)
+            assert str(e).split("; at this pitch")[1] == str(exact.value).split("; at this pitch")[1]
+    assert refused >= 5
+    with pytest.raises(InputError, match=r"aperture D <= 0\.225 mm or a focal length f >= 8\.889 mm"):
+        refuse_aliasing_zones(Params(design_pitch_m=2e-6, aperture_m=2e-3, focal_length_m=1e-3,
+                                     wavelength_min_m=450e-9))
+
+
 def test_a_material_outside_its_valid_range_warns():
     with pytest.warns(UserWarning, match="valid range"):
         ImagingForward(conventional(2e-6), 2e-6, get_material("OrmoComp"), Spectrum.band([450e-9, 650e-9]),
