@@ -260,7 +260,8 @@ def coerce(where: str, value: Any, hint: Any, key: str = "", default: Any = data
         elif hint is float:
             value = float(value)
     if not isinstance(value, hint) or (hint in (int, float) and isinstance(value, bool)):
-        raise _WrongType(f"{where} must be {hint.__name__}; got {value!r} ({type(value).__name__})")
+        raise _WrongType(f"{where} must be {hint.__name__}; got {value!r} ({type(value).__name__})"
+                         f"{_in_metres(key, value) if hint is float else ''}")
     if isinstance(value, float):
         (limit or _rule(key) or Range()).check(where, value, limit is None and _zero_ok(default))
     elif isinstance(value, int) and not isinstance(value, bool):
@@ -380,3 +381,43 @@ def choices_text(choice: Any, last: str = "or") -> str:
     """The values of a ``Literal`` in words, for help texts: "mse or huber", "a, b or c"."""
     values = [str(v) for v in get_args(choice)]
     return values[0] if len(values) == 1 else f"{', '.join(values[:-1])} {last} {values[-1]}"
+
+
+def _in_metres(key: str | None, value: object) -> str:
+    """For a ``*_m`` parameter given a length with a unit (``"10mm"``): the number in metres to write."""
+    if not (key and key.endswith("_m") and isinstance(value, str)):
+        return ""
+    from labflow.units import parse_length
+
+    try:
+        metres = parse_length(value.replace(" ", ""))
+    except InputError:
+        return f"; it is in metres, e.g. {key}=0.01 for 10 mm"
+    return f"; it is in metres: write {key}={metres:g}"
+
+
+LARGEST_USUAL_SIDE_M = 0.1  # a DOE layout over 10 cm is not what a lab writes
+LARGEST_USUAL_PITCH_M = 100e-6  # a writer pitch over 100 µm is a unit mistake more often than not
+
+
+def warn_unusual_layout(what: str, shape: tuple[int, ...], pitch: float) -> None:
+    """Warn where a legal layout is unlike a DOE: a side over 10 cm or a pitch over 100 µm.
+
+    Parameters
+    ----------
+    what : str
+        The layout, for the message.
+    shape : tuple of int
+        Rows and columns, px.
+    pitch : float
+        Writer pitch, metres.
+    """
+    import warnings
+
+    from labflow.errors import LabflowWarning
+
+    height, width = shape[0] * pitch, shape[1] * pitch
+    if max(height, width) > LARGEST_USUAL_SIDE_M or pitch > LARGEST_USUAL_PITCH_M:
+        warnings.warn(f"{what} is {height * 100:.3g} cm x {width * 100:.3g} cm ({shape[0]} x {shape[1]} px "
+                      f"at a {pitch * 1e6:.4g} µm pitch); DOE layouts are under 10 cm with pitches under "
+                      f"100 µm: check the pitch's unit (1um, not 1mm)", LabflowWarning, stacklevel=2)

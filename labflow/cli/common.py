@@ -36,9 +36,41 @@ def _usage_error(e: Any) -> typer.Exit:
         raise e
     ctx = getattr(e, "ctx", None)
     hint = f"; see `{ctx.command_path} --help`" if ctx is not None else ""
-    message = e.format_message().rstrip(".")
+    message = e.format_message().rstrip(".") + _split_unit(e, ctx)
     typer.echo(f"labflow: error: {message[:1].lower()}{message[1:]}{hint}", err=True)
     return typer.Exit(e.exit_code)
+
+
+UNITS = ("m", "cm", "mm", "um", "µm", "nm", "pm", "s", "ms", "us", "ns", "rad", "deg")
+
+
+def _split_unit(e: Any, ctx: Any) -> str:
+    """Where the extra argument click refuses is a unit after a number (``--pitch 1 um``): how to write it."""
+    extra = getattr(e, "message", "")
+    args = ctx.meta.get("labflow.args", []) if ctx is not None else []
+    for i, word in enumerate(args[1:], 1):
+        if word in UNITS and f"({word})" in extra:
+            number = args[i - 1]
+            return f": a unit goes with its number, no space between: write {number}{word}"
+    return ""
+
+
+def _teach(command: Any, ctx: Any) -> None:
+    """Help that shows flags as flags (not ``<bool>``), a repeatable option's value by its name (not
+    ``<list[str]>``), and lists each group's commands after its summary."""
+    for param in [*command.params, command.get_help_option(ctx)]:
+        if param is None or param.metavar is not None:
+            continue
+        if getattr(param, "is_flag", False):
+            param.metavar = ""
+        elif getattr(param, "multiple", False):
+            param.metavar = (param.name or "value").strip("_").upper()
+    for sub in getattr(command, "commands", {}).values():
+        _teach(sub, ctx)
+        names = list(getattr(sub, "commands", {}))
+        if names and not sub.short_help:
+            summary = (sub.help or "").split("\n\n")[0].strip().rstrip(".")
+            sub.short_help = f"{summary} (commands: {', '.join(names)})."
 
 
 class _Group(TyperGroup):
@@ -51,6 +83,8 @@ class _Group(TyperGroup):
     # typer's base class declares click's Context, which has no public name where typer vendors
     # click; typer.Context is its subclass
     def parse_args(self, ctx: typer.Context, args: list[str]) -> list[str]:  # type: ignore[override]
+        ctx.meta["labflow.args"] = list(args)  # shared with every sub-command's context
+        _teach(self, ctx)
         try:
             return super().parse_args(ctx, args)
         except ClickException as e:
@@ -98,9 +132,24 @@ def _interrupted_message(stored: list[str]) -> str:
             f"{', '.join(stored[:5])}{' ...' if len(stored) > 5 else ''}")
 
 
-app = typer.Typer(cls=_Group, no_args_is_help=True, add_completion=False, help=(
+app = typer.Typer(cls=_Group, no_args_is_help=True, add_completion=False,
+                  context_settings={"help_option_names": ["-h", "--help"]}, help=(
     "labflow: a diffractive-optics lab's designs, fabrication and measurements as one versioned "
     "record. Every command takes --store DIR (default $LABFLOW_STORE, else ./labstore)."))
+
+
+def _version(value: bool) -> None:
+    if value:
+        from labflow import __version__
+
+        typer.echo(f"labflow {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _main(version: Annotated[bool, typer.Option("--version", is_eager=True, callback=_version,
+                                                help="Print labflow's version and exit.")] = False) -> None:
+    pass  # the group's own options; its help is the app's
 StoreOpt = Annotated[Path, typer.Option("--store", envvar="LABFLOW_STORE", show_envvar=True,
                                         help="Store folder.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")]
@@ -122,7 +171,7 @@ def print_json(data: Any) -> None:
 
 
 SetOpt = Annotated[Optional[list[str]], typer.Option(
-    "--set", help="Another recipe parameter: KEY=VALUE (TOML value). Repeatable.")]
+    "--set", metavar="KEY=VALUE", help="Another recipe parameter: KEY=VALUE (TOML value). Repeatable.")]
 
 
 def stderr_console():

@@ -16,8 +16,8 @@ from labflow.cli.common import (
     app,
     open_store,
     print_json,
+    progress_bar,
     record_summary,
-    stderr_console,
 )
 from labflow.errors import InputError
 
@@ -96,7 +96,8 @@ def _print_record(rec, runs: list[str]) -> None:
     for name, a in rec.arrays.items():
         grid = f"  pitch {a.pitch[0]:.4g} x {a.pitch[1]:.4g} m" if a.pitch else ""
         typer.echo(f"array {name}: {a.dtype} {'x'.join(map(str, a.shape))} [{a.units}]{grid}")
-    typer.echo("parents: " + (", ".join(p[:12] for p in rec.parents) or "none (raw input)"))
+    typer.echo("parents: " + (", ".join(p[:12] for p in rec.parents)
+                              or ("none (made by a recipe from no inputs)" if runs else "none (raw input)")))
     if runs:
         typer.echo("made by: " + ", ".join(runs))
     typer.echo("metadata: " + json.dumps(rec.metadata, indent=2))
@@ -109,7 +110,8 @@ def lineage(ref: Annotated[str, typer.Argument(help="Record id (or prefix) or ki
 
     Example: labflow lineage layout:cat-hologram@2
     """
-    tree = open_store(store).lineage(ref)
+    s = open_store(store)
+    tree = s.lineage(ref)
 
     def plain(node: dict) -> dict:
         if node.get("missing"):
@@ -128,7 +130,9 @@ def lineage(ref: Annotated[str, typer.Argument(help="Record id (or prefix) or ki
             typer.echo(f"{prefix}{branch}{node['id'][:12]}  [missing: not in this store; import the "
                        f"bundle it came in, or `labflow store rebuild` if its file is here]")
             return
-        note = "  (shown above)" if node["repeat"] else ("" if node["parents"] else "  [raw input]")
+        note = "  (shown above)" if node["repeat"] else "" if node["parents"] else (
+            "  [made by a recipe from no inputs]" if rec.kind != "run" and s.produced_by(rec.id)
+            else "  [raw input]")
         typer.echo(f"{prefix}{branch}{rec.ref}  {rec.short_id}{note}")
         child_prefix = prefix if top else prefix + ("    " if last else "│   ")
         for i, p in enumerate(node["parents"]):
@@ -143,13 +147,16 @@ def verify(store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
 
     Example: labflow verify --store /data/labstore
     """
-    from rich.progress import Progress
-
     s = open_store(store)
-    total = len(s.log())
-    with Progress(transient=True, console=stderr_console()) as bar:
-        task = bar.add_task("verifying", total=total)
-        report = s.verify(progress=lambda rec: bar.advance(task))
+    total = max(1, len(s.log()))
+    done = [0]
+
+    with progress_bar("verify") as update:  # drawn on a terminal only: no blank line in a log
+        def step(rec) -> None:
+            done[0] += 1
+            update(rec.ref, done[0] / total)
+
+        report = s.verify(progress=step)
     if as_json:
         print_json({"checked": report.checked, "untracked": report.untracked,
                      "damaged": [p.__dict__ for p in report.damaged]})

@@ -44,7 +44,8 @@ def recipes(as_json: JsonOpt = False) -> None:
 def run(recipe_file: Annotated[Path, typer.Argument(help="Recipe TOML file.")],
         store: StoreOpt = DEFAULT_STORE,
         set_: Annotated[Optional[list[str]], typer.Option(
-            "--set", help="Override a parameter: KEY=VALUE (TOML value). Repeatable.")] = None,
+            "--set", metavar="KEY=VALUE", help="Override a parameter: KEY=VALUE (TOML value). Repeatable.")
+                        ] = None,
         as_json: JsonOpt = False) -> None:
     """Run a recipe file and record the run (parameters: defaults, then file, then --set).
 

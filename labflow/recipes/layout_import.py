@@ -10,6 +10,7 @@ from labflow.choices import Polarity
 from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
 from labflow.store import Array
+from labflow.validate import warn_unusual_layout
 
 
 @dataclass(frozen=True)
@@ -68,5 +69,6 @@ def run(ctx: RunContext, p: Params) -> None:
     if extra:
         meta["extra"] = extra
     dtype = np.uint16 if levels <= 65536 else np.uint32
+    warn_unusual_layout(f"layout {p.name or path.name.split('.')[0]}", gray.shape, p.pitch_m)
     ctx.put("layout", p.name or path.name.split(".")[0], meta,
             {"gray": Array(gray.astype(dtype), "1", pitch=(p.pitch_m, p.pitch_m))})

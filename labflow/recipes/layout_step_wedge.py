@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 from labflow.recipes.runner import RunContext
 from labflow.store import Array
+from labflow.validate import warn_unusual_layout
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,7 @@ def run(ctx: RunContext, p: Params) -> None:
     wedge = step_wedge((p.rows, p.cols), p.patch_px, p.gap_px, n_levels=p.levels)
     grays = wedge.grays
     pitch = (p.pitch_m, p.pitch_m)
+    warn_unusual_layout(f"layout {p.name}", wedge.image.shape, p.pitch_m)
     ctx.progress("drawn", 1.0)
     ctx.put("layout", p.name, {
         "description": f"{p.rows}x{p.cols} step wedge, gray {grays.min()}..{grays.max()} of {p.levels}, "

@@ -470,6 +470,15 @@ class Store:
         with self.catalog.connect() as con:
             rows = con.execute(f"SELECT id, kind FROM records WHERE {where} "
                                f"ORDER BY version DESC", args).fetchall()
+        if not rows and r.version is not None:
+            unversioned = where.rsplit(" AND ", 1)[0]  # a version past the latest: name the latest
+            with self.catalog.connect() as con:
+                latest = con.execute(f"SELECT kind, MAX(version) FROM records WHERE {unversioned} "
+                                     f"GROUP BY kind", args[:-1]).fetchall()
+            if len(latest) == 1:
+                kind, version = latest[0]
+                raise NotFoundError(f"no record '{ref}' in store {self.root}: the latest version is "
+                                    f"{kind}:{name}@{version}")
         if not rows:
             close = difflib.get_close_matches(f"{r.kind}:{name}" if r.kind else name,
                                               self.catalog.names() if r.kind else
