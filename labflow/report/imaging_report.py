@@ -15,6 +15,7 @@ import numpy as np
 
 from labflow.report.html import Report
 from labflow.report.psf_report import _fmt, _pyplot
+from labflow.report.quantities import setting_text
 
 
 def _colours(count: int) -> list:
@@ -134,7 +135,7 @@ def build(psfs: Mapping[str, np.ndarray], evaluated: Mapping[str, Mapping[str, A
              f"through the aperture.")
     for text in warnings:
         rep.warning(text)
-    rep.table(["setting", "value"], [[k, v] for k, v in settings.items()])
+    rep.table(["setting", "value"], [[k, setting_text(k, v)] for k, v in settings.items()])
     rep.heading("PSFs per channel")
     rep.figure(psf_figure(psfs, names, pitch), "PSF of each design (rows) and channel (columns)",
                width_px=900)
