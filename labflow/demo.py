@@ -369,8 +369,7 @@ def _report(demo: _Demo, lens: dict, calib: dict, litho: dict, hologram: dict, v
               f"NCC {reg['ncc']:.4f} (correlation, dimensionless), scale {reg['scale']:.4f} (the scan's true "
               f"pitch over its nominal one; the synthetic piezo error is 0.985)")
     if "plot" in calib["curve"].arrays:
-        rep.image(calib["curve"].read("plot"), f"{calib['curve'].ref}: the fitted contrast curve",
-                  width_px=480)
+        rep.plot(calib["curve"].read("plot"), f"{calib['curve'].ref}: the fitted contrast curve")
     rep.text(f"RMS difference between the fitted curve and the true one over the levels between dead zone "
              f"and saturation: {calib['fit_error_rms_m'] * 1e9:.2f} nm (true depth 0.."
              f"{calib['true_depth'].max() * 1e6:.2f} µm, 3 nm AFM noise per pixel).")

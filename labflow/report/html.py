@@ -75,6 +75,11 @@ class Report:
     def image(self, image: np.ndarray, caption: str, gamma: float = 1.0, width_px: int = 320) -> None:
         self._png(png_bytes(image, gamma), caption, width_px, pixelated=True)
 
+    def plot(self, image: np.ndarray, caption: str) -> None:
+        """A plot already rendered to 8-bit RGB pixels (a stored figure), shown as it is: its own
+        width and colours, neither resampled nor rescaled."""
+        self._png(encode_png(image), caption, int(image.shape[1]), pixelated=False)
+
     def figure(self, fig, caption: str, width_px: int = 720) -> None:
         """A matplotlib figure, rendered to PNG at 100 dpi and embedded; the figure is closed."""
         import io

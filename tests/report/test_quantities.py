@@ -32,3 +32,21 @@ def test_the_imaging_report_shows_its_settings_with_units():
     page = build({"design": np.stack([psf, psf]) / psf.sum()}, evaluated, names, 4e-6, 10e-6, settings,
                  {}).html()
     assert "1.424 µm" in page and "1.4237682489411132e-06" not in page and "2.5 mm" in page
+
+
+def test_a_stored_plot_is_shown_at_its_own_size_and_colours():
+    import base64
+
+    import cv2
+
+    from labflow.report.html import Report
+
+    plot = np.zeros((60, 90, 3), np.uint8)
+    plot[..., 0] = 200  # red, as a figure renders it (RGB)
+    rep = Report("t")
+    rep.plot(plot, "a plot")
+    page = rep.html()
+    assert 'width="90"' in page and "pixelated" not in page
+    data = page.split("data:image/png;base64,")[1].split('"')[0]
+    back = cv2.imdecode(np.frombuffer(base64.b64decode(data), np.uint8), cv2.IMREAD_COLOR)
+    assert back.shape == (60, 90, 3) and (back[..., 2] == 200).all() and (back[..., :2] == 0).all()
