@@ -319,6 +319,14 @@ def _run(demo: _Demo, say: Callable[[str], Any]) -> dict[str, Any]:
             "handoff": handoff}
 
 
+def ring_cell(check: dict, key: str) -> str:
+    """A dark-ring radius (``key`` of a PSF check) in µm for the table, or n/a for a channel whose focus,
+    f(λ), lies beyond the depth of focus 2 λ (f / D)² from the simulated plane (no Airy ring there)."""
+    in_focus = abs(check["focal_length_m"] - FOCAL_LENGTH_M) <= 2 * check["wavelength_m"] * (
+        FOCAL_LENGTH_M / DIAMETER_M) ** 2
+    return f"{check[key] * 1e6:.2f}" if in_focus else "n/a (out of focus)"
+
+
 def _litho_section(rep, store, litho: dict) -> None:
     """The litho models against nearest upsampling on held-out scans: what each number is, on which scans."""
     neural, physical = litho["model"], litho["physical"]
@@ -382,16 +390,20 @@ def _report(demo: _Demo, lens: dict, calib: dict, litho: dict, hologram: dict, v
               f"quantisation RMS {layout.metadata['extra']['quantisation_rms_m'] * 1e9:.2f} nm")
     psf = sim.read("intensity")
     cy, cx, crop = psf.shape[1] // 2, psf.shape[2] // 2, 40
-    for lam, image in zip(WAVELENGTHS_M, psf, strict=True):
-        rep.image(image[cy - crop:cy + crop, cx - crop:cx + crop],
-                  f"PSF at {lam * 1e9:.0f} nm, {2 * crop} µm square, intensity ** 0.5", gamma=0.5,
-                  width_px=220)
+    crops = psf[:, cy - crop:cy + crop, cx - crop:cx + crop]
+    for lam, image in zip(WAVELENGTHS_M, crops, strict=True):
+        rep.image(image, f"PSF at {lam * 1e9:.0f} nm, {2 * crop} µm square, intensity ** 0.5 on one scale "
+                  f"for the three (white: the brightest channel's peak)", gamma=0.5, width_px=220,
+                  scale=(0.0, float(crops.max())))
     rep.text("A diffractive lens focuses λ at f(λ) = f₀ λ₀ / λ, so only the design wavelength is in focus "
-             "at this plane; there its first dark ring must sit at the Airy radius 1.22 λ f / D.")
+             "at this plane; there its first dark ring must sit at the Airy radius 1.22 λ f / D. A channel "
+             "whose focus lies beyond the depth of focus, 2 λ (f / D)², from this plane has no Airy ring "
+             "here: its dark-ring columns are marked n/a.")
+
     rep.table(["λ (nm)", "its focal length (mm)", "first dark ring (µm)", "Airy 1.22λf/D (µm)",
                "peak (fraction of the window's light in the brightest 1 µm pixel)"],
               [[f"{c['wavelength_m'] * 1e9:.0f}", f"{c['focal_length_m'] * 1e3:.2f}",
-                f"{c['first_zero_m'] * 1e6:.2f}", f"{c['airy_first_zero_m'] * 1e6:.2f}", f"{c['peak']:.4f}"]
+                ring_cell(c, "first_zero_m"), ring_cell(c, "airy_first_zero_m"), f"{c['peak']:.4f}"]
                for c in lens["psf_checks"]])
     rep.heading("3. Neural and physical litho models trained on synthetic fabricated pairs")
     _litho_section(rep, store, litho)

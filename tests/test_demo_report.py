@@ -37,3 +37,32 @@ def test_report_warns_when_a_model_loses_to_nearest_on_the_test_scan():
     page = _page(_model(20.0, 120.0), _model(150.0, 35.0))
     assert 'class="warning"' in page
     assert "the neural model on shape and the physical model on RMS height" in page
+
+
+def test_a_defocused_channel_has_no_dark_ring_value():
+    from labflow.demo import DESIGN_WAVELENGTH_M, FOCAL_LENGTH_M, ring_cell
+
+    def check(lam):
+        return {"wavelength_m": lam, "focal_length_m": FOCAL_LENGTH_M * DESIGN_WAVELENGTH_M / lam,
+                "first_zero_m": 13.37e-6, "airy_first_zero_m": 13.42e-6}
+
+    assert ring_cell(check(DESIGN_WAVELENGTH_M), "first_zero_m") == "13.37"
+    assert ring_cell(check(450e-9), "first_zero_m") == "n/a (out of focus)"
+    assert ring_cell(check(650e-9), "airy_first_zero_m") == "n/a (out of focus)"
+
+
+def test_compared_images_share_one_scale():
+    import base64
+
+    import cv2
+    import numpy as np
+
+    rep = Report("t")
+    bright = np.zeros((8, 8))
+    bright[4, 4] = 2.0
+    for image in (bright, bright / 4):
+        rep.image(image, "psf", scale=(0.0, 2.0))
+    pngs = [part.split("base64,")[1].split('"')[0] for part in rep.parts]
+    peaks = [cv2.imdecode(np.frombuffer(base64.b64decode(p), np.uint8), cv2.IMREAD_GRAYSCALE).max()
+             for p in pngs]
+    assert peaks == [255, 64]

@@ -11,13 +11,14 @@ from pathlib import Path
 import numpy as np
 
 
-def png_bytes(image: np.ndarray, gamma: float = 1.0) -> bytes:
-    """An image scaled to 0..255 (min to max, then ``** gamma``) and encoded as 8-bit PNG."""
+def png_bytes(image: np.ndarray, gamma: float = 1.0, scale: tuple[float, float] | None = None) -> bytes:
+    """An image scaled to 0..255 (min to max, or ``scale`` = (black, white) clipped, then ``** gamma``)
+    and encoded as 8-bit PNG."""
     import cv2
 
     a = np.asarray(image, dtype=np.float64)
-    span = np.ptp(a) or 1.0
-    a = ((a - a.min()) / span) ** gamma
+    low, high = scale if scale is not None else (float(a.min()), float(a.max()))
+    a = np.clip((a - low) / ((high - low) or 1.0), 0.0, 1.0) ** gamma
     ok, buf = cv2.imencode(".png", np.rint(a * 255).astype(np.uint8))
     if not ok:
         raise RuntimeError("PNG encoding failed")
@@ -72,8 +73,11 @@ class Report:
                           f'src="data:image/png;base64,{data}"><figcaption>{html.escape(caption)}'
                           f"</figcaption></figure>")
 
-    def image(self, image: np.ndarray, caption: str, gamma: float = 1.0, width_px: int = 320) -> None:
-        self._png(png_bytes(image, gamma), caption, width_px, pixelated=True)
+    def image(self, image: np.ndarray, caption: str, gamma: float = 1.0, width_px: int = 320,
+              scale: tuple[float, float] | None = None) -> None:
+        """An array as a gray image, min to max or on a given ``scale`` (black, white): images to be
+        compared share one."""
+        self._png(png_bytes(image, gamma, scale), caption, width_px, pixelated=True)
 
     def plot(self, image: np.ndarray, caption: str) -> None:
         """A plot already rendered to 8-bit RGB pixels (a stored figure), shown as it is: its own
