@@ -228,7 +228,7 @@ def _capture(demo: _Demo, sim) -> dict[str, Any]:
     (scene_rec,) = demo.run("capture.ingest", {"files": [str(chart_file)], "pitch_m": SENSOR_PITCH_M,
                                                "name": "demo-star"})
     (report,) = demo.run("report.psf", {"measured": spot_rec.id, "simulated": sim.id, "scene": scene_rec.id,
-                                        "crop_px": 128, "name": "demo-lens"})
+                                        "name": "demo-lens"})  # the crop from the energy, as `report psf`
     page, data = save(report, demo.root / "psf-report.html")
     return {"record": report, "html": page, "json": data, "metrics": report.metadata["metrics"]}
 

@@ -87,7 +87,11 @@ def test_demo_runs_the_loop_and_its_focus_is_airy(tmp_path, monkeypatch):
     # the synthetic fabricated lens adds 1.5 um rms scatter to the simulated focus (core sigma ~4.6 um
     # with the pixel): the peak drops by sigma^2 / (sigma^2 + 1.5^2) ~ 0.9 (measured 0.93), the shape stays
     assert 0.85 < g["peak_ratio"] < 0.98 and g["mtf50_difference_cy_per_mm"] < 0 and g["ncc"] > 0.99
-    assert data["restoration"]["psnr_measured_vs_simulated_db"] > 30
+    # the scene restored with the measured and with the simulated PSF agree: measured 29.8 dB with the
+    # crop that holds 99.5 % of the simulated energy (214 px), above 30 dB with the former fixed 128 px
+    # crop, which cut the defocused channels' halo (the wider crop lets more sensor noise into the filter)
+    assert data["restoration"]["psnr_measured_vs_simulated_db"] > 29
+    assert data["extraction"]["crop_px"] == 214 and not data["warnings"]
     refs, todo = set(), [store.lineage(psf["record"])]
     while todo:
         node = todo.pop()

@@ -31,7 +31,9 @@ if TYPE_CHECKING:
 @dataclass(frozen=True)
 class Params:
     """Parameters (SI units). ``scene`` empty: no restoration; ``white``/``dark``: calibration records
-    (``capture ingest --as white|dark``) applied to both captures; ``crop_px`` the PSF crop's side;
+    (``capture ingest --as white|dark``) applied to both captures; ``crop_px`` the PSF crop's side,
+    0: the smallest square holding 99.5 % of every channel's simulated energy, within the capture
+    (:func:`labflow.capture.psf_window.crop_for_energy`);
     ``strict``: refuse a PSF core clipped at the white level instead of flagging it."""
 
     measured: str
@@ -39,7 +41,7 @@ class Params:
     scene: str = ""
     white: str = ""
     dark: str = ""
-    crop_px: int = 64
+    crop_px: int = 0
     min_snr: Annotated[float, POSITIVE] = 10.0
     wiener_nsr: Annotated[float, POSITIVE] = 1e-3
     name: str = ""
@@ -105,6 +107,7 @@ def run(ctx: RunContext, p: Params) -> None:
     from labflow.capture.compare import compare
     from labflow.capture.linear import clipped
     from labflow.capture.psf import extract_psf
+    from labflow.capture.psf_window import crop_for_energy
     from labflow.capture.sim_cells import streamed_cells
     from labflow.report.psf_report import build
 
@@ -117,18 +120,20 @@ def run(ctx: RunContext, p: Params) -> None:
                          f"taken with the same camera")
     refs = _references(ctx, p)
     frame, rgb, pitch = _capture(measured, refs)
-    psf = extract_psf(rgb, pitch, size=p.crop_px, clipped=clipped(frame), min_snr=p.min_snr)
-    warnings = [f"channel {c}: {n} pixel(s) of the PSF crop at the white level (saturated core): its peak "
-                f"ratio and MTF are biased; capture again with a shorter exposure"
-                for c, n in zip(psf.channels, psf.saturated) if n]
-    if p.strict and warnings:
-        raise InputError(f"{measured.ref}: {warnings[0]} (strict)")
-    ctx.progress("PSF extracted", 0.3)
     info = sim.arrays["intensity"]  # read in tiles and where the sensor window falls, never whole
     sim_pitch = info.pitch or tuple(sim.metadata["pitch_m"])
     channels = streamed_cells(sim.tiles("intensity", (TILE_PX, TILE_PX)),
                               lambda index: sim.region("intensity", index), info.shape,
                               sim.metadata["wavelengths_m"])
+    crop_px, crop_warning = ((p.crop_px, None) if p.crop_px else
+                             crop_for_energy(channels.values(), max(sim_pitch), pitch, min(rgb.shape[-2:])))
+    psf = extract_psf(rgb, pitch, size=crop_px, clipped=clipped(frame), min_snr=p.min_snr)
+    warnings = [f"channel {c}: {n} pixel(s) of the PSF crop at the white level (saturated core): its peak "
+                f"ratio and MTF are biased; capture again with a shorter exposure"
+                for c, n in zip(psf.channels, psf.saturated) if n] + ([crop_warning] if crop_warning else [])
+    if p.strict and warnings:
+        raise InputError(f"{measured.ref}: {warnings[0]} (strict)")
+    ctx.progress("PSF extracted", 0.3)
     cmp = compare({c: psf.channel(c) for c in psf.channels}, pitch, channels, sim_pitch,
                   psf.centroids_in_crop, bayer=(frame.pattern, psf.origin_px))
     ctx.progress("compared", 0.6)
@@ -137,7 +142,9 @@ def run(ctx: RunContext, p: Params) -> None:
     roles.update({role: ctx.store.get(ref) for role, ref in (("white", p.white), ("dark", p.dark)) if ref})
     title = f"PSF: {measured.ref} measured against {sim.ref} simulated"
     report, data = build(cmp, rest, {role: rec.ref for role, rec in roles.items()}, warnings, title)
-    data["extraction"] = {"crop_origin_px": list(psf.origin_px), "peak_snr": list(psf.peak_snr),
+    data["extraction"] = {"crop_px": crop_px, "crop_rule": (
+                              "given" if p.crop_px else "99.5 % of the simulated energy, within the capture"),
+                          "crop_origin_px": list(psf.origin_px), "peak_snr": list(psf.peak_snr),
                           "saturated_pixels": dict(zip(psf.channels, psf.saturated))}
     page = np.frombuffer(report.html().encode("utf-8"), np.uint8)
     ctx.progress("report made", 1.0)

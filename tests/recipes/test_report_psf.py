@@ -239,3 +239,25 @@ def test_the_recipe_file_names_valid_parameters():
     params = build_params("report.psf", __import__("labflow.recipes.report_psf", fromlist=["Params"]).Params,
                           doc["params"])
     assert params.measured.startswith("psf_capture:") and params.simulated.startswith("simulation:")
+
+
+def test_the_default_crop_holds_the_simulated_energy(lab):
+    """crop_px = 0: the smallest even square (with a pixel of margin) holding 99.5 % of each channel's
+    simulated energy; a capture smaller than that is cropped whole, with a warning saying so."""
+    from scipy.special import erf
+
+    from labflow.capture.compare import Cells
+    from labflow.capture.psf_window import crop_for_energy, energy_side_cells
+
+    (rec,) = run_recipe(lab["store"], "report.psf", {"measured": "psf_capture:spot",
+                                                     "simulated": "simulation:gauss", "name": "auto"}).outputs
+    extraction = rec.metadata["metrics"]["extraction"]
+    # the widest Gaussian, sigma 8 um: a square of half-side a holds erf(a / (sigma sqrt 2))^2
+    half = next(a for a in np.arange(0.5, 60) * SIM_PITCH if erf(a / (8e-6 * np.sqrt(2))) ** 2 >= 0.995)
+    side_cells = round(2 * half / SIM_PITCH)  # odd: 2 h + 1 cells about the centre cell
+    assert energy_side_cells(Cells.of(simulated()[2])) == side_cells
+    assert extraction["crop_px"] == 2 * int(np.ceil(side_cells * SIM_PITCH / (2 * PIXEL))) + 2
+    assert extraction["crop_rule"].startswith("99.5 %")
+    assert not any("energy" in w for w in rec.metadata["warnings"])
+    side, warning = crop_for_energy([Cells.of(simulated()[2])], SIM_PITCH, PIXEL, 10)
+    assert side == 10 and warning is not None and "larger than the capture's 10 px" in warning
