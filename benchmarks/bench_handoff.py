@@ -144,7 +144,7 @@ def bare(root: Path) -> dict:
 def gds_sub(root: Path) -> dict:
     """labflow's GDS writer alone (rectangles, layers, packing, cells) on the 1000 x 1000 corner."""
     from labflow.handoff.layers import layer_tables
-    from labflow.handoff.package import ExportOptions, LayoutSource, _write_gds
+    from labflow.handoff.package import ExportOptions, LayoutSource, _write_vector
     from labflow.store import Store
 
     rec = Store.open(root / "labstore").get("layout:bench-corner")
@@ -153,7 +153,7 @@ def gds_sub(root: Path) -> dict:
                        lambda tile: rec.tiles("gray", tile))
     layer, datatype = layer_tables(LEVELS, None, np.arange(LEVELS))
     t, t_cpu = time.perf_counter(), time.process_time()
-    out = _write_gds(root / "sub.gds", src, ExportOptions(), "corner", layer, datatype)
+    out = _write_vector({"gds": root / "sub.gds"}, src, ExportOptions(), "corner", layer, datatype)
     return {"wall_s": time.perf_counter() - t, "cpu_s": time.process_time() - t_cpu,
             "polygons": int(out["polygons_per_level"].sum())}
 

@@ -40,6 +40,8 @@ def export(layout: Annotated[str, typer.Argument(help="layout record to hand off
            write_zero: Annotated[bool, typer.Option(help="Also write gray 0 as polygons.")] = False,
            force: Annotated[bool, typer.Option(
                "--force", help="Replace a package labflow wrote (never a store or other files).")] = False,
+           oasis_cblock: Annotated[bool, typer.Option(
+               help="Compress the OASIS records in CBLOCKs (DEFLATE).")] = True,
            store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
     """Write a layout as a package (files + manifest.json + preview.png), verified by reading it back.
 
@@ -48,7 +50,8 @@ def export(layout: Annotated[str, typer.Argument(help="layout record to hand off
     from labflow.recipes.runner import run_recipe
 
     params = {"layout": layout, "out": str(out), "formats": format_ or ["gds"], "tile_mm": tile_mm,
-              "zip": zip_, "force": force, "write_zero": write_zero, "layer_map": layer_map or []}
+              "zip": zip_, "force": force, "write_zero": write_zero, "layer_map": layer_map or [],
+              "oasis_cblock": oasis_cblock}
     with progress_bar("handoff.export") as progress:
         result = run_recipe(open_store(store), "handoff.export", params, progress=progress)
     (rec,) = result.outputs

@@ -1,13 +1,13 @@
 """Export a layout as a writer-ready package folder: layout files, ``manifest.json``, ``preview.png``.
 
 The layout is read tile by tile through :class:`LayoutSource`, so memory stays bounded by one tile
-(plus one PNG/TIFF row band) whatever its size; OASIS is the exception, converted by gdstk from
-the package's GDS in memory. Everything is written into a hidden transaction folder beside the
-target, verified by reading it back (:func:`labflow.handoff.verify.verify_package`), zipped there
-where asked, and only then put in place, the folder and its zip as one unit
-(:mod:`labflow.handoff.swap`): a crash, a SIGKILL or a full disk never leaves a folder that looks
-complete, nor a folder and a zip of different exports, and ``--force`` replaces only a package
-labflow wrote.
+(plus one PNG/TIFF row band) whatever its size; GDS and OASIS are streamed from the same pass over
+the tiles (:mod:`labflow.io.gds`, :mod:`labflow.io.oasis`). Everything is written into a hidden
+transaction folder beside the target, verified by reading it back
+(:func:`labflow.handoff.verify.verify_package`), zipped there where asked, and only then put in
+place, the folder and its zip as one unit (:mod:`labflow.handoff.swap`): a crash, a SIGKILL or a
+full disk never leaves a folder that looks complete, nor a folder and a zip of different exports,
+and ``--force`` replaces only a package labflow wrote.
 
 Every file of the package is listed in the manifest's ``files`` with its size and sha256, the
 preview too (format ``"preview"``); only ``manifest.json`` itself is not. The manifest names the
@@ -16,6 +16,7 @@ zip written with it (``"zip"``), whose ``manifest.json`` holds the same bytes.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import hashlib
 import json
@@ -95,6 +96,7 @@ class ExportOptions:
     ``layer_map`` maps gray -> (layer, datatype); ``None`` puts gray g on layer g, datatype 0.
     ``depth_columns`` add level-table columns: name -> function of the used grays (metres).
     ``protected`` paths (the store) are never replaced, nor is a folder that holds one.
+    ``oasis_compress`` packs the OASIS records into CBLOCKs (DEFLATE).
     """
 
     formats: tuple[str, ...] = ("gds",)
@@ -105,6 +107,7 @@ class ExportOptions:
     force: bool = False
     protected: tuple[str, ...] = ()
     depth_columns: dict[str, Callable[[np.ndarray], np.ndarray]] = field(default_factory=dict)
+    oasis_compress: bool = True
 
 
 def sha256_file(path: Path) -> str:
@@ -174,9 +177,14 @@ def _survey(src: LayoutSource) -> tuple[np.ndarray, np.ndarray, list[int] | None
     return counts, preview, bbox
 
 
-def _write_gds(path: Path, src: LayoutSource, opt: ExportOptions, name: str,
-               layer: np.ndarray, datatype: np.ndarray) -> dict[str, Any]:
+def _write_vector(paths: dict[str, Path], src: LayoutSource, opt: ExportOptions, name: str,
+                  layer: np.ndarray, datatype: np.ndarray) -> dict[str, Any]:
+    """The GDS and/or OASIS files (``paths``: format -> path) in one pass over the layout's tiles.
+
+    Both hold the same cells: one per tile placed once in the top cell, or one flat cell.
+    """
     from labflow.io.gds import GdsWriter, cell_name
+    from labflow.io.oasis import OasisWriter, rectangle_records
 
     grid = Grid.from_layout(src.shape, src.pitch_m)
     py, px = grid.pitch
@@ -186,10 +194,16 @@ def _write_gds(path: Path, src: LayoutSource, opt: ExportOptions, name: str,
     top = cell_name(name)[:20]
     polygons = np.zeros(src.levels, np.int64)
     refs: list[tuple[str, int, int]] = []
-    with open(path, "wb") as f:
-        gw = GdsWriter(f, "LABFLOW")
+    with contextlib.ExitStack() as stack:
+        gds = oas = None
+        if "gds" in paths:
+            gds = GdsWriter(stack.enter_context(open(paths["gds"], "wb")), "LABFLOW")
+        if "oasis" in paths:
+            oas = OasisWriter(stack.enter_context(open(paths["oasis"], "wb")), compress=opt.oasis_compress)
+        writers = [w for w in (gds, oas) if w is not None]
         if flat:
-            gw.begin_cell(top)
+            for w in writers:
+                w.begin_cell(top)
         for (ri, ci), block in src.tiles((BLOCK, BLOCK) if flat else tile):
             rects = tiled_rectangles(np.asarray(block), BLOCK, skip_zero=not opt.write_zero)
             if not len(rects):
@@ -201,19 +215,28 @@ def _write_gds(path: Path, src: LayoutSource, opt: ExportOptions, name: str,
             else:
                 tile_h = block.shape[0]
                 cell = f"{top}_R{ri.start // tile[0]}_C{ci.start // tile[1]}"
-                gw.begin_cell(cell)
+                for w in writers:
+                    w.begin_cell(cell)
                 refs.append((cell, ci.start * px, (h - ri.stop) * py))  # the tile's lower-left corner
-            gw.rectangles(rects.c0 * px, (tile_h - rects.r1) * py, rects.c1 * px, (tile_h - rects.r0) * py,
-                          layer[rects.level], datatype[rects.level])
+            if gds is not None:
+                gds.rectangles(rects.c0 * px, (tile_h - rects.r1) * py, rects.c1 * px,
+                               (tile_h - rects.r0) * py, layer[rects.level], datatype[rects.level])
+            if oas is not None:
+                oas.records(rectangle_records(rects.level, rects.c0, tile_h - rects.r1, rects.c1 - rects.c0,
+                                              rects.r1 - rects.r0, (py, px), layer, datatype))
             if not flat:
-                gw.end_cell()
+                for w in writers:
+                    w.end_cell()
         if not flat:
-            gw.begin_cell(top)
-            for cell, x, y in refs:
-                gw.reference(cell, x, y)
-        gw.close()
-    return {"top_cell": top, "tile_px": None if flat else list(tile), "cells": len(gw.cells),
-            "references": gw.references, "polygons_per_level": polygons}
+            for w in writers:
+                w.begin_cell(top)
+                for cell, x, y in refs:
+                    w.reference(cell, x, y)
+        for w in writers:
+            w.close()
+    first = writers[0]
+    return {"top_cell": top, "tile_px": None if flat else list(tile), "cells": len(first.cells),
+            "references": first.references, "polygons_per_level": polygons}
 
 
 def _write_bitmap(path: Path, fmt: str, src: LayoutSource) -> None:
@@ -366,18 +389,10 @@ def _write_into(tmp: Path, src: LayoutSource, opt: ExportOptions, name: str,
     if vector:
         layer, datatype = layer_tables(src.levels, opt.layer_map,
                                        used if opt.write_zero else used[used != 0])
-        gds_path = tmp / f"{stem}.gds"
-        gds_info = _write_gds(gds_path, src, opt, name, layer, datatype)
+        paths: dict[str, Path] = {f: tmp / f"{stem}{SUFFIX[f]}" for f in ("gds", "oasis") if f in opt.formats}
+        gds_info = _write_vector(paths, src, opt, name, layer, datatype)
         polygons = gds_info.pop("polygons_per_level")
-        if "oasis" in opt.formats:
-            import gdstk
-
-            gdstk.read_gds(str(gds_path)).write_oas(str(tmp / f"{stem}.oas"), validation="crc32")
-            files.append({"path": f"{stem}.oas", "format": "oasis"})
-        if "gds" in opt.formats:
-            files.insert(0, {"path": f"{stem}.gds", "format": "gds"})
-        else:
-            gds_path.unlink()
+        files += [{"path": p.name, "format": f} for f, p in paths.items()]
     for fmt in (f for f in opt.formats if f not in ("gds", "oasis")):
         path = tmp / f"{stem}{SUFFIX[fmt]}"
         _write_bitmap(path, fmt, src)

@@ -18,7 +18,8 @@ class Params:
 
     ``layer_map`` entries ``GRAY=LAYER[/DATATYPE]`` replace the default layer = gray, datatype 0;
     ``write_zero`` also writes gray 0 (unexposed) as polygons; ``force`` replaces an existing package
-    (folder and zip) that labflow wrote, never a store nor a folder holding other files.
+    (folder and zip) that labflow wrote, never a store nor a folder holding other files;
+    ``oasis_cblock`` packs the OASIS records into compressed CBLOCKs.
     """
 
     layout: str
@@ -30,6 +31,7 @@ class Params:
     write_zero: bool = False
     layer_map: tuple[str, ...] = ()
     name: str = ""
+    oasis_cblock: bool = True
 
 
 def _ancestors(store: Store, rec: Record) -> list[Record]:
@@ -102,7 +104,7 @@ def run(ctx: RunContext, p: Params) -> None:
     out = Path(p.out).resolve()
     opt = ExportOptions(formats=tuple(p.formats), tile_mm=p.tile_mm, write_zero=p.write_zero,
                         layer_map=parse_layer_map(p.layer_map) if p.layer_map else None, zip=p.zip,
-                        force=p.force, protected=(str(ctx.store.root),),
+                        force=p.force, protected=(str(ctx.store.root),), oasis_compress=p.oasis_cblock,
                         depth_columns=_depth_columns(ctx.store, rec, _ancestors(ctx.store, rec)))
     ctx.progress("writing", 0.0)
     manifest = export_package(layout_source(ctx.store, rec), out, opt, name=rec.name)
