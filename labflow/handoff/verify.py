@@ -43,13 +43,15 @@ from typing import Any
 import numpy as np
 
 from labflow.errors import InputError
+from labflow.handoff.band_check import BAND_PIXELS, Bands, Summary, bulk_gds, gds_bands
 from labflow.handoff.bitmap_check import read_bitmap
 from labflow.handoff.manifest import MAX_MANIFEST_BYTES, max_file_bytes, parse_manifest
-from labflow.handoff.package import MANIFEST, PREVIEW, LayoutSource, preview_of, sha256_file
+from labflow.handoff.package import MANIFEST, PREVIEW, LayoutSource, _preview_bytes, sha256_file
 from labflow.handoff.swap import pending, zip_manifest_bytes
 
 CHECKER = [sys.executable, "-m", "labflow.handoff.vector_check"]
 BYTES_PER_PIXEL = 16  # the child's count and gray images, its saved copy, this process's image and masks
+BAND_BYTES_PER_PIXEL = 48  # a GDS of rectangles read by band: difference grids, sums and the band's masks
 
 
 @dataclass(frozen=True)
@@ -149,11 +151,6 @@ class PackageReport:
                 "files": [f.to_json() for f in self.files]}
 
 
-def _digest(gray: np.ndarray, dtype: str) -> str:
-    a = np.ascontiguousarray(gray.astype(np.dtype(dtype).newbyteorder("<")))
-    return hashlib.sha256(a.reshape(-1).view(np.uint8).data).hexdigest()
-
-
 def _available_bytes() -> int:
     try:
         for line in Path("/proc/meminfo").read_text().splitlines():
@@ -164,13 +161,33 @@ def _available_bytes() -> int:
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
 
 
-def _first_difference(image: np.ndarray, ref: LayoutSource) -> tuple[int, int, int, int] | None:
-    for (ri, ci), block in ref.tiles((1024, max(ref.shape[1], 1))):
-        diff = image[ri, ci] != block
-        if diff.any():
-            r, c = np.argwhere(diff)[0]
-            return ri.start + int(r), ci.start + int(c), int(image[ri, ci][r, c]), int(block[r, c])
-    return None
+def _table(manifest: dict[str, Any]) -> list[list[int]]:
+    return [[r["layer"], r["datatype"], r["gray"]] for r in manifest["level_table"] if "layer" in r]
+
+
+def _take_reply(reply: dict[str, Any], fmt: str, manifest: dict[str, Any], rep: FileReport) -> None:
+    """A vector reader's reply into ``rep``: its problems, counts, and the manifest's ``gds`` counts."""
+    rep.problems += [str(p) for p in reply.get("problems", [])]
+    rep.per_level = {int(k): v for k, v in reply.get("per_level", {}).items()}
+    rep.polygons, rep.vertices = reply.get("polygons"), reply.get("vertices")
+    gds = manifest.get("gds", {})
+    for key in ("top_cell", "cells", "references"):
+        if not rep.problems and fmt == "gds" and reply.get(key) != gds.get(key):
+            rep.problems.append(f"has {key.replace('_', ' ')} {reply.get(key)!r}; the manifest says "
+                                f"{gds.get(key)!r}")
+
+
+def _bulk_vector(path: Path, fmt: str, manifest: dict[str, Any], rep: FileReport, summary: Summary) -> bool:
+    """A GDS file of rectangles checked band by band into ``summary`` (:mod:`labflow.handoff.band_check`);
+    ``False`` where it needs the general reader."""
+    if fmt != "gds":
+        return False
+    table = {(int(a), int(b)): int(g) for a, b, g in _table(manifest)}
+    reply: dict[str, Any] = {"problems": []}
+    if not bulk_gds(path, manifest, table, summary, reply):
+        return False
+    _take_reply(reply, fmt, manifest, rep)
+    return True
 
 
 def _check_vector(path: Path, fmt: str, manifest: dict[str, Any], rep: FileReport) -> np.ndarray | None:
@@ -178,11 +195,10 @@ def _check_vector(path: Path, fmt: str, manifest: dict[str, Any], rep: FileRepor
     from labflow.child_process import ask_child
     from labflow.handoff.import_vector import read_timeout_s
 
-    table = [[r["layer"], r["datatype"], r["gray"]] for r in manifest["level_table"] if "layer" in r]
     with tempfile.TemporaryDirectory(prefix="labflow-verify-") as tmp:
         out = Path(tmp) / "gray.npy"
         request = {"path": str(path.resolve()), "format": fmt, "size_px": manifest["size_px"],
-                   "pitch_m": manifest["pitch_m"], "table": table, "bbox_m": manifest["bbox_m"],
+                   "pitch_m": manifest["pitch_m"], "table": _table(manifest), "bbox_m": manifest["bbox_m"],
                    "written_levels": manifest["written_levels"], "out": str(out)}
         try:
             reply = ask_child(CHECKER, request, read_timeout_s(path.stat().st_size),
@@ -190,14 +206,7 @@ def _check_vector(path: Path, fmt: str, manifest: dict[str, Any], rep: FileRepor
         except InputError as e:
             rep.problems.append(str(e))
             return None
-        rep.problems += [str(p) for p in reply.get("problems", [])]
-        rep.per_level = {int(k): v for k, v in reply.get("per_level", {}).items()}
-        rep.polygons, rep.vertices = reply.get("polygons"), reply.get("vertices")
-        gds = manifest.get("gds", {})
-        for key in ("top_cell", "cells", "references"):
-            if not rep.problems and fmt == "gds" and reply.get(key) != gds.get(key):
-                rep.problems.append(f"has {key.replace('_', ' ')} {reply.get(key)!r}; the manifest says "
-                                    f"{gds.get(key)!r}")
+        _take_reply(reply, fmt, manifest, rep)
         if rep.problems or not reply.get("image"):
             return None
         try:
@@ -229,12 +238,12 @@ def _check_fields(manifest: dict[str, Any], ref: LayoutSource) -> str | None:
     return None
 
 
-def _check_derived(manifest: dict[str, Any], image: np.ndarray) -> str | None:
+def _check_derived(manifest: dict[str, Any], summary: Summary) -> str | None:
     """The first manifest value that does not follow from the verified pixels, worded."""
     levels = manifest["levels"]
-    if int(image.max()) >= levels:
-        return f"gray {int(image.max())} in the files is beyond the manifest's {levels} levels"
-    counts = np.bincount(image.ravel(), minlength=levels)
+    if summary.max >= levels:
+        return f"gray {summary.max} in the files is beyond the manifest's {levels} levels"
+    counts = summary.counts[:levels]
     used = np.flatnonzero(counts)
     table = manifest["level_table"]
     got = [(r["gray"], r["pixels"]) for r in table]
@@ -250,12 +259,11 @@ def _check_derived(manifest: dict[str, Any], image: np.ndarray) -> str | None:
             return f"level_table gives gray {r['gray']} no layer, but the vector files write it"
         if (not vector or not written) and "layer" in r:
             return f"level_table gives gray {r['gray']} a layer, but no file writes it as polygons"
-    h, w = image.shape
+    h, w = summary.shape
     dy, dx = manifest["pitch_m"]
-    nz = image != 0
     bbox = None
-    if nz.any():
-        rows, cols = np.flatnonzero(nz.any(1)), np.flatnonzero(nz.any(0))
+    if summary.rows.any():
+        rows, cols = np.flatnonzero(summary.rows), np.flatnonzero(summary.cols)
         bbox = [[cols[0] * dx, (h - rows[-1] - 1) * dy], [(cols[-1] + 1) * dx, (h - rows[0]) * dy]]
     have = manifest["bbox_m"]
     if bbox is not None:
@@ -266,9 +274,9 @@ def _check_derived(manifest: dict[str, Any], image: np.ndarray) -> str | None:
 
 
 def _check_preview(folder: Path, entry: dict[str, Any], manifest: dict[str, Any],
-                   image: np.ndarray) -> str | None:
+                   summary: Summary) -> str | None:
     path = folder / entry["path"]
-    want = preview_of(image, manifest["levels"])
+    want = _preview_bytes(summary.preview, manifest["levels"])
     got, problem = read_bitmap(path, "png", want.shape, bits=8)
     if problem:
         return f"{PREVIEW}: {problem}"
@@ -400,7 +408,8 @@ def _verify_contents(folder: Path, raw: bytes, manifest: dict[str, Any], referen
     elif against.where:
         report.handoff = f"; {against.where} holds no handoff record of this layout to compare {MANIFEST} to"
     h, w = manifest["size_px"]
-    need = BYTES_PER_PIXEL * h * w
+    whole = any(e["format"] not in ("gds", "preview") for e in manifest["files"])
+    need = BYTES_PER_PIXEL * h * w if whole else BAND_BYTES_PER_PIXEL * min(h * w, 4 * BAND_PIXELS)
     free = _available_bytes()
     if need > free:
         report.problems.append(f"verifying a {h} x {w} px layout needs about {need / 2**30:.1f} GiB, more "
@@ -421,7 +430,8 @@ def _verify_contents(folder: Path, raw: bytes, manifest: dict[str, Any], referen
                                        f"after export")
                 return
             changed.add(name)
-    images: dict[str, np.ndarray] = {}
+    bands: dict[str, Callable[[], Bands]] = {}  # how to read each file's pixels again, band by band
+    summaries: dict[str, Summary] = {}
     preview = None
     for entry in manifest["files"]:
         name, fmt = entry["path"], entry["format"]
@@ -433,18 +443,27 @@ def _verify_contents(folder: Path, raw: bytes, manifest: dict[str, Any], referen
         if name in changed:
             rep.problems.append("size or sha256 differs from the manifest: the file changed after export")
         report.files.append(rep)
-        if fmt in ("gds", "oasis"):
+        summary = Summary((h, w), manifest["levels"], lay["dtype"], ref)
+        image = None
+        if fmt in ("gds", "oasis") and not rep.problems and _bulk_vector(path, fmt, manifest, rep, summary):
+            if rep.problems or summary.rows_done != h:
+                continue
+            bands[name] = _gds_bands(path, manifest)
+        elif fmt in ("gds", "oasis"):
             image = _check_vector(path, fmt, manifest, rep)
         else:
             image, trouble = read_bitmap(path, fmt, (h, w))
             if trouble:
                 rep.problems.append(trouble)
-        if image is None:
+        if image is not None:
+            summary.add_image(image)
+            bands[name] = _image_bands(image)
+        elif summary.rows_done != h:
             continue
-        rep.identical = _digest(image, lay["dtype"]) == lay["sha256"]
-        images[name] = image
-    _compare(report, images, ref)
-    good = next((images[f.path] for f in report.files if f.identical and not f.problems), None)
+        rep.identical = summary.digest == lay["sha256"]
+        summaries[name] = summary
+    _compare(report, summaries, bands, ref)
+    good = next((summaries[f.path] for f in report.files if f.identical and not f.problems), None)
     if good is not None and report.ok:
         derived = _check_derived(manifest, good)
         if derived is None and preview is not None:
@@ -453,15 +472,24 @@ def _verify_contents(folder: Path, raw: bytes, manifest: dict[str, Any], referen
             report.problems.append(derived)
 
 
-def _compare(report: PackageReport, images: dict[str, np.ndarray], ref: LayoutSource | None) -> None:
-    """Locate the first differing pixel of each file against the record, or else against a file that
-    matches the manifest's hash."""
-    good = next((images[f.path] for f in report.files if f.identical), None)
+def _compare(report: PackageReport, summaries: dict[str, Summary], bands: dict[str, Callable[[], Bands]],
+             ref: LayoutSource | None) -> None:
+    """Locate the first differing pixel of each file against the record (found as its bands were
+    read), or else against a file that matches the manifest's hash (both read again band by band)."""
+    good = next((f.path for f in report.files if f.identical and f.path in bands), None)
     for rep in report.files:
-        if rep.path not in images or rep.identical and ref is None:
+        if rep.path not in summaries or rep.identical and ref is None:
             continue
-        first = (_first_difference(images[rep.path], ref) if ref is not None else
-                 None if good is None else _first_difference(images[rep.path], _array_source(good)))
+        if ref is not None:
+            first = summaries[rep.path].first_difference
+        elif good is None:
+            first = None
+        else:
+            s = summaries[rep.path]
+            again = Summary(s.shape, s.levels, s.dtype, _band_source(s.shape, bands[good]))
+            for row0, band in bands[rep.path]():
+                again.add(row0, band)
+            first = again.first_difference
         if first is None and ref is not None:
             if not rep.identical:
                 rep.problems.append("its pixels match the layout record but not the manifest's layout hash")
@@ -475,9 +503,19 @@ def _compare(report: PackageReport, images: dict[str, np.ndarray], ref: LayoutSo
         rep.identical = False
 
 
-def _array_source(gray: np.ndarray) -> LayoutSource:
-    def tiles(t):
-        for i in range(0, gray.shape[0], t[0]):
-            yield (slice(i, i + t[0]), slice(0, gray.shape[1])), gray[i:i + t[0]]
+def _band_source(shape: tuple[int, int], bands: Callable[[], Bands]) -> LayoutSource:
+    """A layout read from a file's bands (in whatever band height they come)."""
+    def tiles(_):
+        for row0, band in bands():
+            yield (slice(row0, row0 + band.shape[0]), slice(0, shape[1])), band
 
-    return LayoutSource(gray.shape, (1.0, 1.0), 0, str(gray.dtype), "", tiles)
+    return LayoutSource(shape, (1.0, 1.0), 0, "uint16", "", tiles)
+
+
+def _image_bands(image: np.ndarray) -> Callable[[], Bands]:
+    return lambda: ((i, image[i:i + 1024]) for i in range(0, image.shape[0], 1024))
+
+
+def _gds_bands(path: Path, manifest: dict[str, Any]) -> Callable[[], Bands]:
+    table = {(int(a), int(b)): int(g) for a, b, g in _table(manifest)}
+    return lambda: gds_bands(path, manifest, table, [], {})

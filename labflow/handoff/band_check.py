@@ -1,0 +1,296 @@
+"""A package's layout file checked band by band: rectangles painted a band of rows at a time and each band
+compared with the layout's as it is made, so no whole-layout raster is ever held.
+
+:func:`gds_bands` reads a GDSII file of rectangles in bulk (:mod:`labflow.io.gds_bulk`, numpy over
+the record stream) and paints them onto the pitch grid one band at a time: each rectangle adds +1
+at two corners and -1 at the other two of a difference grid (one ``bincount`` per band), whose two
+cumulative sums give each pixel's cover count and level. :class:`Summary` takes bands in order
+from any reader (the bitmaps' too) and keeps what the verdict needs: the content hash, the pixels
+per level, the rows and columns written, the preview's samples, and the first pixel that differs
+from the layout record.
+
+Memory: one band (about :data:`BAND_PIXELS` pixels, 40 bytes each at the peak), up to
+:data:`CORNERS` rectangle corners (24 bytes each) and one piece of 2**16 rectangles being read,
+whatever the layout's size. Time: each piece of rectangles is read once for the counts and once
+more per band it reaches (bands hold whole tiles where they can).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from labflow.errors import InputError
+from labflow.handoff.grid import MAX_EXTENT_M, Grid
+from labflow.handoff.package import PREVIEW_PX, LayoutSource
+from labflow.io.gds_bulk import NotBulk, Scanned, scan
+
+BAND_PIXELS = 1 << 24
+CORNERS = 1 << 22  # rectangle corners summed at once (24 bytes each)
+Bands = Iterator[tuple[int, np.ndarray]]  # (first row, gray levels of a band of rows), in order
+MAX_CELLS_AND_REFS = 8192
+
+
+@dataclass
+class Summary:
+    """What a stream of bands ``(first row, gray band)`` proves, for a layout of ``shape`` and ``levels``.
+
+    Attributes
+    ----------
+    sha256 : hashlib object
+        Over the pixels in ``dtype``, little-endian, C order (as the store hashes a layout).
+    counts : numpy.ndarray
+        Pixels per gray level (one entry more for any value at or beyond ``levels``).
+    rows, cols : numpy.ndarray
+        Whether each row and column holds a non-zero pixel.
+    preview : numpy.ndarray
+        Every ``step``-th pixel of the layout (step as :func:`labflow.handoff.package.preview_of`).
+    first_difference : tuple or None
+        (row, col, gray in the file, gray in the layout) of the first pixel that differs from the
+        layout record, when one is given.
+    """
+
+    shape: tuple[int, int]
+    levels: int
+    dtype: str
+    reference: LayoutSource | None = None
+    sha256: Any = field(default_factory=hashlib.sha256)
+    first_difference: tuple[int, int, int, int] | None = None
+    rows_done: int = 0
+
+    def __post_init__(self) -> None:
+        h, w = self.shape
+        self.step = max(1, math.ceil(max(h, w) / PREVIEW_PX))
+        self.counts = np.zeros(self.levels + 1, np.int64)
+        self.rows, self.cols = np.zeros(h, bool), np.zeros(w, bool)
+        self.preview = np.zeros((math.ceil(h / self.step), math.ceil(w / self.step)), np.int64)
+        self._ref: Iterator[np.ndarray] | None = None
+        self._pending: np.ndarray | None = None
+        self.max = 0
+
+    def _reference_rows(self, n: int) -> np.ndarray:
+        """The layout record's next ``n`` rows."""
+        assert self.reference is not None
+        if self._ref is None:
+            self._ref = (b for _, b in self.reference.tiles((1024, max(self.shape[1], 1))))
+        parts, have = [], 0
+        while have < n:
+            block = self._pending if self._pending is not None else np.asarray(next(self._ref))
+            self._pending = None
+            take = min(n - have, block.shape[0])
+            parts.append(block[:take])
+            if take < block.shape[0]:
+                self._pending = block[take:]
+            have += take
+        return np.concatenate(parts) if len(parts) > 1 else parts[0]
+
+    def add(self, row0: int, band: np.ndarray) -> None:
+        """The next band of rows (bands must come in order, from row 0)."""
+        if row0 != self.rows_done:
+            raise ValueError(f"band at row {row0} after {self.rows_done} rows")
+        self.rows_done += band.shape[0]
+        self.sha256.update(np.ascontiguousarray(band.astype(np.dtype(self.dtype).newbyteorder("<"))).data)
+        counts = np.bincount(band.ravel(), minlength=self.levels + 1)
+        self.counts[:self.levels] += counts[:self.levels]
+        self.counts[self.levels] += counts[self.levels:].sum()
+        self.max = max(self.max, int(band.max(initial=0)))
+        nz = band != 0
+        self.rows[row0:row0 + band.shape[0]] = nz.any(1)
+        self.cols |= nz.any(0)
+        a = (-row0) % self.step
+        sub = band[a::self.step, ::self.step]
+        self.preview[(row0 + a) // self.step:(row0 + a) // self.step + sub.shape[0]] = sub
+        if self.reference is not None and self.first_difference is None:
+            want = self._reference_rows(band.shape[0])
+            diff = band != want
+            if diff.any():
+                r, c = np.argwhere(diff)[0]
+                self.first_difference = (row0 + int(r), int(c), int(band[r, c]), int(want[r, c]))
+
+    def add_image(self, image: np.ndarray) -> None:
+        """A whole image, in bands of 1024 rows."""
+        for i in range(0, image.shape[0], 1024):
+            self.add(i, image[i:i + 1024])
+
+    @property
+    def digest(self) -> str:
+        return str(self.sha256.hexdigest())
+
+
+def _placed(sc: Scanned) -> list[tuple[str, int, int]]:
+    """(cell, x nm, y nm) of every placement of a cell with rectangles: the top cell at the origin,
+    then each reference."""
+    top = sc.cells[sc.top]
+    return [(sc.top, 0, 0)] * bool(top.runs) + [r for r in top.refs if sc.cells[r[0]].runs]
+
+
+def gds_bands(path, manifest: dict[str, Any], table: dict[tuple[int, int], int], problems: list[str],
+              reply: dict[str, Any]) -> Iterator[tuple[int, np.ndarray]]:
+    """The gray levels of a GDSII file of rectangles, a band of rows at a time, checked as they come.
+
+    The structure and the DWL 66 rules are checked into ``problems`` (worded as
+    :mod:`labflow.handoff.vector_check` words them) and the counts into ``reply`` (``polygons``,
+    ``vertices``, ``per_level``, ``top_cell``, ``cells``, ``references``); the bands stop at the first
+    problem.
+
+    Raises
+    ------
+    NotBulk
+        Before any band, when the file holds more than rectangles in plain cells (the caller then
+        reads it with gdstk).
+    """
+    h, w = (int(v) for v in manifest["size_px"])
+    grid = Grid.from_layout((h, w), tuple(manifest["pitch_m"]))
+    py, px = grid.pitch
+    try:
+        sc = scan(path)
+    except InputError as e:
+        problems.append(str(e).split(": ", 1)[-1])
+        return
+    reply.update(top_cell=sc.top, cells=len(sc.cells), references=sc.references)
+    if not (np.isclose(sc.unit_m, 1e-6) and np.isclose(sc.precision_m, 1e-9)):
+        problems.append(f"units are {sc.unit_m:g} m user / {sc.precision_m:g} m database; the manifest says "
+                        f"1 µm / 1 nm")
+    if len(sc.cells) + sc.references > MAX_CELLS_AND_REFS:
+        problems.append(f"{len(sc.cells)} cells and {sc.references} references exceed the DWL 66 limit of "
+                        f"{MAX_CELLS_AND_REFS}")
+    if problems:
+        return
+    keys = sorted(table)
+    lut = np.array([a * 65536 + b for a, b in keys], np.int64)
+    grays = np.array([table[k] for k in keys], np.int64)
+    levels = max(table.values(), default=0) + 1
+    per_level = np.zeros(levels, np.int64)
+    units = []  # (byte offset, elements, dx, dy, first row, last row + 1) of each piece as placed
+    lo, hi = np.full(2, np.iinfo(np.int64).max), np.full(2, np.iinfo(np.int64).min)
+    limit = round(MAX_EXTENT_M * 1e9)
+    for name, dx, dy in _placed(sc):
+        for offset, n in sc.pieces(name):
+            x0, y0, x1, y1, layer, datatype = sc.read(offset, n)
+            key = layer * 65536 + datatype
+            pos = np.clip(np.searchsorted(lut, key), 0, max(len(keys) - 1, 0))
+            known = (lut[pos] == key) if len(keys) else np.zeros(key.size, bool)
+            if not known.all():
+                i = int(np.argmax(~known))
+                problems.append(f"polygon on layer {layer[i]}/{datatype[i]}, which the manifest's level "
+                                f"table does not list")
+                return
+            per_level += np.bincount(grays[pos], minlength=levels)
+            a = np.array([x0.min() + dx, y0.min() + dy])
+            b = np.array([x1.max() + dx, y1.max() + dy])
+            if np.abs(a).max() > limit or np.abs(b).max() > limit:
+                problems.append("coordinates beyond ±2000 mm of the origin")
+                return
+            bad = (((x0 + dx) % px != 0) | ((x1 + dx) % px != 0) | ((y0 + dy) % py != 0)
+                   | ((y1 + dy) % py != 0))
+            if bad.any():
+                i = int(np.argmax(bad))
+                problems.append(f"a polygon's vertex ({x0[i] + dx}, {y0[i] + dy}) nm is not on the "
+                                f"{px} x {py} nm pixel grid")
+                return
+            if a[0] < 0 or a[1] < 0 or b[0] > w * px or b[1] > h * py:
+                problems.append(f"polygons reach outside the layout's {w} x {h} px")
+                return
+            lo, hi = np.minimum(lo, a), np.maximum(hi, b)
+            units.append((offset, n, dx, dy, h - int(b[1]) // py, h - int(a[1]) // py))
+    reply.update(per_level={str(g): [int(n), 4 * int(n)] for g, n in enumerate(per_level) if n},
+                 polygons=int(per_level.sum()), vertices=4 * int(per_level.sum()))
+    want = manifest.get("bbox_m")
+    if want is not None and reply["polygons"]:
+        wnm = np.rint(np.array(want, float) * 1e9).astype(np.int64)
+        if not (np.array_equal(lo, wnm[0]) and np.array_equal(hi, wnm[1])):
+            problems.append(f"bounding box ({lo[0]}, {lo[1]})..({hi[0]}, {hi[1]}) nm differs from the "
+                            f"manifest's ({wnm[0][0]}, {wnm[0][1]})..({wnm[1][0]}, {wnm[1][1]}) nm")
+            return
+    rows = max(1, min(h, BAND_PIXELS // max(w, 1)))
+    span = int(np.median([u[5] - u[4] for u in units])) if units else rows
+    if span <= rows:  # bands of whole tiles, so that a tile's pieces are read once more, not twice
+        rows -= rows % span
+    for r0 in range(0, h, rows):
+        r1 = min(r0 + rows, h)
+        paint = _Painter((r0, r1), (h, w), (py, px), lut, grays)
+        for offset, n, dx, dy, top, bottom in units:
+            if top < r1 and bottom > r0:
+                paint.add(sc.read(offset, n), dx, dy)
+        count, gray = paint.result()
+        over = count > 1
+        if over.any():
+            r, c = np.argwhere(over)[0]
+            problems.append(f"{int(over.sum())} pixel(s) covered by more than one polygon, first at "
+                            f"(row {r0 + r}, col {c}): overlapping or nested polygons")
+            return
+        if manifest.get("written_levels") == "all" and (count == 0).any():
+            r, c = np.argwhere(count == 0)[0]
+            problems.append(f"pixel (row {r0 + r}, col {c}) is covered by no polygon")
+            return
+        yield r0, gray
+
+
+class _Painter:
+    """Cover count and gray of one band of rows, from placed rectangles added a piece at a time: their
+    corners wait in a list of at most :data:`CORNERS` and are summed into the difference grids then."""
+
+    def __init__(self, band: tuple[int, int], shape: tuple[int, int], pitch: tuple[int, int],
+                 lut: np.ndarray, grays: np.ndarray) -> None:
+        self.band, self.shape, self.pitch, self.lut, self.grays = band, shape, pitch, lut, grays
+        self.n = (band[1] - band[0] + 1) * (shape[1] + 1)
+        self.count = np.zeros(self.n)
+        self.level = np.zeros(self.n)
+        self.corners: list[np.ndarray] = []
+        self.signs: list[np.ndarray] = []
+        self.values: list[np.ndarray] = []
+        self.waiting = 0
+
+    def add(self, rects: tuple[np.ndarray, ...], dx: int, dy: int) -> None:
+        (r0, r1), (h, w), (py, px) = self.band, self.shape, self.pitch
+        x0, y0, x1, y1, layer, datatype = rects
+        top = np.maximum(h - (y1 + dy) // py, r0)
+        bottom = np.minimum(h - (y0 + dy) // py, r1)
+        keep = top < bottom
+        top, bottom = (top[keep] - r0) * (w + 1), (bottom[keep] - r0) * (w + 1)
+        c0, c1 = (x0[keep] + dx) // px, (x1[keep] + dx) // px
+        self.corners.append(np.concatenate([top + c0, bottom + c1, top + c1, bottom + c0]))
+        g = self.grays[np.searchsorted(self.lut, layer[keep] * 65536 + datatype[keep])].astype(np.float64)
+        self.signs.append(np.repeat([1.0, -1.0], 2 * g.size))  # +1 at (top, c0), (bottom, c1); -1 elsewhere
+        self.values.append(np.tile(g, 4))
+        self.waiting += 4 * g.size
+        if self.waiting > CORNERS:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self.corners:
+            return
+        at, sign = np.concatenate(self.corners), np.concatenate(self.signs)
+        self.count += np.bincount(at, sign, self.n)
+        self.level += np.bincount(at, sign * np.concatenate(self.values), self.n)
+        self.corners, self.signs, self.values, self.waiting = [], [], [], 0
+
+    def result(self) -> tuple[np.ndarray, np.ndarray]:
+        """Cover count (int64) and gray (uint16) of the band's pixels."""
+        self._flush()
+        (r0, r1), (_, w) = self.band, self.shape
+        count = self.count.reshape(r1 - r0 + 1, w + 1)
+        level = self.level.reshape(r1 - r0 + 1, w + 1)
+        for a in (count, level):
+            np.cumsum(a, axis=0, out=a)
+            np.cumsum(a, axis=1, out=a)
+        return np.rint(count[:-1, :-1]).astype(np.int64), np.rint(level[:-1, :-1]).astype(np.uint16)
+
+
+def bulk_gds(path, manifest: dict[str, Any], table: dict[tuple[int, int], int], summary: Summary,
+             reply: dict[str, Any]) -> bool:
+    """Check a GDSII file band by band into ``summary`` and ``reply["problems"]``; ``False`` (and
+    nothing checked) where the file needs the general reader (:class:`~labflow.io.gds_bulk.NotBulk`)."""
+    problems: list[str] = reply["problems"]
+    try:
+        for row0, band in gds_bands(path, manifest, table, problems, reply):
+            summary.add(row0, band)
+    except NotBulk:
+        problems.clear()
+        return False
+    return True
