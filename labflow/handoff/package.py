@@ -16,6 +16,7 @@ zip written with it (``"zip"``), whose ``manifest.json`` holds the same bytes.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import datetime as dt
 import hashlib
@@ -26,6 +27,7 @@ import shutil
 import time
 import zipfile
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_args
@@ -96,7 +98,8 @@ class ExportOptions:
     ``layer_map`` maps gray -> (layer, datatype); ``None`` puts gray g on layer g, datatype 0.
     ``depth_columns`` add level-table columns: name -> function of the used grays (metres).
     ``protected`` paths (the store) are never replaced, nor is a folder that holds one.
-    ``oasis_compress`` packs the OASIS records into CBLOCKs (DEFLATE).
+    ``oasis_compress`` packs the OASIS records into CBLOCKs (DEFLATE). ``jobs`` threads encode
+    the tiles (0: :func:`default_jobs`); the files are the same bytes for any number.
     """
 
     formats: tuple[str, ...] = ("gds",)
@@ -108,6 +111,7 @@ class ExportOptions:
     protected: tuple[str, ...] = ()
     depth_columns: dict[str, Callable[[np.ndarray], np.ndarray]] = field(default_factory=dict)
     oasis_compress: bool = True
+    jobs: int = 0
 
 
 def sha256_file(path: Path) -> str:
@@ -177,14 +181,78 @@ def _survey(src: LayoutSource) -> tuple[np.ndarray, np.ndarray, list[int] | None
     return counts, preview, bbox
 
 
+def default_jobs() -> int:
+    """The cores this process may run on (``os.sched_getaffinity``, else ``os.cpu_count``)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+@dataclass(frozen=True)
+class _Encoded:
+    """One tile's rectangles as file bytes: per-level counts, GDS elements, OASIS records."""
+
+    counts: np.ndarray
+    gds: bytes | None
+    oasis: bytes | None
+    rectangles: int
+    records: int
+
+
+def _encode_tile(block: np.ndarray, rows: int, cols: int, tile_h: int, pitch: tuple[int, int],
+                 levels: int, layer: np.ndarray, datatype: np.ndarray, opt: ExportOptions,
+                 formats: frozenset[str]) -> _Encoded:
+    """A tile (moved by ``rows``, ``cols`` pixels in a flat cell) encoded on its own: a pure function of
+    its pixels, so the bytes do not depend on which worker encodes it or when."""
+    from labflow.io.gds import pack_boundaries
+    from labflow.io.oasis import cblocks, rectangle_records
+
+    rects = tiled_rectangles(block, BLOCK, skip_zero=not opt.write_zero).shifted(rows, cols)
+    py, px = pitch
+    counts = np.bincount(rects.level, minlength=levels)
+    gds = oas = None
+    records = 0
+    if not len(rects):
+        return _Encoded(counts, gds, oas, 0, 0)
+    if "gds" in formats:
+        gds = pack_boundaries(rects.c0 * px, (tile_h - rects.r1) * py, rects.c1 * px,
+                              (tile_h - rects.r0) * py, layer[rects.level], datatype[rects.level]).tobytes()
+    if "oasis" in formats:
+        data, starts = rectangle_records(rects.level, rects.c0, tile_h - rects.r1, rects.c1 - rects.c0,
+                                         rects.r1 - rects.r0, (py, px), layer, datatype)
+        oas = cblocks(data, starts) if opt.oasis_compress else data.tobytes()
+        records = starts.size - 1
+    return _Encoded(counts, gds, oas, len(rects), records)
+
+
+def _encoded_tiles(src: LayoutSource, tile: tuple[int, int], jobs: int, encode: Callable[..., _Encoded]
+                   ) -> Iterator[tuple[slice, slice, tuple[int, ...], _Encoded]]:
+    """``encode(block, ri, ci)`` of every tile, in the layout's tile order, computed by ``jobs`` threads
+    (numpy's sorts and array passes and zlib release the GIL); at most ``2 jobs`` tiles wait at once."""
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        waiting: collections.deque = collections.deque()
+        for (ri, ci), block in src.tiles(tile):
+            block = np.asarray(block)
+            waiting.append((ri, ci, block.shape, pool.submit(encode, block, ri, ci)))
+            if len(waiting) > 2 * jobs:
+                ri, ci, shape, job = waiting.popleft()
+                yield ri, ci, shape, job.result()
+        while waiting:
+            ri, ci, shape, job = waiting.popleft()
+            yield ri, ci, shape, job.result()
+
+
 def _write_vector(paths: dict[str, Path], src: LayoutSource, opt: ExportOptions, name: str,
-                  layer: np.ndarray, datatype: np.ndarray) -> dict[str, Any]:
+                  layer: np.ndarray, datatype: np.ndarray, now: dt.datetime | None = None) -> dict[str, Any]:
     """The GDS and/or OASIS files (``paths``: format -> path) in one pass over the layout's tiles.
 
-    Both hold the same cells: one per tile placed once in the top cell, or one flat cell.
+    Both hold the same cells: one per tile placed once in the top cell, or one flat cell. Tiles
+    are encoded by ``opt.jobs`` threads and written in order by this one, so the files are the
+    same bytes for any number of jobs (the GDS's dates are ``now``, default the present).
     """
     from labflow.io.gds import GdsWriter, cell_name
-    from labflow.io.oasis import OasisWriter, rectangle_records
+    from labflow.io.oasis import OasisWriter
 
     grid = Grid.from_layout(src.shape, src.pitch_m)
     py, px = grid.pitch
@@ -194,36 +262,36 @@ def _write_vector(paths: dict[str, Path], src: LayoutSource, opt: ExportOptions,
     top = cell_name(name)[:20]
     polygons = np.zeros(src.levels, np.int64)
     refs: list[tuple[str, int, int]] = []
+    formats = frozenset(paths)
+
+    def encode(block: np.ndarray, ri: slice, ci: slice) -> _Encoded:
+        rows, cols, tile_h = (ri.start, ci.start, h) if flat else (0, 0, block.shape[0])
+        return _encode_tile(block, rows, cols, tile_h, (py, px), src.levels, layer, datatype, opt, formats)
+
     with contextlib.ExitStack() as stack:
         gds = oas = None
         if "gds" in paths:
-            gds = GdsWriter(stack.enter_context(open(paths["gds"], "wb")), "LABFLOW")
+            gds = GdsWriter(stack.enter_context(open(paths["gds"], "wb")), "LABFLOW", now)
         if "oasis" in paths:
             oas = OasisWriter(stack.enter_context(open(paths["oasis"], "wb")), compress=opt.oasis_compress)
         writers = [w for w in (gds, oas) if w is not None]
         if flat:
             for w in writers:
                 w.begin_cell(top)
-        for (ri, ci), block in src.tiles((BLOCK, BLOCK) if flat else tile):
-            rects = tiled_rectangles(np.asarray(block), BLOCK, skip_zero=not opt.write_zero)
-            if not len(rects):
+        jobs = opt.jobs or default_jobs()
+        for ri, ci, _, done in _encoded_tiles(src, (BLOCK, BLOCK) if flat else tile, jobs, encode):
+            if not done.rectangles:
                 continue
-            polygons += np.bincount(rects.level, minlength=src.levels)
-            if flat:
-                rects = rects.shifted(ri.start, ci.start)
-                tile_h = h
-            else:
-                tile_h = block.shape[0]
+            polygons += done.counts
+            if not flat:
                 cell = f"{top}_R{ri.start // tile[0]}_C{ci.start // tile[1]}"
                 for w in writers:
                     w.begin_cell(cell)
                 refs.append((cell, ci.start * px, (h - ri.stop) * py))  # the tile's lower-left corner
-            if gds is not None:
-                gds.rectangles(rects.c0 * px, (tile_h - rects.r1) * py, rects.c1 * px,
-                               (tile_h - rects.r0) * py, layer[rects.level], datatype[rects.level])
-            if oas is not None:
-                oas.records(rectangle_records(rects.level, rects.c0, tile_h - rects.r1, rects.c1 - rects.c0,
-                                              rects.r1 - rects.r0, (py, px), layer, datatype))
+            if gds is not None and done.gds is not None:
+                gds.packed(done.gds, done.rectangles)
+            if oas is not None and done.oasis is not None:
+                oas.encoded(done.oasis, done.records)
             if not flat:
                 for w in writers:
                     w.end_cell()

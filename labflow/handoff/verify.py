@@ -10,11 +10,12 @@ What is checked, and against what:
   records of the layout, the manifest's sha256 must be one of theirs (the manifest labflow wrote).
 - The files: every file of the folder (or member of the zip, :mod:`labflow.handoff.package_zip`)
   listed in the manifest, every listed file present, exactly once, with its size and sha256.
-- The pixels: each layout file re-read by a reader other than the one that wrote it (gdstk for
-  GDS and OASIS, in a child process, :mod:`labflow.handoff.vector_check`; tifffile for TIFF,
-  OpenCV for PNG and BMP, :mod:`labflow.handoff.bitmap_check`), rasterised back onto the pitch grid
-  and compared with the layout record pixel for pixel where there is one, and always with the
-  layout's content hash. The level table (grays and pixel counts), ``bbox_m`` and the preview
+- The pixels: each layout file re-read by a reader other than the one that wrote it (a GDS of
+  rectangles in bulk with numpy and band by band, :mod:`labflow.handoff.band_check`; any other
+  GDS, and OASIS, by gdstk in a child process, :mod:`labflow.handoff.vector_check`; tifffile for
+  TIFF, OpenCV for PNG and BMP, :mod:`labflow.handoff.bitmap_check`), rasterised back onto the
+  pitch grid and compared with the layout record pixel for pixel where there is one, and always
+  with the layout's content hash. The level table (grays and pixel counts), ``bbox_m`` and the preview
   (its every pixel) must follow from those pixels.
 - The vector files must also keep the Heidelberg DWL 66 conversion rules: no doubled consecutive
   vertices, no self-crossing, no polygon over or inside another on any layer (every pixel covered at
@@ -23,8 +24,9 @@ What is checked, and against what:
 - The folder and its zip must hold the same manifest (:mod:`labflow.handoff.swap`), and no export
   may be half-way through replacing them.
 
-Memory: the vector child holds a count (int16) and a gray (int32) image of the layout; this process
-holds one uint16 image per layout file; a manifest whose size would need more than the machine's
+Memory: a GDS of rectangles takes one band of rows (:mod:`labflow.handoff.band_check`); the vector
+child holds a count (int16) and a gray (int32) image of the layout; this process holds one uint16
+image per bitmap or child-read file; a manifest whose size would need more than the machine's
 available memory is refused before anything is read.
 """
 

@@ -132,6 +132,11 @@ class GdsWriter:
         self.file.write(pack_boundaries(x0, y0, x1, y1, layer, datatype).data)
         self.elements += int(np.size(x0))
 
+    def packed(self, data: bytes, n: int) -> None:
+        """``n`` BOUNDARY elements already packed (:func:`pack_boundaries`) into the open cell."""
+        self.file.write(data)
+        self.elements += n
+
     def reference(self, cell: str, x: int, y: int) -> None:
         """An SREF to ``cell`` placed with its origin at (x, y) nm."""
         self.file.write(_record(0x0A, 0x00) + _record(0x12, 0x06, cell.encode("ascii"))

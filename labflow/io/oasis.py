@@ -270,10 +270,13 @@ class OasisWriter:
     def records(self, block: tuple[np.ndarray, np.ndarray]) -> None:
         """Encoded RECTANGLE records (:func:`rectangle_records`) into the open cell."""
         data, starts = block
-        if not data.size:
-            return
-        self.elements += starts.size - 1
-        self._write(cblocks(data, starts) if self.compress else data.tobytes())
+        if data.size:
+            self.encoded(cblocks(data, starts) if self.compress else data.tobytes(), starts.size - 1)
+
+    def encoded(self, data: bytes, n: int) -> None:
+        """``n`` RECTANGLE records already encoded (and packed in CBLOCKs if this file has them)."""
+        self._write(data)
+        self.elements += n
 
     def reference(self, cell: str, x: int, y: int) -> None:
         """A placement of the earlier ``cell`` with its origin at (x, y) nm, from the last one."""

@@ -141,7 +141,7 @@ def test_refusals_leave_nothing_behind(tmp_path):
 def test_a_full_disk_mid_export_leaves_no_package(tmp_path, monkeypatch):
     gray, levels = LAYOUTS["odd-1024-levels"]
     calls = {"n": 0}
-    real = gds_io.GdsWriter.rectangles
+    real = gds_io.GdsWriter.packed  # the export writes tiles packed by its encoding threads
 
     def fill(self, *args):
         calls["n"] += 1
@@ -149,7 +149,7 @@ def test_a_full_disk_mid_export_leaves_no_package(tmp_path, monkeypatch):
             raise OSError(errno.ENOSPC, "No space left on device")
         return real(self, *args)
 
-    monkeypatch.setattr(gds_io.GdsWriter, "rectangles", fill)
+    monkeypatch.setattr(gds_io.GdsWriter, "packed", fill)
     with pytest.raises(InputError, match="No space left on device.*nothing was left"):
         export_package(source(gray, levels), tmp_path / "pkg", ExportOptions(formats=("gds",), tile_mm=0.01))
     assert list(tmp_path.iterdir()) == []
