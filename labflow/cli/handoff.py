@@ -42,16 +42,31 @@ def export(layout: Annotated[str, typer.Argument(help="layout record to hand off
                "--force", help="Replace a package labflow wrote (never a store or other files).")] = False,
            oasis_cblock: Annotated[bool, typer.Option(
                help="Compress the OASIS records in CBLOCKs (DEFLATE).")] = True,
+           jobs: Annotated[int, typer.Option(
+               "--jobs", help="Threads encoding GDS/OASIS tiles; 0 = the cores available.")] = 0,
+           plan: Annotated[bool, typer.Option(
+               "--plan", help="Only predict each format's size and time from a sample of tiles.")] = False,
            store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
     """Write a layout as a package (files + manifest.json + preview.png), verified by reading it back.
 
-    Example: labflow handoff export layout:fresnel-lens-f10 --format gds --format tiff -o lens-handoff
+    With --plan nothing is written: each format's predicted size and time, and exit 2 if a file would
+    not fit on the disk of -o. Example: labflow handoff export layout:fresnel-lens-f10 --format gds
+    --format tiff -o lens-handoff
     """
     from labflow.recipes.runner import run_recipe
 
     params = {"layout": layout, "out": str(out), "formats": format_ or ["gds"], "tile_mm": tile_mm,
               "zip": zip_, "force": force, "write_zero": write_zero, "layer_map": layer_map or [],
-              "oasis_cblock": oasis_cblock}
+              "oasis_cblock": oasis_cblock, "jobs": jobs}
+    if plan:
+        from labflow.recipes.handoff_export import plan as plan_export
+
+        predictions = plan_export(open_store(store), params)
+        if as_json:
+            print_json([{"format": p.format, "bytes": p.bytes, "seconds": p.seconds} for p in predictions])
+        for p in predictions if not as_json else []:
+            typer.echo(f"{p.format:6s} {p.bytes / 1e9:9.3f} GB  about {p.seconds:7.1f} s to encode (one job)")
+        return
     with progress_bar("handoff.export") as progress:
         result = run_recipe(open_store(store), "handoff.export", params, progress=progress)
     (rec,) = result.outputs

@@ -19,7 +19,8 @@ class Params:
     ``layer_map`` entries ``GRAY=LAYER[/DATATYPE]`` replace the default layer = gray, datatype 0;
     ``write_zero`` also writes gray 0 (unexposed) as polygons; ``force`` replaces an existing package
     (folder and zip) that labflow wrote, never a store nor a folder holding other files;
-    ``oasis_cblock`` packs the OASIS records into compressed CBLOCKs.
+    ``oasis_cblock`` packs the OASIS records into compressed CBLOCKs; ``jobs`` threads encode the
+    tiles (0: the cores this process may use; the files are the same bytes for any number).
     """
 
     layout: str
@@ -32,6 +33,7 @@ class Params:
     layer_map: tuple[str, ...] = ()
     name: str = ""
     oasis_cblock: bool = True
+    jobs: Annotated[int, Range(0, 1024, what="encoding threads (0: the cores available)")] = 0
 
 
 def _ancestors(store: Store, rec: Record) -> list[Record]:
@@ -95,17 +97,47 @@ def layout_source(store: Store, rec: Record):
                          "polarity": rec.metadata.get("polarity"), "writer": rec.metadata.get("writer")})
 
 
+def _options(store: Store, rec: Record, p: Params, columns: bool = True):
+    from labflow.handoff.layers import parse_layer_map
+    from labflow.handoff.package import ExportOptions
+
+    return ExportOptions(formats=tuple(p.formats), tile_mm=p.tile_mm, write_zero=p.write_zero,
+                         layer_map=parse_layer_map(p.layer_map) if p.layer_map else None, zip=p.zip,
+                         force=p.force, protected=(str(store.root),), oasis_compress=p.oasis_cblock,
+                         jobs=p.jobs,
+                         depth_columns=_depth_columns(store, rec, _ancestors(store, rec)) if columns else {})
+
+
+def plan(store: Store, params: dict[str, Any]):
+    """Each format's predicted size and time for these ``handoff.export`` parameters, checked against
+    the free space of the package's disk; nothing is written.
+
+    Returns
+    -------
+    list of labflow.handoff.plan.Prediction
+
+    Raises
+    ------
+    InputError
+        For bad parameters, and when a format's file would not fit on the disk.
+    """
+    from labflow.handoff.plan import check_fits, predict
+    from labflow.validate import fill
+
+    p = fill("recipe 'handoff.export'", Params, params)
+    rec = store.get(p.layout, "layout")
+    predictions = predict(layout_source(store, rec), _options(store, rec, p, columns=False))
+    check_fits(predictions, Path(p.out))
+    return predictions
+
+
 def run(ctx: RunContext, p: Params) -> None:
     """Write a layout as a handoff package (files, manifest.json, preview.png), verified by read-back."""
-    from labflow.handoff.layers import parse_layer_map
-    from labflow.handoff.package import MANIFEST, ExportOptions, export_package, sha256_file
+    from labflow.handoff.package import MANIFEST, export_package, sha256_file
 
     rec = ctx.input(p.layout, "layout")
     out = Path(p.out).resolve()
-    opt = ExportOptions(formats=tuple(p.formats), tile_mm=p.tile_mm, write_zero=p.write_zero,
-                        layer_map=parse_layer_map(p.layer_map) if p.layer_map else None, zip=p.zip,
-                        force=p.force, protected=(str(ctx.store.root),), oasis_compress=p.oasis_cblock,
-                        depth_columns=_depth_columns(ctx.store, rec, _ancestors(ctx.store, rec)))
+    opt = _options(ctx.store, rec, p)
     ctx.progress("writing", 0.0)
     manifest = export_package(layout_source(ctx.store, rec), out, opt, name=rec.name)
     ctx.progress("verified", 1.0)
