@@ -40,6 +40,11 @@ import numpy as np
 
 OUT = Path(__file__).parent / "results" / "handoff.json"
 LEVELS, PITCH, LAMBDA = 1024, 1e-6, 550e-9
+OASIS_NOTE = ("OASIS is written by labflow's streamed writer (labflow/io/oasis.py); its read-back still goes "
+              "through gdstk in a child process, which holds the whole geometry (~150 B per polygon), so "
+              "OASIS verification does not scale like the GDS one. The worst case's levels, (row + 2 col) "
+              "mod 1023 + 1, repeat at regular spacings, which OASIS repetitions exploit: its OASIS size is "
+              "not the worst an OASIS file can be")
 
 
 def lens_band(side: int, rows: slice, cols: slice = slice(None)) -> np.ndarray:
@@ -50,6 +55,14 @@ def lens_band(side: int, rows: slice, cols: slice = slice(None)) -> np.ndarray:
     x = (c + 0.5 - side / 2) * PITCH
     frac = ((y[:, None] ** 2 + x[None, :] ** 2) / (2 * LAMBDA * f)) % 1.0
     return np.minimum(np.floor(frac * LEVELS), LEVELS - 1).astype(np.uint16)
+
+
+def worst_band(side: int, rows: slice, cols: slice = slice(None)) -> np.ndarray:
+    """Rows of the worst case: every pixel differs from its left and upper neighbours (levels 1..1023),
+    so every pixel is its own rectangle."""
+    r = np.arange(rows.start, rows.stop)[:, None]
+    c = np.arange(side)[cols][None, :]
+    return ((r + 2 * c) % (LEVELS - 1) + 1).astype(np.uint16)
 
 
 def make(root: Path, side: int) -> dict:
@@ -65,20 +78,25 @@ def make(root: Path, side: int) -> dict:
     sub = lens_band(side, slice(0, 1000), slice(0, 1000))
     with store.writer("layout", "bench-corner", meta) as w:
         w.add_array("gray", sub, "1", pitch=(PITCH, PITCH))
+    if os.environ.get("BENCH_WORST"):
+        with store.writer("layout", "bench-worst", meta) as w:
+            sink = w.create_array("gray", (side, side), np.uint16, "1", pitch=(PITCH, PITCH))
+            for r in range(0, side, 1000):
+                sink[r:r + 1000, :] = worst_band(side, slice(r, min(r + 1000, side)))
     half = side // 2  # one quadrant, corner to centre: by symmetry the lens's bytes per pixel
     with store.writer("layout", "bench-quadrant", meta) as w:
         w.add_array("gray", lens_band(side, slice(0, half), slice(0, half)), "1", pitch=(PITCH, PITCH))
     return {"store": str(store.root)}
 
 
-def export(root: Path, fmt: str, layout: str = "layout:bench-lens") -> dict:
+def export(root: Path, fmt: str, layout: str = "layout:bench-lens", jobs: int = 0) -> dict:
     from labflow.recipes.runner import run_recipe
     from labflow.store import Store
 
-    out = root / f"pkg-{fmt}-{layout.split(':')[1]}"
+    out = root / f"pkg-{fmt}-{layout.split(':')[1]}-j{jobs}"
     t = time.perf_counter()
     result = run_recipe(Store.open(root / "labstore"), "handoff.export",
-                        {"layout": layout, "out": str(out), "formats": [fmt], "tile_mm": 1.0})
+                        {"layout": layout, "out": str(out), "formats": [fmt], "tile_mm": 1.0, "jobs": jobs})
     wall = time.perf_counter() - t
     manifest = json.loads((out / "manifest.json").read_text())
     f = manifest["files"][0]
@@ -96,7 +114,7 @@ def verify(root: Path) -> dict:
     from labflow.recipes.handoff_export import verify_against_store
 
     t = time.perf_counter()
-    report = verify_against_store(root / "pkg-gds-bench-lens", root / "labstore")
+    report = verify_against_store(root / "pkg-gds-bench-lens-j0", root / "labstore")
     return {"wall_s": time.perf_counter() - t, "ok": report.ok, "verdict": report.verdict}
 
 
@@ -106,13 +124,13 @@ HEAD = (struct.pack(">HBBh", 6, 0, 2, 600) + struct.pack(">HBB", 28, 1, 2) + byt
         + struct.pack(">HBB", 28, 5, 2) + bytes(24) + struct.pack(">HBB", 8, 6, 6) + b"TOPC")
 
 
-def bare(root: Path) -> dict:
+def bare(root: Path, layout: str = "layout:bench-lens") -> dict:
     """The floor: the same rectangles, packed by plain numpy into one flat cell and written."""
     from labflow.handoff.rects import rectangles
     from labflow.store import Store
 
     t, t_cpu = time.perf_counter(), time.process_time()
-    gray = Store.open(root / "labstore").get("layout:bench-lens").read("gray")
+    gray = Store.open(root / "labstore").get(layout).read("gray")
     h, w = gray.shape
     n = 0
     with open(root / "bare.gds", "wb") as f:
@@ -185,7 +203,39 @@ CASES = {"export-gds": lambda root: export(root, "gds"), "verify-gds": verify,
          "quadrant-oasis": lambda root: export(root, "oasis", "layout:bench-quadrant"),
          "quadrant-tiff": lambda root: export(root, "tiff", "layout:bench-quadrant"),
          "bare": bare, "naive-gdstk": naive,
+         "export-oasis": lambda root: export(root, "oasis"),
+         "export-gds-jobs-1": lambda root: export(root, "gds", jobs=1),
+         "export-gds-jobs-2": lambda root: export(root, "gds", jobs=2),
+         "worst-gds": lambda root: export(root, "gds", "layout:bench-worst"),
+         "worst-oasis": lambda root: export(root, "oasis", "layout:bench-worst"),
+         "worst-bare": lambda root: bare(root, "layout:bench-worst"),
          "labflow-sub": lambda root: export(root, "gds", "layout:bench-corner"), "labflow-gds-sub": gds_sub}
+
+
+def _targets(results: dict, px: int) -> dict:
+    """Each target of issue 24 this run measured: its value and whether it is met (None: not measured)."""
+    def get(case, key):
+        return results.get(case, {}).get(key)
+
+    def item(value, limit, unit):
+        return {"value": value, "limit": limit, "unit": unit,
+                "met": None if value is None else bool(value <= limit)}
+
+    worst, wbare, oas = (results.get(k, {}) for k in ("worst-gds", "worst-bare", "export-oasis"))
+    ratio = lambda a, b: a / b if a is not None and b else None  # noqa: E731
+    j1, j2 = get("export-gds-jobs-1", "write_s"), get("export-gds-jobs-2", "write_s")
+    return {
+        "pixels": px, "at_issue_size": px >= 10**8,
+        "worst_gds_export_with_verify_s": item(worst.get("wall_s"), 60, "s"),
+        "worst_gds_export_over_bare_writer": item(ratio(worst.get("wall_s"), wbare.get("wall_s")), 2.5, "x"),
+        "worst_gds_verify_over_write": item(ratio(worst.get("verify_s"), worst.get("write_s")), 1.5, "x"),
+        "worst_gds_peak_rss_gb": item(worst.get("peak_rss_bytes", 0) / 1e9 if worst else None, 2, "GB"),
+        "lens_gds_verify_over_write": item(ratio(get("export-gds", "verify_s"), get("export-gds", "write_s")),
+                                           1.5, "x"),
+        "oasis_export_with_verify_s": item(oas.get("wall_s"), 60, "s"),
+        "oasis_peak_rss_gb": item(oas.get("peak_rss_bytes", 0) / 1e9 if oas else None, 2, "GB"),
+        "gds_write_jobs_1_over_jobs_2": {"value": ratio(j1, j2), "jobs_1_write_s": j1, "jobs_2_write_s": j2},
+    }
 
 
 def child(case: str, root: Path, side: int) -> None:
@@ -203,17 +253,20 @@ def main() -> None:
     ap.add_argument("--case")
     ap.add_argument("--root")
     ap.add_argument("--cases", help="Comma-separated cases to re-run; the others are kept from the JSON.")
+    ap.add_argument("--out", default=str(OUT), help="The JSON to write (and to keep other cases from).")
     args = ap.parse_args()
+    out_path = Path(args.out)
     if args.case:
         child(args.case, Path(args.root), args.side)
         return
-    old = json.loads(OUT.read_text()) if args.cases and OUT.exists() else {}
+    old = json.loads(out_path.read_text()) if args.cases and out_path.exists() else {}
     results = dict(old.get("cases", {}))
     todo = args.cases.split(",") if args.cases else list(CASES)
     started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     command = " ".join(["python benchmarks/bench_handoff.py", *sys.argv[1:]])
+    uptime = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
     runs = old.get("runs", []) + [{"command": command, "cases": todo, "started": started,
-                                   "load_at_start": os.getloadavg()}]
+                                   "load_at_start": os.getloadavg(), "uptime_at_start": uptime}]
     with tempfile.TemporaryDirectory(dir=os.environ.get("BENCH_TMP")) as tmp:
         for case in ["make", *todo]:
             t = time.perf_counter()
@@ -225,7 +278,8 @@ def main() -> None:
             else:
                 results[case] = json.loads(proc.stdout.strip().splitlines()[-1])
             print(case, json.dumps(results[case])[:300], file=sys.stderr, flush=True)
-    g, b, n, sub = (results[k] for k in ("export-gds", "bare", "naive-gdstk", "labflow-sub"))
+    runs[-1]["uptime_at_end"] = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+    g, b, n, sub = (results.get(k, {}) for k in ("export-gds", "bare", "naive-gdstk", "labflow-sub"))
     gsub = results.get("labflow-gds-sub", {})
     px = args.side ** 2
 
@@ -236,9 +290,9 @@ def main() -> None:
         "gds_export_s": g.get("wall_s"), "gds_export_peak_rss_gb": g.get("peak_rss_bytes", 0) / 1e9,
         "gds_write_s": g.get("write_s"), "gds_write_cpu_s": g.get("write_cpu_s"),
         "gds_verify_in_export_s": g.get("verify_s"), "gds_verify_in_export_cpu_s": g.get("verify_cpu_s"),
-        "verify_cli_s": results["verify-gds"].get("wall_s"),
-        "verify_cli_cpu_s": results["verify-gds"].get("process_cpu_s"),
-        "verify_cli_peak_rss_gb": results["verify-gds"].get("peak_rss_bytes", 0) / 1e9,
+        "verify_cli_s": results.get("verify-gds", {}).get("wall_s"),
+        "verify_cli_cpu_s": results.get("verify-gds", {}).get("process_cpu_s"),
+        "verify_cli_peak_rss_gb": results.get("verify-gds", {}).get("peak_rss_bytes", 0) / 1e9,
         "targets": {"write_le_60_s": (g.get("write_s") or 1e9) <= 60,
                     "export_with_verify_le_60_s": (g.get("wall_s") or 1e9) <= 60,
                     "peak_rss_le_4_gb": g.get("peak_rss_bytes", 1e18) <= 4e9},
@@ -250,15 +304,15 @@ def main() -> None:
                                             "cpu_write": ratio(n.get("cpu_s"), sub.get("write_cpu_s")),
                                             "wall_with_verify": ratio(n.get("wall_s"), sub.get("wall_s"))},
         "formats": {k: {"s": results[k].get("wall_s"), "write_s": results[k].get("write_s"),
-                                      "write_cpu_s": results[k].get("write_cpu_s"),
-                                      "bytes_per_px": results[k].get("bytes_per_px"),
-                                      "peak_rss_gb": results[k].get("peak_rss_bytes", 0) / 1e9}
-                    for k in ("export-gds", "export-tiff", "quadrant-gds", "quadrant-oasis",
-                              "quadrant-tiff")},
-        "oasis_note": "OASIS goes through gdstk, which holds the whole geometry (~150 B per polygon): "
-                      "3.8e7 rectangles need over 10 GiB, so OASIS is measured on one quadrant (5 mm "
-                      "square, corner to centre, the same bytes per pixel by symmetry) beside GDS and "
-                      "TIFF of that quadrant",
+                        "verify_s": results[k].get("verify_s"),
+                        "write_cpu_s": results[k].get("write_cpu_s"),
+                        "verify_cpu_s": results[k].get("verify_cpu_s"),
+                        "bytes_per_px": results[k].get("bytes_per_px"),
+                        "peak_rss_gb": results[k].get("peak_rss_bytes", 0) / 1e9}
+                    for k in ("export-gds", "export-oasis", "export-tiff", "quadrant-gds", "quadrant-oasis",
+                              "quadrant-tiff", "worst-gds", "worst-oasis") if k in results},
+        "issue_24_targets": _targets(results, px),
+        "oasis_note": OASIS_NOTE,
     }
     doc = {"command": " ; ".join(r.get("command", "python benchmarks/bench_handoff.py") for r in runs),
            "runs": runs,
@@ -269,7 +323,7 @@ def main() -> None:
            "layout": {"side_px": args.side, "pitch_m": PITCH, "levels": LEVELS, "pixels": px,
                       "rectangles": b.get("rectangles")},
            "summary": summary, "cases": results}
-    OUT.write_text(json.dumps(doc, indent=2) + "\n")
+    out_path.write_text(json.dumps(doc, indent=2) + "\n")
     print(json.dumps(summary, indent=2))
 
 
