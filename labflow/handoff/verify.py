@@ -192,10 +192,20 @@ def _bulk_vector(path: Path, fmt: str, manifest: dict[str, Any], rep: FileReport
     return True
 
 
+def child_timeout_s(path: Path, manifest: dict[str, Any]) -> float:
+    """The vector child's time limit: that of a file of the manifest's polygons as 64-byte GDS elements
+    (at most one per pixel), or of the file's own size if larger, so that a compressed OASIS of many
+    rectangles gets the time its geometry needs, not the time its few bytes suggest."""
+    from labflow.handoff.import_vector import read_timeout_s
+
+    h, w = manifest["size_px"]
+    polygons = min(sum(int(r.get("polygons", 0)) for r in manifest["level_table"]), h * w)
+    return read_timeout_s(max(path.stat().st_size, 64 * polygons))
+
+
 def _check_vector(path: Path, fmt: str, manifest: dict[str, Any], rep: FileReport) -> np.ndarray | None:
     """The file checked and rasterised in a child process (:mod:`labflow.handoff.vector_check`)."""
     from labflow.child_process import ask_child
-    from labflow.handoff.import_vector import read_timeout_s
 
     with tempfile.TemporaryDirectory(prefix="labflow-verify-") as tmp:
         out = Path(tmp) / "gray.npy"
@@ -203,7 +213,7 @@ def _check_vector(path: Path, fmt: str, manifest: dict[str, Any], rep: FileRepor
                    "pitch_m": manifest["pitch_m"], "table": _table(manifest), "bbox_m": manifest["bbox_m"],
                    "written_levels": manifest["written_levels"], "out": str(out)}
         try:
-            reply = ask_child(CHECKER, request, read_timeout_s(path.stat().st_size),
+            reply = ask_child(CHECKER, request, child_timeout_s(path, manifest),
                               f"{fmt.upper()} {path.name}", "gdstk", "the file is damaged")
         except InputError as e:
             rep.problems.append(str(e))

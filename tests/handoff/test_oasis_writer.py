@@ -224,3 +224,15 @@ def test_the_cli_writes_cblocks_unless_told_not_to(tmp_path):
         assert np.array_equal(raster.gray, gray)
         sizes[flag] = path.stat().st_size
     assert sizes["--oasis-cblock"] < 0.8 * sizes["--no-oasis-cblock"]
+
+
+def test_verify_gives_a_compressed_oasis_the_time_its_geometry_needs(tmp_path):
+    from labflow.handoff.import_vector import read_timeout_s
+    from labflow.handoff.verify import child_timeout_s
+
+    gray = _grating()
+    path, manifest = _export(tmp_path, np.tile(gray, (4, 4)), 16, 0, True)
+    polygons = sum(r.get("polygons", 0) for r in manifest["level_table"])
+    assert 64 * polygons > 10 * path.stat().st_size  # far fewer bytes than its geometry
+    timeout = child_timeout_s(path, manifest)
+    assert timeout == read_timeout_s(64 * polygons) > read_timeout_s(path.stat().st_size)
