@@ -217,6 +217,10 @@ def _targets(results: dict, px: int) -> dict:
     def get(case, key):
         return results.get(case, {}).get(key)
 
+    def peak(case):
+        r = results.get(case)
+        return None if not r or "failed" in r else r.get("peak_rss_bytes", 0) / 1e9
+
     def item(value, limit, unit):
         return {"value": value, "limit": limit, "unit": unit,
                 "met": None if value is None else bool(value <= limit)}
@@ -229,11 +233,12 @@ def _targets(results: dict, px: int) -> dict:
         "worst_gds_export_with_verify_s": item(worst.get("wall_s"), 60, "s"),
         "worst_gds_export_over_bare_writer": item(ratio(worst.get("wall_s"), wbare.get("wall_s")), 2.5, "x"),
         "worst_gds_verify_over_write": item(ratio(worst.get("verify_s"), worst.get("write_s")), 1.5, "x"),
-        "worst_gds_peak_rss_gb": item(worst.get("peak_rss_bytes", 0) / 1e9 if worst else None, 2, "GB"),
+        "worst_gds_peak_rss_gb": item(peak("worst-gds"), 2, "GB"),
         "lens_gds_verify_over_write": item(ratio(get("export-gds", "verify_s"), get("export-gds", "write_s")),
                                            1.5, "x"),
-        "oasis_export_with_verify_s": item(oas.get("wall_s"), 60, "s"),
-        "oasis_peak_rss_gb": item(oas.get("peak_rss_bytes", 0) / 1e9 if oas else None, 2, "GB"),
+        "oasis_export_with_verify_s": {**item(oas.get("wall_s"), 60, "s"), **(
+            {"met": False, "failed": oas["failed"]} if "failed" in oas else {})},
+        "oasis_peak_rss_gb": item(peak("export-oasis"), 2, "GB"),
         "gds_write_jobs_1_over_jobs_2": {"value": ratio(j1, j2), "jobs_1_write_s": j1, "jobs_2_write_s": j2},
     }
 
