@@ -1,13 +1,13 @@
 """Export a layout as a writer-ready package folder: layout files, ``manifest.json``, ``preview.png``.
 
 The layout is read tile by tile through :class:`LayoutSource`, so memory stays bounded by one tile
-(plus one PNG/TIFF row band) whatever its size; OASIS is the exception, converted by gdstk from
-the package's GDS in memory. Everything is written into a hidden transaction folder beside the
-target, verified by reading it back (:func:`labflow.handoff.verify.verify_package`), zipped there
-where asked, and only then put in place, the folder and its zip as one unit
-(:mod:`labflow.handoff.swap`): a crash, a SIGKILL or a full disk never leaves a folder that looks
-complete, nor a folder and a zip of different exports, and ``--force`` replaces only a package
-labflow wrote.
+(plus one PNG/TIFF row band) whatever its size; GDS and OASIS are streamed from the same pass over
+the tiles (:mod:`labflow.io.gds`, :mod:`labflow.io.oasis`). Everything is written into a hidden
+transaction folder beside the target, verified by reading it back
+(:func:`labflow.handoff.verify.verify_package`), zipped there where asked, and only then put in
+place, the folder and its zip as one unit (:mod:`labflow.handoff.swap`): a crash, a SIGKILL or a
+full disk never leaves a folder that looks complete, nor a folder and a zip of different exports,
+and ``--force`` replaces only a package labflow wrote.
 
 Every file of the package is listed in the manifest's ``files`` with its size and sha256, the
 preview too (format ``"preview"``); only ``manifest.json`` itself is not. The manifest names the
@@ -16,6 +16,8 @@ zip written with it (``"zip"``), whose ``manifest.json`` holds the same bytes.
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import datetime as dt
 import hashlib
 import json
@@ -25,6 +27,7 @@ import shutil
 import time
 import zipfile
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_args
@@ -95,6 +98,8 @@ class ExportOptions:
     ``layer_map`` maps gray -> (layer, datatype); ``None`` puts gray g on layer g, datatype 0.
     ``depth_columns`` add level-table columns: name -> function of the used grays (metres).
     ``protected`` paths (the store) are never replaced, nor is a folder that holds one.
+    ``oasis_compress`` packs the OASIS records into CBLOCKs (DEFLATE). ``jobs`` threads encode
+    the tiles (0: :func:`default_jobs`); the files are the same bytes for any number.
     """
 
     formats: tuple[str, ...] = ("gds",)
@@ -105,6 +110,8 @@ class ExportOptions:
     force: bool = False
     protected: tuple[str, ...] = ()
     depth_columns: dict[str, Callable[[np.ndarray], np.ndarray]] = field(default_factory=dict)
+    oasis_compress: bool = True
+    jobs: int = 0
 
 
 def sha256_file(path: Path) -> str:
@@ -174,9 +181,78 @@ def _survey(src: LayoutSource) -> tuple[np.ndarray, np.ndarray, list[int] | None
     return counts, preview, bbox
 
 
-def _write_gds(path: Path, src: LayoutSource, opt: ExportOptions, name: str,
-               layer: np.ndarray, datatype: np.ndarray) -> dict[str, Any]:
+def default_jobs() -> int:
+    """The cores this process may run on (``os.sched_getaffinity``, else ``os.cpu_count``)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+@dataclass(frozen=True)
+class _Encoded:
+    """One tile's rectangles as file bytes: per-level counts, GDS elements, OASIS records."""
+
+    counts: np.ndarray
+    gds: bytes | None
+    oasis: bytes | None
+    rectangles: int
+    records: int
+
+
+def _encode_tile(block: np.ndarray, rows: int, cols: int, tile_h: int, pitch: tuple[int, int],
+                 levels: int, layer: np.ndarray, datatype: np.ndarray, opt: ExportOptions,
+                 formats: frozenset[str]) -> _Encoded:
+    """A tile (moved by ``rows``, ``cols`` pixels in a flat cell) encoded on its own: a pure function of
+    its pixels, so the bytes do not depend on which worker encodes it or when."""
+    from labflow.io.gds import pack_boundaries
+    from labflow.io.oasis import cblocks, rectangle_records
+
+    rects = tiled_rectangles(block, BLOCK, skip_zero=not opt.write_zero).shifted(rows, cols)
+    py, px = pitch
+    counts = np.bincount(rects.level, minlength=levels)
+    gds = oas = None
+    records = 0
+    if not len(rects):
+        return _Encoded(counts, gds, oas, 0, 0)
+    if "gds" in formats:
+        gds = pack_boundaries(rects.c0 * px, (tile_h - rects.r1) * py, rects.c1 * px,
+                              (tile_h - rects.r0) * py, layer[rects.level], datatype[rects.level]).tobytes()
+    if "oasis" in formats:
+        data, starts = rectangle_records(rects.level, rects.c0, tile_h - rects.r1, rects.c1 - rects.c0,
+                                         rects.r1 - rects.r0, (py, px), layer, datatype)
+        oas = cblocks(data, starts) if opt.oasis_compress else data.tobytes()
+        records = starts.size - 1
+    return _Encoded(counts, gds, oas, len(rects), records)
+
+
+def _encoded_tiles(src: LayoutSource, tile: tuple[int, int], jobs: int, encode: Callable[..., _Encoded]
+                   ) -> Iterator[tuple[slice, slice, tuple[int, ...], _Encoded]]:
+    """``encode(block, ri, ci)`` of every tile, in the layout's tile order, computed by ``jobs`` threads
+    (numpy's sorts and array passes and zlib release the GIL); at most ``2 jobs`` tiles wait at once."""
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        waiting: collections.deque = collections.deque()
+        for (ri, ci), block in src.tiles(tile):
+            block = np.asarray(block)
+            waiting.append((ri, ci, block.shape, pool.submit(encode, block, ri, ci)))
+            if len(waiting) > 2 * jobs:
+                ri, ci, shape, job = waiting.popleft()
+                yield ri, ci, shape, job.result()
+        while waiting:
+            ri, ci, shape, job = waiting.popleft()
+            yield ri, ci, shape, job.result()
+
+
+def _write_vector(paths: dict[str, Path], src: LayoutSource, opt: ExportOptions, name: str,
+                  layer: np.ndarray, datatype: np.ndarray, now: dt.datetime | None = None) -> dict[str, Any]:
+    """The GDS and/or OASIS files (``paths``: format -> path) in one pass over the layout's tiles.
+
+    Both hold the same cells: one per tile placed once in the top cell, or one flat cell. Tiles
+    are encoded by ``opt.jobs`` threads and written in order by this one, so the files are the
+    same bytes for any number of jobs (the GDS's dates are ``now``, default the present).
+    """
     from labflow.io.gds import GdsWriter, cell_name
+    from labflow.io.oasis import OasisWriter
 
     grid = Grid.from_layout(src.shape, src.pitch_m)
     py, px = grid.pitch
@@ -186,34 +262,49 @@ def _write_gds(path: Path, src: LayoutSource, opt: ExportOptions, name: str,
     top = cell_name(name)[:20]
     polygons = np.zeros(src.levels, np.int64)
     refs: list[tuple[str, int, int]] = []
-    with open(path, "wb") as f:
-        gw = GdsWriter(f, "LABFLOW")
+    formats = frozenset(paths)
+
+    def encode(block: np.ndarray, ri: slice, ci: slice) -> _Encoded:
+        rows, cols, tile_h = (ri.start, ci.start, h) if flat else (0, 0, block.shape[0])
+        return _encode_tile(block, rows, cols, tile_h, (py, px), src.levels, layer, datatype, opt, formats)
+
+    with contextlib.ExitStack() as stack:
+        gds = oas = None
+        if "gds" in paths:
+            gds = GdsWriter(stack.enter_context(open(paths["gds"], "wb")), "LABFLOW", now)
+        if "oasis" in paths:
+            oas = OasisWriter(stack.enter_context(open(paths["oasis"], "wb")), compress=opt.oasis_compress)
+        writers = [w for w in (gds, oas) if w is not None]
         if flat:
-            gw.begin_cell(top)
-        for (ri, ci), block in src.tiles((BLOCK, BLOCK) if flat else tile):
-            rects = tiled_rectangles(np.asarray(block), BLOCK, skip_zero=not opt.write_zero)
-            if not len(rects):
+            for w in writers:
+                w.begin_cell(top)
+        jobs = opt.jobs or default_jobs()
+        for ri, ci, _, done in _encoded_tiles(src, (BLOCK, BLOCK) if flat else tile, jobs, encode):
+            if not done.rectangles:
                 continue
-            polygons += np.bincount(rects.level, minlength=src.levels)
-            if flat:
-                rects = rects.shifted(ri.start, ci.start)
-                tile_h = h
-            else:
-                tile_h = block.shape[0]
-                cell = f"{top}_R{ri.start // tile[0]}_C{ci.start // tile[1]}"
-                gw.begin_cell(cell)
-                refs.append((cell, ci.start * px, (h - ri.stop) * py))  # the tile's lower-left corner
-            gw.rectangles(rects.c0 * px, (tile_h - rects.r1) * py, rects.c1 * px, (tile_h - rects.r0) * py,
-                          layer[rects.level], datatype[rects.level])
+            polygons += done.counts
             if not flat:
-                gw.end_cell()
+                cell = f"{top}_R{ri.start // tile[0]}_C{ci.start // tile[1]}"
+                for w in writers:
+                    w.begin_cell(cell)
+                refs.append((cell, ci.start * px, (h - ri.stop) * py))  # the tile's lower-left corner
+            if gds is not None and done.gds is not None:
+                gds.packed(done.gds, done.rectangles)
+            if oas is not None and done.oasis is not None:
+                oas.encoded(done.oasis, done.records)
+            if not flat:
+                for w in writers:
+                    w.end_cell()
         if not flat:
-            gw.begin_cell(top)
-            for cell, x, y in refs:
-                gw.reference(cell, x, y)
-        gw.close()
-    return {"top_cell": top, "tile_px": None if flat else list(tile), "cells": len(gw.cells),
-            "references": gw.references, "polygons_per_level": polygons}
+            for w in writers:
+                w.begin_cell(top)
+                for cell, x, y in refs:
+                    w.reference(cell, x, y)
+        for w in writers:
+            w.close()
+    first = writers[0]
+    return {"top_cell": top, "tile_px": None if flat else list(tile), "cells": len(first.cells),
+            "references": first.references, "polygons_per_level": polygons}
 
 
 def _write_bitmap(path: Path, fmt: str, src: LayoutSource) -> None:
@@ -366,18 +457,10 @@ def _write_into(tmp: Path, src: LayoutSource, opt: ExportOptions, name: str,
     if vector:
         layer, datatype = layer_tables(src.levels, opt.layer_map,
                                        used if opt.write_zero else used[used != 0])
-        gds_path = tmp / f"{stem}.gds"
-        gds_info = _write_gds(gds_path, src, opt, name, layer, datatype)
+        paths: dict[str, Path] = {f: tmp / f"{stem}{SUFFIX[f]}" for f in ("gds", "oasis") if f in opt.formats}
+        gds_info = _write_vector(paths, src, opt, name, layer, datatype)
         polygons = gds_info.pop("polygons_per_level")
-        if "oasis" in opt.formats:
-            import gdstk
-
-            gdstk.read_gds(str(gds_path)).write_oas(str(tmp / f"{stem}.oas"), validation="crc32")
-            files.append({"path": f"{stem}.oas", "format": "oasis"})
-        if "gds" in opt.formats:
-            files.insert(0, {"path": f"{stem}.gds", "format": "gds"})
-        else:
-            gds_path.unlink()
+        files += [{"path": p.name, "format": f} for f, p in paths.items()]
     for fmt in (f for f in opt.formats if f not in ("gds", "oasis")):
         path = tmp / f"{stem}{SUFFIX[fmt]}"
         _write_bitmap(path, fmt, src)
