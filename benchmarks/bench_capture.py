@@ -89,7 +89,7 @@ def report_generation(repeat: int) -> dict:
 
     from labflow.capture.compare import compare, pixel_integrate
     from labflow.capture.synthetic import SensorModel, psf_scene, render_mosaic, write_dng
-    from labflow.recipes.runner import run_recipe
+    from labflow.recipes._runtime.runner import run_recipe
     from labflow.report.psf_report import Restorations, build
     from labflow.store import Array, Store
 

@@ -72,7 +72,7 @@ def make(root: Path, side: int) -> dict:
 
 
 def export(root: Path, fmt: str, layout: str = "layout:bench-lens") -> dict:
-    from labflow.recipes.runner import run_recipe
+    from labflow.recipes._runtime.runner import run_recipe
     from labflow.store import Store
 
     out = root / f"pkg-{fmt}-{layout.split(':')[1]}"

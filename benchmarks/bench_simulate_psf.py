@@ -68,7 +68,7 @@ def in_memory(store, layout) -> None:
 def case(side: int, mode: str) -> dict:
     import torch
 
-    from labflow.recipes.runner import run_recipe
+    from labflow.recipes._runtime.runner import run_recipe
     from labflow.store import Store
 
     torch.set_num_threads(1)

@@ -60,7 +60,7 @@ def _write(results: dict, out: Path) -> None:
 def main() -> None:
     import torch
 
-    from labflow.recipes.runner import run_recipe
+    from labflow.recipes._runtime.runner import run_recipe
     from labflow.store import Store
 
     parser = argparse.ArgumentParser()

@@ -9,7 +9,7 @@ The rule, the same for every output path of the CLI:
   labflow did not write; a command with ``--force`` also needs that flag to replace it;
 - the file is written under a hidden temporary name in the same folder, flushed to disk, and
   renamed over the path (:func:`stage`, :func:`place`), so a reader sees the old file or the new
-  one, never part of one. :func:`labflow.recipes.runner.run_recipe` stages a run's files before it
+  one, never part of one. :func:`labflow.recipes._runtime.runner.run_recipe` stages a run's files before it
   commits the run's records and renames them after: a file that cannot be written stores nothing.
 """
 

@@ -26,7 +26,7 @@ Numbers without a ``Range`` follow rules stated once here:
 
 Sizes whose memory depends on several fields (a grid of ``n`` pixels at ``r`` times finer) are
 checked against the machine's memory by the owner's ``memory_bytes()`` estimate
-(:func:`labflow.recipes.params.check_memory`), after these rules.
+(:func:`labflow.recipes._runtime.params.check_memory`), after these rules.
 
 Entry points, one coercer: :func:`fill` builds a dataclass from mappings (a recipe file, then
 ``--set`` flags), refusing unknown keys with the allowed ones; :func:`check_fields`, called from a

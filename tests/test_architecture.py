@@ -137,7 +137,7 @@ def test_recipes_only_wire_records():
 def test_every_recipe_module_is_registered_or_infrastructure():
     """A module in labflow/recipes is a registered recipe or named infrastructure, so the rule above
     cannot be dodged by a helper module that no registry entry names."""
-    from labflow.recipes.registry import RECIPES as REGISTERED
+    from labflow.recipes._runtime.registry import RECIPES as REGISTERED
 
     registered = {module.rsplit(".", 1)[1] for module in REGISTERED.values()}
     assert {p.stem for p in RECIPES.glob("*.py")} <= registered | RECIPE_INFRASTRUCTURE
@@ -147,7 +147,7 @@ def test_the_recipe_rule_finds_what_it_states(tmp_path):
     """The checker itself: each kind of finding on a small module, and none on plumbing."""
     bad = tmp_path / "bad.py"
     bad.write_text("import cv2\nimport numpy as np\nfrom labflow.recipes.layout_import import read\n"
-                   "from labflow.recipes.runner import RunContext\n"
+                   "from labflow.recipes._runtime.runner import RunContext\n"
                    "def run(ctx, p):\n    z = np.rint(x)\n    y = x.mean(axis=0)\n"
                    "    for i in range(3):\n        pass\n    w = [a for a in range(2)]\n    v = a @ b\n"
                    "    ok = np.stack([np.asarray(x, np.float32)]).astype(np.uint16).max()\n"

@@ -42,7 +42,7 @@ def test_the_library_implements_exactly_the_listed_choices():
     ("capture.ingest", "role", choices.CaptureRole),
 ])
 def test_recipes_type_their_choices_with_the_one_list(recipe, field, choice):
-    from labflow.recipes.registry import load_recipe
+    from labflow.recipes._runtime.registry import load_recipe
 
     assert typing.get_type_hints(load_recipe(recipe).Params)[field] == choice
 

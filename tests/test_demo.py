@@ -69,7 +69,7 @@ def test_demo_runs_the_loop_and_its_focus_is_airy(tmp_path, monkeypatch):
     assert layout.metadata["extra"]["quantisation_max_m"] <= cal.read("quantisation_error_m").max() + 1e-12
     # a design deeper than the calibrated curve reaches is refused, and nothing is stored
     from labflow.errors import InputError
-    from labflow.recipes.runner import run_recipe
+    from labflow.recipes._runtime.runner import run_recipe
     (deep,) = run_recipe(store, "design.fresnel-lens", {"name": "ir-lens", "design_wavelength_m": 1.55e-6,
                                                         "diameter_m": 1e-4}).outputs
     before = len(store.log())

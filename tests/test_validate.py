@@ -151,8 +151,8 @@ def _sites():
     from labflow.litho.physical import GaussianBlur
     from labflow.litho.registry import build_model
     from labflow.optics.grid import Grid
-    from labflow.recipes.params import build_params
-    from labflow.recipes.registry import load_recipe
+    from labflow.recipes._runtime.params import build_params
+    from labflow.recipes._runtime.registry import load_recipe
 
     def recipe(name, key, base=None):
         return lambda v: build_params(name, load_recipe(name).Params, base or {}, {key: v})

@@ -156,7 +156,7 @@ def run_and_print(store: Path, name: str, *layers: dict[str, Any], as_json: bool
     adds a few words (with units) after each output in the text form. ``files``
     (:class:`labflow.outputs.OutputFile`) are written with the run, or not at all.
     """
-    from labflow.recipes.runner import run_recipe
+    from labflow.recipes._runtime.runner import run_recipe
 
     s = open_store(store)
     with progress_bar(name) as progress:

@@ -42,8 +42,8 @@ def design_hologram(
 
     Example: labflow design hologram --target cat.png --litho litho_model:neural-r8 --steps 2000
     """
-    from labflow.recipes.params import parse_overrides
-    from labflow.recipes.runner import run_recipe
+    from labflow.recipes._runtime.params import parse_overrides
+    from labflow.recipes._runtime.runner import run_recipe
     from labflow.units import parse_length
 
     params = {"target": target, "litho": litho, "method": method, "steps": steps, "name": name,
@@ -66,8 +66,8 @@ def _cross_table(recipe_file: Path, recipe: str, key: str, set_: list[str] | Non
     """Run a cross-evaluation recipe file; print its table (``{key: {...}}`` with --json)."""
     from labflow.errors import InputError
     from labflow.outputs import HTML, OutputFile, check_output
-    from labflow.recipes.params import parse_overrides
-    from labflow.recipes.runner import load_recipe_file, run_recipe
+    from labflow.recipes._runtime.params import parse_overrides
+    from labflow.recipes._runtime.runner import load_recipe_file, run_recipe
 
     files = []
     if output is not None:  # checked before any work; written with the run's records, or neither
@@ -134,8 +134,8 @@ def design_imaging(
     Example: labflow design imaging --focal-length 50mm --aperture 2mm --litho litho_model:neural-r8
     (then: labflow report write report:imaging-lens.report@latest -o lens.html)
     """
-    from labflow.recipes.params import parse_overrides
-    from labflow.recipes.runner import run_recipe
+    from labflow.recipes._runtime.params import parse_overrides
+    from labflow.recipes._runtime.runner import run_recipe
     from labflow.units import parse_length
 
     params = {"focal_length_m": parse_length(focal_length, "--focal-length"),

@@ -45,7 +45,7 @@ def export(layout: Annotated[str, typer.Argument(help="layout record to hand off
 
     Example: labflow handoff export layout:fresnel-lens-f10 --format gds --format tiff -o lens-handoff
     """
-    from labflow.recipes.runner import run_recipe
+    from labflow.recipes._runtime.runner import run_recipe
 
     params = {"layout": layout, "out": str(out), "formats": format_ or ["gds"], "tile_mm": tile_mm,
               "zip": zip_, "force": force, "write_zero": write_zero, "layer_map": layer_map or []}

@@ -51,7 +51,7 @@ def litho_train(dataset: Annotated[str, typer.Option(help="dataset record of ali
 
     Example: labflow litho train --dataset dataset:pairs --model neural --set max_epochs=50
     """
-    from labflow.recipes.params import parse_overrides
+    from labflow.recipes._runtime.params import parse_overrides
 
     run_and_print(store, "litho.train", {"dataset": dataset, "model": model}, parse_overrides(set_ or []),
          as_json=as_json)
@@ -66,7 +66,7 @@ def calibrate_contrast(scan: Annotated[str, typer.Option(help="Step-wedge scan r
 
     Example: labflow calibrate contrast-curve --scan afm_scan:wedge-on-step-wedge --wedge layout:step-wedge
     """
-    from labflow.recipes.params import parse_overrides
+    from labflow.recipes._runtime.params import parse_overrides
 
     run_and_print(store, "calibrate.contrast-curve", {"scan": scan, "wedge": wedge},
                   parse_overrides(set_ or []), as_json=as_json)
@@ -95,7 +95,7 @@ def layout_step_wedge(pitch: Annotated[str, typer.Option(help="Writer pixel pitc
 
     Example: labflow layout step-wedge --pitch 1um --set patch_px=64 --set gap_px=32
     """
-    from labflow.recipes.params import parse_overrides
+    from labflow.recipes._runtime.params import parse_overrides
     from labflow.units import parse_length
 
     run_and_print(store, "layout.step-wedge", {"pitch_m": parse_length(pitch, "--pitch"), "levels": levels,

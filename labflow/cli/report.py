@@ -41,8 +41,8 @@ def report_psf(measured: Annotated[str, typer.Option(help="psf_capture record of
     Example: labflow report psf --measured psf_capture:spot --simulated simulation:lens -o report.html
     """
     from labflow.outputs import OutputFile
-    from labflow.recipes.params import parse_overrides
-    from labflow.recipes.runner import run_recipe
+    from labflow.recipes._runtime.params import parse_overrides
+    from labflow.recipes._runtime.runner import run_recipe
     from labflow.report.psf_report import metrics_json
 
     page, data = _check_outputs(output, store)  # refuse a bad -o before any work

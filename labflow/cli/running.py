@@ -18,7 +18,7 @@ def recipes(as_json: JsonOpt = False) -> None:
     """
     import dataclasses
 
-    from labflow.recipes.registry import load_recipe, recipe_names, summary
+    from labflow.recipes._runtime.registry import load_recipe, recipe_names, summary
 
     def default(f: dataclasses.Field) -> Any:
         if f.default is not dataclasses.MISSING:
@@ -50,8 +50,8 @@ def run(recipe_file: Annotated[Path, typer.Argument(help="Recipe TOML file.")],
 
     Example: labflow run recipes/fresnel_lens.toml --set focal_length_m=0.05
     """
-    from labflow.recipes.params import parse_overrides
-    from labflow.recipes.runner import load_recipe_file
+    from labflow.recipes._runtime.params import parse_overrides
+    from labflow.recipes._runtime.runner import load_recipe_file
 
     name, params = load_recipe_file(recipe_file)
     run_and_print(store, name, params, parse_overrides(set_ or []), as_json=as_json)

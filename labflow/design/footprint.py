@@ -1,7 +1,7 @@
 """Peak memory estimates of the designs and trainings, bytes, from their sizes alone (nothing allocated).
 
 Recipes refuse parameters whose estimate exceeds the memory available before any work starts
-(:func:`labflow.recipes.params.check_memory`). Each figure is a per-sample cost times a sample count;
+(:func:`labflow.recipes._runtime.params.check_memory`). Each figure is a per-sample cost times a sample count;
 the per-sample costs were read from the runs' ``peak_memory_bytes`` (above the memory at start) and
 rounded up, so an estimate errs towards refusing: a conventional ``design.hologram`` of 1536² px
 peaked 844 MB and of 512² px 341 MB, ~240 B per added simulation pixel; ``design.imaging`` of a

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from labflow.errors import InputError
-from labflow.recipes.runner import RunContext
+from labflow.recipes._runtime.runner import RunContext
 from labflow.store import Array
 
 
@@ -30,7 +30,7 @@ class Params:
 
 def parse_step(text: str) -> dict[str, Any]:
     """``"polynomial:order=2"`` to ``{"name": "polynomial", "order": 2}``."""
-    from labflow.recipes.params import parse_overrides
+    from labflow.recipes._runtime.params import parse_overrides
 
     name, _, args = text.partition(":")
     if not name.strip():

@@ -7,7 +7,7 @@ from typing import Annotated
 
 from labflow.choices import Motion
 from labflow.errors import InputError
-from labflow.recipes.runner import RunContext
+from labflow.recipes._runtime.runner import RunContext
 from labflow.store import Array
 from labflow.validate import FRACTION, Range
 
@@ -36,7 +36,7 @@ def run(ctx: RunContext, p: Params) -> None:
     import numpy as np
 
     from labflow.afm.register import overlay, register, sample_on_layout
-    from labflow.recipes.params import require_memory
+    from labflow.recipes._runtime.params import require_memory
 
     scan = ctx.input(p.scan, "afm_scan")
     layout = ctx.input(p.layout, "layout")

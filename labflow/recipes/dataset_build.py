@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from labflow.errors import InputError
-from labflow.recipes.runner import RunContext
+from labflow.recipes._runtime.runner import RunContext
 from labflow.store import Array
 
 
@@ -35,7 +35,7 @@ def run(ctx: RunContext, p: Params) -> None:
     import numpy as np
 
     from labflow.afm.pairs import Cropping, cut_pairs
-    from labflow.recipes.inputs import written_depth
+    from labflow.recipes._runtime.inputs import written_depth
 
     cropping = Cropping(p.input_pitch_m, p.output_pitch_m, p.crop_px, p.stride_px)
     inputs, targets, pairs = [], [], []

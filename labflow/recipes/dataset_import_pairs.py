@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from labflow.errors import InputError
-from labflow.recipes.runner import RunContext
+from labflow.recipes._runtime.runner import RunContext
 from labflow.store import Array
 
 

@@ -8,9 +8,9 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from labflow.choices import HologramMethod
 from labflow.errors import InputError, NotFoundError
-from labflow.recipes.checkpoints import checkpoint_name, load_checkpoint, save_checkpoint
-from labflow.recipes.inputs import litho_stage, resolve_material, writer_levels
-from labflow.recipes.runner import RunContext
+from labflow.recipes._runtime.checkpoints import checkpoint_name, load_checkpoint, save_checkpoint
+from labflow.recipes._runtime.inputs import litho_stage, resolve_material, writer_levels
+from labflow.recipes._runtime.runner import RunContext
 from labflow.store import Array, Record
 from labflow.validate import POSITIVE, Range
 
@@ -139,7 +139,7 @@ def run(ctx: RunContext, p: Params) -> None:
     from labflow.design.forward import DesignForward, quantise
     from labflow.design.hologram import LossNotFinite, design_hologram, gs_heights, random_heights, score
     from labflow.optics.thin_element import wave_height
-    from labflow.recipes.params import as_config, require_memory
+    from labflow.recipes._runtime.params import as_config, require_memory
 
     if p.device == "cuda" and not torch.cuda.is_available():
         raise InputError("design.hologram: device = 'cuda' but torch sees no CUDA device; use 'auto' or "

@@ -16,10 +16,10 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from labflow.errors import InputError
-from labflow.recipes.checkpoints import load_checkpoint, save_checkpoint
-from labflow.recipes.inputs import litho_stage, resolve_material, writer_levels
-from labflow.recipes.params import as_config
-from labflow.recipes.runner import RunContext
+from labflow.recipes._runtime.checkpoints import load_checkpoint, save_checkpoint
+from labflow.recipes._runtime.inputs import litho_stage, resolve_material, writer_levels
+from labflow.recipes._runtime.params import as_config
+from labflow.recipes._runtime.runner import RunContext
 from labflow.store import Array
 from labflow.validate import POSITIVE, Range
 

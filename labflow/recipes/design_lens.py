@@ -11,8 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from labflow.recipes.inputs import resolve_material
-from labflow.recipes.runner import RunContext
+from labflow.recipes._runtime.inputs import resolve_material
+from labflow.recipes._runtime.runner import RunContext
 
 TILE_PX = 1024  # tile side, samples: ~60 MB of float64 planes in flight
 CHUNK_PX = 256  # HDF5 chunk side of height and phase (512 KiB float64): tiles cover whole chunks

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Annotated
 
 from labflow.errors import InputError
-from labflow.recipes.cross_tables import TableParams, put_model, put_table, target_of
-from labflow.recipes.runner import RunContext
+from labflow.recipes._runtime.cross_tables import TableParams, put_model, put_table, target_of
+from labflow.recipes._runtime.runner import RunContext
 from labflow.validate import POSITIVE
 
 if TYPE_CHECKING:
@@ -82,7 +82,7 @@ def run(ctx: RunContext, p: Params) -> None:
     from labflow.design.tables import PAPER_S2, Designing, Setup, Training, table_s2
     from labflow.litho.train import TrainConfig
     from labflow.optics import get_material
-    from labflow.recipes.params import as_config
+    from labflow.recipes._runtime.params import as_config
     from labflow.synthetic import true_litho
 
     setup = Setup(p.design_pitch_m, p.simulation_pitch_m, p.r, get_material(p.material), p.wavelength_m,

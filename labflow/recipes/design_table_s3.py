@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from labflow.recipes.cross_tables import TableParams, put_model, put_table, target_of
-from labflow.recipes.runner import RunContext
+from labflow.recipes._runtime.cross_tables import TableParams, put_model, put_table, target_of
+from labflow.recipes._runtime.runner import RunContext
 
 
 @dataclass(frozen=True)
@@ -31,7 +31,7 @@ def run(ctx: RunContext, p: Params) -> None:
     from labflow.design.tables import PAPER_S3, Designing, Setup, Training, table_s3
     from labflow.litho.train import TrainConfig
     from labflow.optics import get_material
-    from labflow.recipes.params import as_config
+    from labflow.recipes._runtime.params import as_config
     from labflow.synthetic import true_litho
 
     setup = Setup(p.design_pitch_m, p.simulation_pitch_m, p.r, get_material(p.material), p.wavelength_m,

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 from labflow.choices import ExportFormat
-from labflow.recipes.runner import RunContext
+from labflow.recipes._runtime.runner import RunContext
 from labflow.store import Record, Store
 from labflow.validate import Range
 

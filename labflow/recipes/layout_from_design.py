@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from labflow.recipes.runner import RunContext
+from labflow.recipes._runtime.runner import RunContext
 
 TILE_PX = 1024  # tile side, samples: ~40 MB of float64 depth, error and levels in flight
 CHUNK_PX = 512  # HDF5 chunk side of gray (512 KiB uint16): tiles cover whole chunks
@@ -41,7 +41,7 @@ def run(ctx: RunContext, p: Params) -> None:
     import numpy as np
 
     from labflow.litho.levels import curve_level_map, deepest, linear_level_map, quantise_tiles
-    from labflow.recipes.inputs import contrast_curve
+    from labflow.recipes._runtime.inputs import contrast_curve
 
     design = ctx.input(p.design, "design")
     curve, cal = contrast_curve(ctx, p.calibration) if p.calibration else (None, None)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from labflow.choices import Polarity
 from labflow.errors import InputError
-from labflow.recipes.runner import RunContext
+from labflow.recipes._runtime.runner import RunContext
 from labflow.store import Array
 
 

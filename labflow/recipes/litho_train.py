@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Annotated, Any, ClassVar
 from labflow.choices import LithoModelName
 from labflow.errors import InputError
 from labflow.litho.train_config import TrainConfig
-from labflow.recipes.runner import RunContext
+from labflow.recipes._runtime.runner import RunContext
 from labflow.store import Array
 from labflow.validate import Range
 
@@ -61,7 +61,7 @@ class Params(TrainConfig):
 def _require_memory(p: Params, r: int, output_pitch: list[float]) -> None:
     """Refuse a training whose step, at the dataset's ratio ``r``, needs more memory than is available."""
     from labflow.design.footprint import blur_bytes, training_bytes
-    from labflow.recipes.params import require_memory
+    from labflow.recipes._runtime.params import require_memory
 
     if p.model == "neural":
         need = training_bytes(p.batch, p.crop, r, p.f0, p.fi, p.n_blocks)

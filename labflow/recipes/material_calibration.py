@@ -2,7 +2,7 @@
 
 Recipes that take a ``material`` accept a preset name (``OrmoComp``, ``fused silica``, …) or a
 reference to such a record (``calibration:my-resist``), resolved by
-:func:`labflow.recipes.inputs.resolve_material`.
+:func:`labflow.recipes._runtime.inputs.resolve_material`.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from pathlib import Path
 
 from labflow.choices import MaterialModel
 from labflow.errors import InputError
-from labflow.recipes.runner import RunContext
+from labflow.recipes._runtime.runner import RunContext
 from labflow.store import Array
 
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Annotated
 
 from labflow.errors import InputError
-from labflow.recipes.runner import RunContext
+from labflow.recipes._runtime.runner import RunContext
 from labflow.store import Array, Record
 from labflow.validate import POSITIVE
 

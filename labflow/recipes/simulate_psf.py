@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from labflow.errors import InputError
-from labflow.recipes.inputs import depth_source, resolve_material
-from labflow.recipes.runner import RunContext
+from labflow.recipes._runtime.inputs import depth_source, resolve_material
+from labflow.recipes._runtime.runner import RunContext
 
 
 @dataclass(frozen=True)

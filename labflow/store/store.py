@@ -307,7 +307,7 @@ class Store:
         file is renamed into place, the last one last, and all are entered into the catalog in
         one transaction. A process killed before the last rename leaves files that the next
         writer deletes (their batch never finished); killed after it, the next writer enters
-        them all. :func:`labflow.recipes.runner.run_recipe` puts a run's outputs and its ``run``
+        them all. :func:`labflow.recipes._runtime.runner.run_recipe` puts a run's outputs and its ``run``
         record (last) in one batch, so no output is ever stored without its run.
         """
         try:

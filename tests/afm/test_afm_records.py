@@ -13,7 +13,7 @@ import pytest
 
 from labflow.afm.precision import needs_float64, storage_precision
 from labflow.io.afm import read_afm
-from labflow.recipes.runner import run_recipe
+from labflow.recipes._runtime.runner import run_recipe
 from labflow.store import Store
 from labflow.store.bundle import export_bundle, import_bundle
 

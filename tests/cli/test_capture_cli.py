@@ -38,7 +38,7 @@ def test_real_dng_becomes_a_psf_capture(shared_data, tmp_path):
     assert m["white_balance_source"] == "as_shot"
     image = rec.read("image")
     assert image.dtype == np.uint16 and image.shape == (2176, 4128) and rec.arrays["image"].units == "DN"
-    from labflow.recipes.inputs import frame_from_record
+    from labflow.recipes._runtime.inputs import frame_from_record
     assert frame_from_record(rec).pattern == "RGGB"
 
 

@@ -71,9 +71,9 @@ def test_refusals_exit_2_and_a_tampered_package_exits_1(store, tmp_path):
 def test_the_recipe_file_names_the_recipe_and_known_parameters():
     from pathlib import Path
 
-    from labflow.recipes.params import build_params
-    from labflow.recipes.registry import load_recipe
-    from labflow.recipes.runner import load_recipe_file
+    from labflow.recipes._runtime.params import build_params
+    from labflow.recipes._runtime.registry import load_recipe
+    from labflow.recipes._runtime.runner import load_recipe_file
 
     name, params = load_recipe_file(Path(__file__).parents[2] / "recipes" / "handoff.toml")
     p = build_params(name, load_recipe(name).Params, params)

@@ -32,7 +32,7 @@ def test_measured_csv_becomes_a_material_recipes_can_use(tmp_path):
     rec = store.get("calibration:silica")
     # the data are a 3-term Sellmeier rounded to 6 digits: the fit must reach the rounding, 5e-7
     assert rec.metadata["quality"]["rms_residual"] < 2e-6
-    from labflow.recipes.inputs import material_from_record
+    from labflow.recipes._runtime.inputs import material_from_record
     model = material_from_record(rec)
     assert float(model.n(587.6e-9)) == pytest.approx(1.4585, abs=1e-4)  # Malitson's n_d
     np.testing.assert_allclose(rec.read("n_fitted"), rec.read("n_measured"), atol=5e-6)

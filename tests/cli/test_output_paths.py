@@ -17,7 +17,7 @@ import pytest
 from typer.testing import CliRunner
 
 from labflow.cli import app
-from labflow.recipes import runner
+from labflow.recipes._runtime import runner
 from labflow.store import Array, Store
 from tests.conftest import design_meta
 

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from labflow.cli import app
 from labflow.errors import InputError
-from labflow.recipes.runner import load_recipe_file, run_recipe
+from labflow.recipes._runtime.runner import load_recipe_file, run_recipe
 from labflow.store import Store
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -108,8 +108,8 @@ def test_cli_designs_and_refuses_in_one_line(store, target_png, litho, tmp_path)
 
 @pytest.mark.parametrize("path", sorted((ROOT / "recipes").glob("hologram_*.toml")))
 def test_recipe_files_parse(path):
-    from labflow.recipes.params import build_params
-    from labflow.recipes.registry import load_recipe
+    from labflow.recipes._runtime.params import build_params
+    from labflow.recipes._runtime.registry import load_recipe
 
     name, params = load_recipe_file(path)
     build_params(name, load_recipe(name).Params, params)

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from labflow.cli import app
 from labflow.errors import InputError
-from labflow.recipes.runner import load_recipe_file, run_recipe
+from labflow.recipes._runtime.runner import load_recipe_file, run_recipe
 from labflow.store import Store
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -136,9 +136,9 @@ def test_refusals_are_one_line_exit_2_and_store_nothing(store, litho, args, mess
 def test_the_paper_recipe_file_is_complete_and_valid(monkeypatch):
     """Every key known and every value in range. Its 2 mm aperture at 250 nm is 8000² simulation px,
     some 34 GB by the recipe's estimate: valid on a 128 GB machine, refused in one line on a 24 GB one."""
-    from labflow.recipes import params as recipe_params
+    from labflow.recipes._runtime import params as recipe_params
+    from labflow.recipes._runtime.params import build_params
     from labflow.recipes.design_imaging import Params
-    from labflow.recipes.params import build_params
 
     name, params = load_recipe_file(ROOT / "recipes" / "imaging_lens.toml")
     monkeypatch.setattr(recipe_params, "available_memory_bytes", lambda: 24 * 10**9)

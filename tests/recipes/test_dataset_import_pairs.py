@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from labflow.errors import InputError
-from labflow.recipes.runner import run_recipe
+from labflow.recipes._runtime.runner import run_recipe
 from labflow.store import Store
 
 

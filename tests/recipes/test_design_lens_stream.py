@@ -23,7 +23,7 @@ from labflow.optics.materials import ORMOCOMP
 from labflow.optics.sampling import check_phase_gradient
 from labflow.optics.thin_element import lens_phase
 from labflow.recipes import design_lens
-from labflow.recipes.runner import run_recipe
+from labflow.recipes._runtime.runner import run_recipe
 from labflow.store import Store
 from tests.conftest import EXACT_MALLOC
 
@@ -99,7 +99,7 @@ CHILD = textwrap.dedent("""
     import numpy as np
     import labflow.store.writer as writer
     from labflow.recipes import design_lens
-    from labflow.recipes.runner import run_recipe
+    from labflow.recipes._runtime.runner import run_recipe
     from labflow.store import Store
 
     root, headroom, side = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])

@@ -11,7 +11,7 @@ from labflow.litho import levels as levels_module
 from labflow.litho.contrast_curve import fit_contrast_curve
 from labflow.litho.levels import quantise_linear, quantise_through
 from labflow.recipes import layout_from_design
-from labflow.recipes.runner import run_recipe
+from labflow.recipes._runtime.runner import run_recipe
 from labflow.store import Array, Store
 from tests.conftest import design_meta
 

@@ -22,10 +22,10 @@ from labflow.litho.contrast_curve import ContrastCurve, fit_contrast_curve
 from labflow.litho.registry import build_model
 from labflow.litho.step_wedge import step_wedge, wedge_from_table
 from labflow.litho.train import TrainConfig, train
-from labflow.recipes.inputs import load_litho_model, written_depth
-from labflow.recipes.params import build_params
-from labflow.recipes.registry import load_recipe
-from labflow.recipes.runner import RunContext, load_recipe_file, run_recipe
+from labflow.recipes._runtime.inputs import load_litho_model, written_depth
+from labflow.recipes._runtime.params import build_params
+from labflow.recipes._runtime.registry import load_recipe
+from labflow.recipes._runtime.runner import RunContext, load_recipe_file, run_recipe
 from labflow.store import Array, Store
 
 ROOT = Path(__file__).resolve().parents[2]

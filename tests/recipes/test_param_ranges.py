@@ -11,8 +11,8 @@ from typer.testing import CliRunner
 
 from labflow.cli import app
 from labflow.errors import InputError
-from labflow.recipes.params import build_params
-from labflow.recipes.registry import load_recipe, recipe_names
+from labflow.recipes._runtime.params import build_params
+from labflow.recipes._runtime.registry import load_recipe, recipe_names
 from labflow.store import Store
 from labflow.units import parse_length
 
@@ -94,7 +94,7 @@ GB = 10**9
 @pytest.fixture()
 def memory(monkeypatch):
     """This machine has 8 GB available, whatever it really has; no recipe's ``run`` starts."""
-    from labflow.recipes import params, runner
+    from labflow.recipes._runtime import params, runner
 
     monkeypatch.setattr(params, "available_memory_bytes", lambda: 8 * GB, raising=False)
     real, started = runner.load_recipe, []
@@ -152,7 +152,7 @@ def test_a_size_known_only_from_the_inputs_is_refused_in_run_before_the_design(t
     """design.hologram sizes its design from the target image: checked once it is read, before any grid."""
     import numpy as np
 
-    from labflow.recipes import params
+    from labflow.recipes._runtime import params
 
     monkeypatch.setattr(params, "available_memory_bytes", lambda: 10**6, raising=False)
     np.save(tmp_path / "t.npy", np.ones((64, 64), np.float32))
@@ -164,7 +164,7 @@ def test_a_size_known_only_from_the_inputs_is_refused_in_run_before_the_design(t
 
 
 def test_available_memory_is_read_from_proc_meminfo():
-    from labflow.recipes.params import available_memory_bytes
+    from labflow.recipes._runtime.params import available_memory_bytes
 
     meminfo = Path("/proc/meminfo")
     if not meminfo.is_file():
@@ -257,7 +257,8 @@ def test_every_numeric_parameter_at_an_absurd_value_is_refused_in_one_line_or_co
 ])
 def test_a_training_step_too_large_at_the_datasets_ratio_is_refused(monkeypatch, model, setting, message):
     """litho.train knows its ratio only from the dataset: checked there, before the model is built."""
-    from labflow.recipes import litho_train, params
+    from labflow.recipes import litho_train
+    from labflow.recipes._runtime import params
 
     monkeypatch.setattr(params, "available_memory_bytes", lambda: 8 * GB, raising=False)
     p = build_params("litho.train", litho_train.Params, {"dataset": "x", "model": model}, setting)

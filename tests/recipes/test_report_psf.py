@@ -17,8 +17,8 @@ from labflow.capture.synthetic import SensorModel, psf_scene, render_mosaic, wri
 from labflow.cli import app
 from labflow.compat import tomllib
 from labflow.errors import InputError
-from labflow.recipes.params import build_params
-from labflow.recipes.runner import run_recipe
+from labflow.recipes._runtime.params import build_params
+from labflow.recipes._runtime.runner import run_recipe
 from labflow.store import Array, Store
 from tests.conftest import EXACT_MALLOC
 
@@ -176,7 +176,7 @@ def test_cli_wrote_the_page_and_its_json_and_lineage_reaches_the_inputs(lab):
 CHILD = textwrap.dedent("""
     import json, resource, sys
     import numpy as np
-    from labflow.recipes.runner import run_recipe
+    from labflow.recipes._runtime.runner import run_recipe
     from labflow.store import Store
 
     root, headroom, shape = sys.argv[1], int(sys.argv[2]), tuple(json.loads(sys.argv[3]))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from labflow import memory
-from labflow.recipes import runner
+from labflow.recipes._runtime import runner
 from labflow.store import Array
 from tests.conftest import design_meta
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from labflow.errors import InputError, StoreError
-from labflow.recipes import runner
+from labflow.recipes._runtime import runner
 from labflow.store import Array, Store
 from tests.conftest import design_meta
 
@@ -102,7 +102,7 @@ def test_a_process_killed_between_renames_leaves_no_output_without_its_run(store
         import os, sys
         sys.path.insert(0, {str(ROOT)!r})
         import labflow.store.store as st
-        from labflow.recipes import runner
+        from labflow.recipes._runtime import runner
         from tests.recipes.test_runner_atomic import Params, _run
         import types
         runner.load_recipe = lambda name: types.SimpleNamespace(Params=Params, run=_run)

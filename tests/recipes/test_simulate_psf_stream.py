@@ -20,7 +20,7 @@ from labflow.errors import StoreError
 from labflow.optics import ORMOCOMP, Grid, angular_spectrum, padded_shape, transmission
 from labflow.optics.sampling import SamplingWarning
 from labflow.optics.streaming import angular_spectrum_streamed
-from labflow.recipes.runner import run_recipe
+from labflow.recipes._runtime.runner import run_recipe
 from labflow.store import Array, Store
 from labflow.store.hashing import array_digest, c_order_bands, digest_blocks
 from tests.conftest import EXACT_MALLOC
@@ -149,7 +149,7 @@ CHILD = textwrap.dedent("""
     import json, resource, sys
     import numpy as np
     import labflow.store.writer as writer
-    from labflow.recipes.runner import run_recipe
+    from labflow.recipes._runtime.runner import run_recipe
     from labflow.store import Store
 
     root, headroom, side = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])

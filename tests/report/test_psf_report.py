@@ -69,7 +69,7 @@ def test_the_cli_does_not_import_matplotlib():
 def small_lab(tmp_path_factory):
     """A store with a Gaussian simulation and two point-source captures of it: one exposed, one clipped."""
     from labflow.capture.synthetic import SensorModel, psf_scene, render_mosaic, write_dng
-    from labflow.recipes.runner import run_recipe
+    from labflow.recipes._runtime.runner import run_recipe
     from labflow.store import Array, Store
     from tests.recipes.test_report_psf import PIXEL, SIGMA, SIM_PITCH, simulated, truth_on_sensor
 

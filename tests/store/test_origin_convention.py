@@ -7,7 +7,7 @@ import h5py
 import numpy as np
 
 from labflow.optics import Grid
-from labflow.recipes.runner import run_recipe
+from labflow.recipes._runtime.runner import run_recipe
 from labflow.store import Array
 from tests.conftest import design_meta
 

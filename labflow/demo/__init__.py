@@ -14,7 +14,7 @@
    upsampling on a test scan that neither trained them nor chose their epoch.
 4. Hologram: a 64² far-field hologram is designed through each of the three models
    (``design.hologram``) and every design is evaluated under every model and under the synthetic
-   fabrication itself (Table S2's cross-evaluation, :mod:`labflow.demo_hologram`).
+   fabrication itself (Table S2's cross-evaluation, :mod:`labflow.demo.hologram`).
 5. Capture and compare: the "fabricated" lens (its simulated PSF with a little scatter added) is
    photographed as a point source and as a test chart on a synthetic Bayer sensor, written as DNG
    files, ingested, and its measured PSF reported against the simulated one (``report.psf``).
@@ -73,7 +73,7 @@ class _Demo:
 
     def run(self, name: str, params: dict[str, Any]):
         from labflow.optics import SamplingWarning
-        from labflow.recipes.runner import run_recipe
+        from labflow.recipes._runtime.runner import run_recipe
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", SamplingWarning)  # windows are sized for what is shown
@@ -277,7 +277,7 @@ def _one_torch_thread():
 
 
 def _run(demo: _Demo, say: Callable[[str], Any]) -> dict[str, Any]:
-    from labflow.demo_hologram import design_holograms
+    from labflow.demo.hologram import design_holograms
     from labflow.store.bundle import export_bundle
     from labflow.synthetic import ContrastTruth, fabrication_litho
 
@@ -355,7 +355,7 @@ def _litho_section(rep, store, litho: dict) -> None:
 
 def _report(demo: _Demo, lens: dict, calib: dict, litho: dict, hologram: dict, verify, n_bundle: int,
             capture: dict) -> Path:
-    from labflow.demo_hologram import hologram_section
+    from labflow.demo.hologram import hologram_section
     from labflow.report.html import Report
 
     store = demo.store

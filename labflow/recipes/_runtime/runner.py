@@ -24,8 +24,8 @@ from labflow.compat import tomllib
 from labflow.errors import InputError, StoreError, reason
 from labflow.memory import PeakMemory
 from labflow.outputs import OutputFile, output_error, place, stage
-from labflow.recipes.params import as_config, build_params
-from labflow.recipes.registry import load_recipe
+from labflow.recipes._runtime.params import as_config, build_params
+from labflow.recipes._runtime.registry import load_recipe
 from labflow.store import Array, Record, Store
 from labflow.store.record import ArrayInfo
 from labflow.store.store import now_utc

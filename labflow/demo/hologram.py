@@ -64,7 +64,7 @@ def design_holograms(demo, models: dict[str, Any], material, wavelength_m: float
 
     from labflow.design.crosseval import cross_evaluate
     from labflow.design.forward import DesignForward, LithoStage
-    from labflow.recipes.inputs import load_litho_model, material_from_record
+    from labflow.recipes._runtime.inputs import load_litho_model, material_from_record
 
     path = demo.root / "hologram-target.png"
     cv2.imwrite(str(path), target_image())

@@ -12,7 +12,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from labflow.errors import InputError
-from labflow.recipes.runner import RunContext
+from labflow.recipes._runtime.runner import RunContext
 from labflow.store import Array, Record
 
 if TYPE_CHECKING:
