@@ -1,7 +1,7 @@
 """The ``labflow`` console script: Ctrl-C at any moment ends it with one line and exit code 130.
 
-Before a command starts (importing the CLI and building its options take a while) nothing can
-have been stored, so an interrupt then exits at once. While the command runs, Python's usual
+Before a command starts nothing can have been stored, so an interrupt then exits at once
+(:func:`labflow.interrupt.guard_start_up`). While the command runs, Python's usual
 KeyboardInterrupt lets every writer discard its temporary file, and the CLI reports what had
 been stored. After it finished, an interrupt is ignored: the exit runs its course.
 """
@@ -11,22 +11,14 @@ from __future__ import annotations
 import os
 import signal
 
-INTERRUPTED = 130  # 128 + SIGINT, as shells report it
+from labflow import interrupt
 
-
-def _exit_at_once(message: bytes):
-    def handler(signum: int, frame: object) -> None:
-        os.write(2, message)
-        os._exit(INTERRUPTED)
-    return handler
-
-
-at_start_up = _exit_at_once(b"labflow: interrupted during start-up; nothing was stored\n")
+INTERRUPTED = interrupt.INTERRUPTED
 
 
 def main() -> None:
     """Entry point of the ``labflow`` command."""
-    signal.signal(signal.SIGINT, at_start_up)
+    interrupt.guard_start_up()
     from labflow.cli import app  # the CLI's group restores Python's handler when a command starts
 
     try:
@@ -36,7 +28,6 @@ def main() -> None:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
     except KeyboardInterrupt:  # Ctrl-C as the command ended, before the line above took effect
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-        from labflow.cli.common import _interrupted_message, _stored
-
-        os.write(2, f"labflow: {_interrupted_message(_stored())}\n".encode())
+        stored = interrupt.committed_in_this_process()
+        os.write(2, f"labflow: {interrupt.interrupted_message(stored)}\n".encode())
         raise SystemExit(INTERRUPTED) from None

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import signal
 import sys
 import warnings
 from collections.abc import Callable, Iterator, Sequence
@@ -14,13 +13,12 @@ from typing import Annotated, Any, Optional
 import typer
 from typer.core import TyperGroup
 
-from labflow import console
+from labflow import interrupt
 from labflow.errors import LabflowError, reason
 
-# click's exceptions, or those of the copy of click that newer typer vendors
-_click_errors = sys.modules[typer.BadParameter.__module__]
-ClickException = _click_errors.ClickException
-_NoArgsIsHelp = getattr(_click_errors, "NoArgsIsHelpError", ())
+# click's base exception, or that of the copy of click that newer typer vendors: a base of typer's own
+ClickException: type[Exception] = next(c for c in typer.BadParameter.__mro__
+                                       if c.__name__ == "ClickException")
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
@@ -32,7 +30,7 @@ def _usage_error(e: Any) -> typer.Exit:
 
     ``e`` is a ClickException of whichever click typer uses, a class found at run time (above).
     """
-    if isinstance(e, _NoArgsIsHelp):  # a bare group: its help, as asked
+    if type(e).__name__ == "NoArgsIsHelpError":  # a bare group (click >= 8.2): its help, as asked
         raise e
     ctx = getattr(e, "ctx", None)
     hint = f"; see `{ctx.command_path} --help`" if ctx is not None else ""
@@ -57,9 +55,8 @@ class _Group(TyperGroup):
             raise _usage_error(e) from None
 
     def invoke(self, ctx: typer.Context) -> Any:  # type: ignore[override]  # as parse_args
-        if signal.getsignal(signal.SIGINT) is console.at_start_up:  # the command starts now
-            signal.signal(signal.SIGINT, signal.default_int_handler)
-        before = len(_stored())
+        interrupt.command_starts()
+        before = len(interrupt.committed_in_this_process())
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("default")
@@ -73,7 +70,8 @@ class _Group(TyperGroup):
         except ClickException as e:
             raise _usage_error(e) from None
         except KeyboardInterrupt:
-            typer.echo(f"labflow: {_interrupted_message(_stored()[before:])}", err=True)
+            stored = interrupt.committed_in_this_process()[before:]
+            typer.echo(f"labflow: {interrupt.interrupted_message(stored)}", err=True)
             raise typer.Exit(130) from None
         except BrokenPipeError:  # output piped into `head` and the like: stop quietly
             sys.stderr.close()
@@ -82,20 +80,6 @@ class _Group(TyperGroup):
             where = f"{e.filename}: " if getattr(e, "filename", None) else ""
             typer.echo(f"labflow: error: {where}{reason(e)}", err=True)
             raise typer.Exit(2) from None
-
-
-def _stored() -> list[str]:
-    """Refs of the records this process stored (none where the store was never imported)."""
-    store = sys.modules.get("labflow.store.store")
-    return store.committed_in_this_process() if store else []
-
-
-def _interrupted_message(stored: list[str]) -> str:
-    """What an interrupted command stored: nothing, or the records committed before Ctrl-C."""
-    if not stored:
-        return "interrupted; nothing was stored"
-    return (f"interrupted; {len(stored)} record(s) had been stored before it and are kept: "
-            f"{', '.join(stored[:5])}{' ...' if len(stored) > 5 else ''}")
 
 
 app = typer.Typer(cls=_Group, no_args_is_help=True, add_completion=False, help=(

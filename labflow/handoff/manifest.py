@@ -1,4 +1,11 @@
-"""A handoff package's ``manifest.json`` read as hostile input: every field typed and bounded, or refused.
+"""A handoff package's ``manifest.json``: its file names, the layout it describes, and its reading.
+
+The names both the writer (:mod:`labflow.handoff.package`) and the reader
+(:mod:`labflow.handoff.verify`) use live here, below both: ``MANIFEST``, ``PREVIEW``, the
+:class:`LayoutSource` a package is exported from and checked against, :func:`sha256_file` and the
+preview's sampling (:func:`preview_of`).
+
+The manifest is read as hostile input: every field typed and bounded, or refused.
 
 Only the fields labflow writes are accepted, each of the type and range it writes; the free ones
 (``created``, ``lineage``, ``timing_s``, ``verification``, extra level-table columns) are only
@@ -8,9 +15,13 @@ typed. What the values must equal (the layout record, or the package's own pixel
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import re
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, get_args
 
 import numpy as np
@@ -20,6 +31,9 @@ from labflow.errors import InputError
 from labflow.handoff.grid import DBU_M, USER_UNIT_M
 from labflow.validate import check_pitch
 
+MANIFEST = "manifest.json"
+PREVIEW = "preview.png"
+PREVIEW_PX = 1024  # the preview's longest side, pixels at most
 MAX_MANIFEST_BYTES = 32 << 20
 MAX_LEVELS = 65536
 MAX_LAYER = 32767
@@ -34,6 +48,58 @@ KEYS = {"format", "format_version", "created", "layout", "lineage", "pitch_m", "
         "bbox_m", "polarity", "levels", "writer", "orientation", "written_levels", "level_table", "files",
         "zip", "gds", "timing_s", "verification"}
 REQUIRED = KEYS - {"gds", "timing_s", "verification"}
+
+
+Tiles = Callable[[tuple[int, int]], Iterator[tuple[tuple[slice, slice], np.ndarray]]]
+
+
+@dataclass(frozen=True)
+class LayoutSource:
+    """A layout to export, read through ``tiles`` (e.g. ``lambda t: record.tiles("gray", t)``).
+
+    Attributes
+    ----------
+    shape : tuple of int
+        (rows, columns); row 0 is the top edge as the writer sees it.
+    pitch_m : tuple of float
+        (dy, dx), metres.
+    levels : int
+        Gray levels ``L`` (values 0..L-1).
+    dtype : str
+        The stored dtype (the content hash is over these bytes).
+    sha256 : str
+        Digest of the gray array's bytes (C order, little-endian), as the store records it.
+    info : dict
+        Manifest fields from the record: ``id``, ``ref``, ``lineage``, ``polarity``, ``writer``.
+    """
+
+    shape: tuple[int, int]
+    pitch_m: tuple[float, float]
+    levels: int
+    dtype: str
+    sha256: str
+    tiles: Tiles
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def sha256_file(path: Path) -> str:
+    """sha256 (hex) of a file, read in 4 MiB chunks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 22):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def preview_of(gray: np.ndarray, levels: int) -> np.ndarray:
+    """The 8-bit preview of a gray image: every ``step``-th pixel (at most 1024 a side), scaled to 0..255."""
+    step = max(1, math.ceil(max(gray.shape) / PREVIEW_PX))
+    return preview_bytes(np.asarray(gray[::step, ::step], np.int64), levels)
+
+
+def preview_bytes(sample: np.ndarray, levels: int) -> np.ndarray:
+    """Gray levels 0..levels-1 scaled to the preview's 8 bits, 0..255."""
+    return np.rint(sample * (255 / max(levels - 1, 1))).astype(np.uint8)
 
 
 class Bad(Exception):

@@ -17,14 +17,13 @@ zip written with it (``"zip"``), whose ``manifest.json`` holds the same bytes.
 from __future__ import annotations
 
 import datetime as dt
-import hashlib
 import json
 import math
 import os
 import shutil
 import time
 import zipfile
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_args
@@ -35,6 +34,15 @@ from labflow.choices import ExportFormat
 from labflow.errors import InputError
 from labflow.handoff.grid import DBU_M, USER_UNIT_M, Grid
 from labflow.handoff.layers import layer_tables
+from labflow.handoff.manifest import (  # noqa: F401  (MANIFEST, sha256_file: the package's names)
+    MANIFEST,
+    PREVIEW,
+    PREVIEW_PX,
+    LayoutSource,
+    preview_bytes,
+    preview_of,
+    sha256_file,
+)
 from labflow.handoff.rects import check_gray, tiled_rectangles
 from labflow.handoff.swap import (
     READY,
@@ -48,44 +56,10 @@ from labflow.handoff.swap import (
 
 FORMATS: tuple[str, ...] = get_args(ExportFormat)
 SUFFIX = {"gds": ".gds", "oasis": ".oas", "tiff": ".tif", "png": ".png", "bmp": ".bmp"}
-MANIFEST = "manifest.json"
-PREVIEW = "preview.png"
 FORMAT_VERSION = 2  # 2: the preview is a listed file and the manifest names its zip
 MAX_CELLS_AND_REFS = 8192  # Heidelberg DWL 66 conversion rule
 BLOCK = 1024  # rectangles are found in blocks of at most this many pixels a side
 BAND_BYTES = 1 << 24  # bitmap row bands, bytes of gray levels per band
-PREVIEW_PX = 1024
-
-Tiles = Callable[[tuple[int, int]], Iterator[tuple[tuple[slice, slice], np.ndarray]]]
-
-
-@dataclass(frozen=True)
-class LayoutSource:
-    """A layout to export, read through ``tiles`` (e.g. ``lambda t: record.tiles("gray", t)``).
-
-    Attributes
-    ----------
-    shape : tuple of int
-        (rows, columns); row 0 is the top edge as the writer sees it.
-    pitch_m : tuple of float
-        (dy, dx), metres.
-    levels : int
-        Gray levels ``L`` (values 0..L-1).
-    dtype : str
-        The stored dtype (the content hash is over these bytes).
-    sha256 : str
-        Digest of the gray array's bytes (C order, little-endian), as the store records it.
-    info : dict
-        Manifest fields from the record: ``id``, ``ref``, ``lineage``, ``polarity``, ``writer``.
-    """
-
-    shape: tuple[int, int]
-    pitch_m: tuple[float, float]
-    levels: int
-    dtype: str
-    sha256: str
-    tiles: Tiles
-    info: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -105,15 +79,6 @@ class ExportOptions:
     force: bool = False
     protected: tuple[str, ...] = ()
     depth_columns: dict[str, Callable[[np.ndarray], np.ndarray]] = field(default_factory=dict)
-
-
-def sha256_file(path: Path) -> str:
-    """sha256 (hex) of a file, read in 4 MiB chunks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while chunk := f.read(1 << 22):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def plan_tiles(shape: tuple[int, int], pitch_m: tuple[float, float], tile_mm: float) -> tuple[int, int]:
@@ -259,16 +224,6 @@ def _zip(folder: Path, target: Path) -> None:
                              f"free disk space and export again")
 
 
-def preview_of(gray: np.ndarray, levels: int) -> np.ndarray:
-    """The 8-bit preview of a gray image: every ``step``-th pixel (at most 1024 a side), scaled to 0..255."""
-    step = max(1, math.ceil(max(gray.shape) / PREVIEW_PX))
-    return _preview_bytes(np.asarray(gray[::step, ::step], np.int64), levels)
-
-
-def _preview_bytes(sample: np.ndarray, levels: int) -> np.ndarray:
-    return np.rint(sample * (255 / max(levels - 1, 1))).astype(np.uint8)
-
-
 def _cpu_s() -> float:
     """CPU seconds of this process and its finished children (verify reads GDS/OASIS in a child)."""
     return float(sum(os.times()[:4]))
@@ -382,7 +337,7 @@ def _write_into(tmp: Path, src: LayoutSource, opt: ExportOptions, name: str,
         path = tmp / f"{stem}{SUFFIX[fmt]}"
         _write_bitmap(path, fmt, src)
         files.append({"path": path.name, "format": fmt})
-    write_png(tmp / PREVIEW, preview.shape, [_preview_bytes(preview, src.levels)], bits=8)
+    write_png(tmp / PREVIEW, preview.shape, [preview_bytes(preview, src.levels)], bits=8)
     files.append({"path": PREVIEW, "format": "preview"})
     for entry in files:
         p = tmp / entry["path"]

@@ -38,15 +38,13 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from labflow.errors import InputError
+from labflow.handoff.manifest import MANIFEST, MAX_MANIFEST_BYTES, PREVIEW
 from labflow.machine import pid_alive
 
-MANIFEST = "manifest.json"
-PREVIEW = "preview.png"
 STORE_MARK = "labflow-store.json"
 JOURNAL = "labflow-export.json"
 READY = "READY"
 ENTRIES = frozenset({JOURNAL, READY, "new", "new.zip", "old", "old.zip"})
-MAX_MANIFEST_BYTES = 32 << 20
 
 
 def transaction_name(target: Path) -> str:

@@ -44,8 +44,16 @@ import numpy as np
 
 from labflow.errors import InputError
 from labflow.handoff.bitmap_check import read_bitmap
-from labflow.handoff.manifest import MAX_MANIFEST_BYTES, max_file_bytes, parse_manifest
-from labflow.handoff.package import MANIFEST, PREVIEW, LayoutSource, preview_of, sha256_file
+from labflow.handoff.manifest import (
+    MANIFEST,
+    MAX_MANIFEST_BYTES,
+    PREVIEW,
+    LayoutSource,
+    max_file_bytes,
+    parse_manifest,
+    preview_of,
+    sha256_file,
+)
 from labflow.handoff.swap import pending, zip_manifest_bytes
 
 CHECKER = [sys.executable, "-m", "labflow.handoff.vector_check"]

@@ -154,7 +154,7 @@ def import_bundle(store: Store, path: Path) -> tuple[list[str], list[str]]:
         raise InputError(f"bundle file {path} does not exist; give a file made by `labflow export-bundle`")
     staged = _stage_in_child(store, Path(path))
     stored: list[str] = []
-    store._commit_many(staged, stored)
+    store.commit_files(staged, stored)
     ids = [h["id"] for h, _ in staged]
     return [i for i in ids if i in stored], [i for i in ids if i not in stored]
 
@@ -198,7 +198,7 @@ def stage_bundle(store: Store, path: Path) -> list[tuple[dict[str, Any], Path]]:
     Returns
     -------
     list of (header, temporary file)
-        Parents before children, ready for :meth:`Store._commit_many`.
+        Parents before children, ready for :meth:`Store.commit_files`.
 
     Raises
     ------

@@ -35,9 +35,9 @@ import hdf5plugin  # noqa: E402,F401  (registers the Blosc2 filter with HDF5 for
 import numpy as np  # noqa: E402
 
 from labflow.errors import InputError, IntegrityError, reason  # noqa: E402
-from labflow.store.record import ENTRY  # noqa: E402
 
 FORMAT_VERSION = 1
+ENTRY = "entry"  # the NeXus entry group that holds a record's header and arrays
 CODECS = {
     "blosc2-lz4": lambda: {**hdf5plugin.Blosc2("lz4", 5, hdf5plugin.Blosc2.SHUFFLE), "fletcher32": True},
     "gzip": lambda: {"compression": "gzip", "compression_opts": 4, "shuffle": True, "fletcher32": True},

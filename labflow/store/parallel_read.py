@@ -28,7 +28,8 @@ import numpy as np
 
 from labflow.store import blosc2_frame, h5layout  # noqa: F401  (h5layout registers the filter first)
 from labflow.store.fletcher32 import fletcher32_matches
-from labflow.store.record import THREADED_READ_MIN_BYTES as MIN_BYTES
+
+MIN_BYTES = 8 << 20  # smaller arrays read through h5py (as quick: no threads to start)
 
 BLOSC2_FILTER = 32026  # the HDF5 filter id registered for Blosc2
 

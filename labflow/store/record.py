@@ -14,9 +14,8 @@ import h5py
 import numpy as np
 
 from labflow.errors import IntegrityError, NotFoundError, reason
-
-ENTRY = "entry"
-THREADED_READ_MIN_BYTES = 8 << 20  # smaller arrays read through h5py (as quick: no threads to start)
+from labflow.store import parallel_read
+from labflow.store.h5layout import ENTRY
 
 
 @dataclass(frozen=True)
@@ -116,10 +115,8 @@ class Record:
         info = self._info(name)
         out = np.empty(info.shape, dtype=np.dtype(info.dtype))
         with self.open(name) as ds:
-            if out.nbytes >= THREADED_READ_MIN_BYTES:
-                from labflow.store.parallel_read import read_parallel
-
-                if read_parallel(self.path, ds, out):
+            if out.nbytes >= parallel_read.MIN_BYTES:
+                if parallel_read.read_parallel(self.path, ds, out):
                     return out
             if out.size:
                 ds.read_direct(out)

@@ -31,7 +31,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from labflow import __version__
+from labflow import __version__, interrupt
 from labflow.errors import IntegrityError, NotFoundError, SchemaError, StoreError, article, reason
 from labflow.machine import pid_alive
 from labflow.store import audit, h5layout
@@ -48,22 +48,13 @@ MARKER = "labflow-store.json"
 _BATCH_TABLE = "CREATE TABLE IF NOT EXISTS pending_batch (path TEXT PRIMARY KEY, last TEXT NOT NULL)"
 STORE_FORMAT = 1
 
-_committed_here: list[str] = []
-
-
 def _note_committed(headers: Sequence[Mapping[str, Any]]) -> None:
-    for h in headers:
-        ref = f"{h['kind']}:{h['name']}@{h['version']}"
-        if ref not in _committed_here:
-            _committed_here.append(ref)
+    interrupt.note_committed(f"{h['kind']}:{h['name']}@{h['version']}" for h in headers)
 
 
-def committed_in_this_process() -> list[str]:
-    """Refs (kind:name@version) of the records this process has stored so far.
-
-    What an interrupted command reports as kept.
-    """
-    return list(_committed_here)
+committed_in_this_process = interrupt.committed_in_this_process
+"""Refs (kind:name@version) of the records this process has stored so far: what an interrupted
+command reports as kept."""
 
 
 @dataclass(frozen=True)
@@ -289,11 +280,10 @@ class Store:
     def scratch_path(self) -> Path:
         """A fresh path for a temporary working file in the store's ``tmp/`` (same disk as the records).
 
-        The caller deletes it; if the process dies first, the next writer's recovery does.
+        The caller deletes it; if the process dies first, the next writer's recovery does. A
+        :class:`~labflow.store.writer.RecordWriter` writes its record here before
+        :meth:`commit_files` moves it into place.
         """
-        return self._new_temp_path()
-
-    def _new_temp_path(self) -> Path:
         self.tmp_dir.mkdir(exist_ok=True)
         return self.tmp_dir / f"{self.tmp_prefix}{secrets.token_hex(8)}.part"
 
@@ -311,7 +301,7 @@ class Store:
         record (last) in one batch, so no output is ever stored without its run.
         """
         try:
-            return self._commit_many([(w.seal(), w.tmp_path) for w in writers])
+            return self.commit_files([(w.seal(), w.tmp_path) for w in writers])
         except BaseException:
             for w in writers:
                 w.abort()
@@ -320,7 +310,7 @@ class Store:
             for w in writers:
                 w._done = True
 
-    def _commit_many(self, staged: Sequence[tuple[dict[str, Any], Path]],
+    def commit_files(self, staged: Sequence[tuple[dict[str, Any], Path]],
                      stored: list[str] | None = None) -> list[Record]:
         """Move finished temporary record files into place and catalog them in one transaction.
 
@@ -394,7 +384,7 @@ class Store:
         return [self.get(h["id"]) for h, _ in staged]
 
     def _undo(self, fresh: Sequence[tuple[dict[str, Any], Path, Path]], placed: Sequence[Path]) -> None:
-        """After a failure (or Ctrl-C) in :meth:`_commit_many`: remove what did not get committed.
+        """After a failure (or Ctrl-C) in :meth:`commit_files`: remove what did not get committed.
 
         The catalog transaction is all or nothing; if it committed before the failure struck, the
         records are stored and stay.

@@ -5,9 +5,10 @@ from __future__ import annotations
 import math
 import re
 import shutil
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
-from typing import TYPE_CHECKING, Any
+from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -22,9 +23,7 @@ from labflow.store.hashing import (
     row_bands,
 )
 from labflow.store.record import ENTRY, ArrayInfo, Record
-
-if TYPE_CHECKING:
-    from labflow.store.store import Store
+from labflow.store.schema import SchemaRegistry
 
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]{0,127}$")
 BAND_BYTES = 64 << 20
@@ -32,6 +31,23 @@ BAND_BYTES = 64 << 20
 
 def _first_bad(block: np.ndarray) -> tuple[int, ...]:
     return tuple(int(i) for i in np.argwhere(~np.isfinite(block))[0])
+
+
+class CommitTarget(Protocol):
+    """What a writer needs of its store (:class:`labflow.store.Store` is one).
+
+    ``scratch_path()`` gives the temporary file the record is written to; ``commit_files(staged)``
+    moves ``(header, temporary file)`` pairs into place atomically and returns their records.
+    """
+
+    root: Path
+    codec: str
+    schemas: SchemaRegistry
+
+    def scratch_path(self) -> Path: ...
+
+    def commit_files(self, staged: Sequence[tuple[dict[str, Any], Path]],
+                     stored: list[str] | None = None) -> list[Record]: ...
 
 
 class TileSink:
@@ -59,7 +75,7 @@ class RecordWriter:
     :meth:`create_array` for arrays written in tiles (larger than memory).
     """
 
-    def __init__(self, store: Store, kind: str, name: str, metadata: Mapping[str, Any],
+    def __init__(self, store: CommitTarget, kind: str, name: str, metadata: Mapping[str, Any],
                  parents: list[str], schema_version: int | None = None) -> None:
         if not isinstance(name, str) or not NAME.match(name):
             shown = repr(name) if len(repr(name)) < 60 else repr(name)[:40] + f"... ({len(name)} chars)"
@@ -73,7 +89,7 @@ class RecordWriter:
         self._datasets: dict[str, Any] = {}
         self._hashes: dict[str, Future[str] | None] = {}
         self._pool = ThreadPoolExecutor(max_workers=1)
-        self.tmp_path = store._new_temp_path()
+        self.tmp_path = store.scratch_path()
         self._file = h5layout.new_file(self.tmp_path)
         self._done = False
         self._header: dict[str, Any] | None = None
@@ -256,7 +272,7 @@ class RecordWriter:
         """Validate, hash and store the record; returns it (or the identical one already stored)."""
         header = self.seal()
         try:
-            return self.store._commit_many([(header, self.tmp_path)])[0]
+            return self.store.commit_files([(header, self.tmp_path)])[0]
         finally:
             self._done = True
 

@@ -16,7 +16,7 @@ def test_records_another_writer_stored_meanwhile_count_as_present(tmp_path, stor
     export_bundle(store, [a.id], tmp_path / "first.h5")
     export_bundle(store, [b.id], tmp_path / "both.h5")
     target = Store.create(tmp_path / "target")
-    commit = target._commit_many
+    commit = target.commit_files
     calls = []
 
     def another_writer_commits_first(staged, *args):
@@ -25,6 +25,6 @@ def test_records_another_writer_stored_meanwhile_count_as_present(tmp_path, stor
             import_bundle(target, tmp_path / "first.h5")
         return commit(staged, *args)
 
-    monkeypatch.setattr(target, "_commit_many", another_writer_commits_first)
+    monkeypatch.setattr(target, "commit_files", another_writer_commits_first)
     assert import_bundle(target, tmp_path / "both.h5") == ([b.id], [a.id])
     assert [r.id for r in target.log()] == [a.id, b.id] and target.verify()

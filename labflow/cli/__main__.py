@@ -1,5 +1,0 @@
-"""``python -m labflow.cli``."""
-
-from labflow.console import main
-
-main()
