@@ -1,20 +1,52 @@
 """Adam on a height map for any differentiable design objective, with checkpoints and a NaN stop.
 
 The loop the design tasks share: heights are normalised by ``max_height`` for Adam, clamped to
-``[0, max_height]`` after each step, handed to a callback as a :class:`~labflow.design.hologram.Checkpoint`
+``[0, max_height]`` after each step, handed to a callback as a :class:`Checkpoint`
 every K steps (heights, Adam moments, loss history: a resumed design continues exactly), and the
-first non-finite loss stops the loop with :class:`~labflow.design.hologram.LossNotFinite`, naming the
+first non-finite loss stops the loop with :class:`LossNotFinite`, naming the
 step and leaving the last good checkpoint as it was.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import torch
 
-from labflow.design.hologram import Checkpoint, LossNotFinite
 from labflow.errors import InputError
+
+
+class LossNotFinite(InputError):
+    """The design loss became NaN or infinite; ``step`` is where, ``checkpoint`` the last good one."""
+
+    def __init__(self, message: str, step: int, checkpoint: Checkpoint | None) -> None:
+        super().__init__(message)
+        self.step, self.checkpoint = step, checkpoint
+
+
+@dataclass
+class Checkpoint:
+    """Everything needed to continue a design exactly where it was.
+
+    Attributes
+    ----------
+    step : int
+        Adam steps taken.
+    heights : torch.Tensor
+        (H, W) current continuous design heights, metres (float32, CPU).
+    exp_avg, exp_avg_sq : torch.Tensor
+        Adam's first and second moments of the normalised heights (heights / ``height_scale``).
+    losses, psnr_db : list of float
+        B.2 loss and PSNR (dB) after each step so far.
+    """
+
+    step: int
+    heights: torch.Tensor
+    exp_avg: torch.Tensor
+    exp_avg_sq: torch.Tensor
+    losses: list[float] = field(default_factory=list)
+    psnr_db: list[float] = field(default_factory=list)
 
 
 def adam_heights(

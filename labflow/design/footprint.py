@@ -56,3 +56,14 @@ def blur_bytes(side_px: int, sigma_px: float, batch: int) -> int:
     its kernel's half-width ``ceil(4 sigma_px)`` each side: float32, with gradients (×4), bytes."""
     padded = side_px + 2 * math.ceil(4 * sigma_px)
     return 16 * max(batch, 1) * padded * padded
+
+
+def hologram_pitch_bytes(design_px: int, design_pitch: float, simulation_pitch: float) -> int:
+    """:func:`hologram_bytes` of a design at ``design_pitch`` simulated at ``simulation_pitch`` metres
+    (0: on the design grid itself)."""
+    return hologram_bytes(design_px, design_pitch / (simulation_pitch or design_pitch))
+
+
+def imaging_aperture_bytes(aperture: float, simulation_pitch: float, channels: int, sensor_px: int) -> int:
+    """:func:`imaging_bytes` of an aperture ``aperture`` metres wide simulated at ``simulation_pitch``."""
+    return imaging_bytes(math.ceil(aperture / simulation_pitch), channels, sensor_px)

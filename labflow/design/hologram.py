@@ -14,47 +14,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from labflow.design.adam import Checkpoint, LossNotFinite, adam_heights  # noqa: F401  (LossNotFinite: raised through design_hologram)
 from labflow.design.forward import DesignForward
 from labflow.design.losses import EPS, hologram_loss, psnr
 from labflow.errors import InputError
 from labflow.optics.thin_element import height_from_phase, wrap_phase
-
-
-class LossNotFinite(InputError):
-    """The design loss became NaN or infinite; ``step`` is where, ``checkpoint`` the last good one."""
-
-    def __init__(self, message: str, step: int, checkpoint: Checkpoint | None) -> None:
-        super().__init__(message)
-        self.step, self.checkpoint = step, checkpoint
-
-
-@dataclass
-class Checkpoint:
-    """Everything needed to continue a design exactly where it was.
-
-    Attributes
-    ----------
-    step : int
-        Adam steps taken.
-    heights : torch.Tensor
-        (H, W) current continuous design heights, metres (float32, CPU).
-    exp_avg, exp_avg_sq : torch.Tensor
-        Adam's first and second moments of the normalised heights (heights / ``height_scale``).
-    losses, psnr_db : list of float
-        B.2 loss and PSNR (dB) after each step so far.
-    """
-
-    step: int
-    heights: torch.Tensor
-    exp_avg: torch.Tensor
-    exp_avg_sq: torch.Tensor
-    losses: list[float] = field(default_factory=list)
-    psnr_db: list[float] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -88,6 +57,16 @@ def check_target(target: torch.Tensor, where: str = "target") -> torch.Tensor:
     if not bool((target > 0).any()):
         raise InputError(f"{where} has no energy (all zero); a hologram needs somewhere to put light")
     return target
+
+
+def check_far_field(forward: DesignForward, design_shape: tuple[int, int], target: torch.Tensor,
+                    name: str) -> None:
+    """Refuse a target larger than the far field a ``design_shape`` design makes through ``forward``."""
+    out_shape = forward.output_grid(design_shape).shape
+    if target.shape[0] > out_shape[0] or target.shape[1] > out_shape[1]:
+        raise InputError(f"target {name} is {tuple(target.shape)} px, larger than the {out_shape} far "
+                         f"field of a {design_shape} px design at ratio {forward.ratio}; raise design_px or "
+                         f"shrink the target")
 
 
 def normalised_target(image: np.ndarray, where: str = "target") -> np.ndarray:
@@ -174,8 +153,6 @@ def design_hologram(
         At the first step whose loss is NaN or infinite, naming the step and the last good
         checkpoint (which was handed to ``on_checkpoint`` before and is not touched).
     """
-    from labflow.design.adam import adam_heights
-
     target = check_target(target)
     if steps < 0 or checkpoint_every < 0 or not max_height > 0 or not lr > 0:
         raise InputError(f"design_hologram: steps ({steps}) and checkpoint_every ({checkpoint_every}) "

@@ -23,9 +23,8 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from labflow.design.adam import adam_heights
+from labflow.design.adam import Checkpoint, adam_heights
 from labflow.design.forward import DesignForward, LithoStage, quantise
-from labflow.design.hologram import Checkpoint
 from labflow.design.losses import EPS, BroadbandLoss, broadband_loss
 from labflow.errors import InputError, SamplingError
 from labflow.optics.grid import Grid
@@ -442,3 +441,53 @@ def psf_metrics(psf: torch.Tensor, names: Sequence[str], sensor_pitch: float, ee
             "channel_cst": float(terms.channel_cst), "cst": float(terms.cst),
             "worst_peak": min(c["peak"] for c in channels.values()),
             "worst_encircled_energy": min(c["encircled_energy"] for c in channels.values())}
+
+
+# ------------------------------------------------------------------------------ a design's set-up
+
+
+def nearest_stage(stage: LithoStage) -> LithoStage:
+    """The conventional counterpart of a litho stage: nearest upsampling by its ratio, same grids."""
+    from labflow.litho.neural import NearestUpsample
+
+    return LithoStage(NearestUpsample(r=stage.r), stage.input_pitch, stage.output_pitch,
+                      f"nearest r = {stage.r}")
+
+
+def check_simulation_pitch(stage: LithoStage, simulation_pitch: float) -> None:
+    """Refuse a simulation pitch (metres; 0: the stage's) that the litho stage does not output."""
+    if simulation_pitch and not math.isclose(simulation_pitch, stage.output_pitch, rel_tol=1e-9):
+        raise InputError(f"litho model {stage.label} outputs at {stage.output_pitch:.6g} m (r = {stage.r}); "
+                         f"this design simulates at {simulation_pitch:.6g} m: train a model for that "
+                         f"pitch or set simulation_pitch_m = {stage.output_pitch:.6g}")
+
+
+def airy_radius(spectrum: Spectrum, lens: Lens) -> float:
+    """The Airy first zero ``1.22 λc f / D`` at the mid-band wavelength λc, metres."""
+    centre = spectrum.wavelengths[len(spectrum.wavelengths) // 2]
+    return 1.22 * centre * lens.focal_length / lens.aperture
+
+
+def fresnel_label(wavelength: float) -> str:
+    """The report's name of the Fresnel baseline designed at ``wavelength`` metres."""
+    return "Fresnel (λ0 = {:.0f} nm)".format(wavelength * 1e9)
+
+
+def evaluate_designs(forward: ImagingForward, designs: dict[str, torch.Tensor], target: torch.Tensor,
+                     sensor_pitch: float, ee_radius: float,
+                     eps: float = EPS) -> tuple[dict[str, torch.Tensor], dict[str, dict[str, Any]]]:
+    """Each design's PSF stack under ``forward`` (the best fabrication estimate) and its metrics.
+
+    Returns
+    -------
+    psfs : dict
+        Label -> (C, m, m) PSF stack (:meth:`ImagingForward.psf`).
+    metrics : dict
+        Label -> :func:`psf_metrics` of its PSF, with ``loss``: its B.3 terms against ``target``.
+    """
+    names = forward.spectrum.names
+    with torch.no_grad():
+        psfs = {label: forward.psf(h) for label, h in designs.items()}
+        metrics = {label: psf_metrics(psf, names, sensor_pitch, ee_radius, eps) | {
+            "loss": forward.loss(designs[label], target, eps).as_floats()} for label, psf in psfs.items()}
+    return psfs, metrics

@@ -18,6 +18,9 @@ if TYPE_CHECKING:
     import numpy as np
     import torch
 
+    from labflow.design.forward import DesignForward, LithoStage
+    from labflow.optics.materials import Material
+
 RESUME_FREE = ("steps", "resume", "checkpoint_every", "name", "device")
 """Parameters a resumed design may change; every other one must match its checkpoint's."""
 
@@ -71,10 +74,9 @@ class Params:
         """Peak memory estimate, bytes (:func:`labflow.design.footprint.hologram_bytes`), where
         ``design_px`` is given; a litho model's ratio, and a design of the target's size, are known
         only from the inputs and checked in ``run`` before the design starts."""
-        from labflow.design.footprint import hologram_bytes
+        from labflow.design.footprint import hologram_pitch_bytes
 
-        ratio = self.design_pitch_m / (self.simulation_pitch_m or self.design_pitch_m)
-        return hologram_bytes(self.design_px, ratio)
+        return hologram_pitch_bytes(self.design_px, self.design_pitch_m, self.simulation_pitch_m)
 
 
 @dataclass(frozen=True)
@@ -85,6 +87,15 @@ class Target:
     name: str
     record: Record | None = None
     source: dict[str, str] | None = None
+
+    @property
+    def sha256(self) -> str:
+        """Digest of the intensity as float32 bytes (C order): what a checkpoint's settings name."""
+        import hashlib
+
+        import numpy as np
+
+        return hashlib.sha256(np.ascontiguousarray(self.intensity, np.float32).tobytes()).hexdigest()
 
     def store(self, ctx: RunContext) -> Record:
         """The ``target`` record: the one it came from, else a new one (noted as a run input).
@@ -127,31 +138,51 @@ def read_target(ctx: RunContext, target: str) -> Target:
     return Target(image, path.name.split(".")[0][:100], source=source)
 
 
+def metadata(p: Params, tgt: Target, stage: LithoStage, material: Material, levels: int, max_height: float,
+             forward: DesignForward) -> dict[str, Any]:
+    """The design record's metadata (its checkpoints' too), less the final metrics."""
+    return {
+        "description": f"hologram of target {tgt.name} through {stage.label}",
+        "method": f"design.hologram/{p.method}", "material": material.name,
+        "wavelengths_m": [p.wavelength_m], "pitch_m": [p.design_pitch_m, p.design_pitch_m],
+        "polarity": "depth",
+        "extra": {"optic": p.optic, "litho_model": stage.label, "target_sha256": tgt.sha256, "levels": levels,
+                  "max_height_m": max_height, "simulation_pitch_m": forward.simulation_pitch,
+                  "distance_m": p.distance_m, "propagation": p.propagation}}
+
+
+def design_arrays(heights: torch.Tensor, intensity: torch.Tensor, losses: list[float], psnrs: list[float],
+                  pitch: tuple[float, float]) -> dict[str, Array]:
+    """The design record's arrays: heights (m), far-field intensity, and the loss and PSNR history if any."""
+    import numpy as np
+
+    arrays = {"height": Array(heights.detach().cpu().numpy().astype(np.float32), "m", pitch=pitch),
+              "intensity": Array(intensity.detach().cpu().numpy().astype(np.float32), "1")}
+    if losses:
+        arrays |= {"loss": Array(np.asarray(losses, np.float64), "1"),
+                   "psnr_db": Array(np.asarray(psnrs, np.float64), "dB")}
+    return arrays
+
+
 def run(ctx: RunContext, p: Params) -> None:
     """Design a hologram DOE: Adam through the litho model (B.2 loss, checkpoints), or Gerchberg–Saxton."""
-    import hashlib
     import math
+    from functools import partial
 
-    import numpy as np
     import torch
 
+    from labflow.design.driver import choose_device, optimise, progress_reporter
     from labflow.design.footprint import hologram_bytes
     from labflow.design.forward import DesignForward, quantise
-    from labflow.design.hologram import LossNotFinite, design_hologram, gs_heights, random_heights, score
+    from labflow.design.hologram import check_far_field, design_hologram, gs_heights, random_heights, score
     from labflow.optics.thin_element import wave_height
     from labflow.recipes._runtime.params import as_config, require_memory
 
-    if p.device == "cuda" and not torch.cuda.is_available():
-        raise InputError("design.hologram: device = 'cuda' but torch sees no CUDA device; use 'auto' or "
-                         "'cpu'")
-    device = torch.device("cuda" if p.device == "cuda" or (p.device == "auto" and torch.cuda.is_available())
-                          else "cpu")
-
+    device = choose_device(p.device, "design.hologram")
     tgt = read_target(ctx, p.target)
     target = torch.as_tensor(tgt.intensity).to(device)
     base = (p.name or f"hologram-{tgt.name}")[:128]
-    stage = litho_stage(ctx, p.litho, p.design_pitch_m)
-    material = resolve_material(ctx, p.material)
+    stage, material = litho_stage(ctx, p.litho, p.design_pitch_m), resolve_material(ctx, p.material)
     max_height = p.max_height_m or wave_height(p.wavelength_m, material)
     levels = writer_levels(ctx, p.calibration, max_height, p.levels, p.level_height_m)
     forward = DesignForward(stage, p.design_pitch_m, material, p.wavelength_m, p.distance_m, levels=levels,
@@ -160,64 +191,36 @@ def run(ctx: RunContext, p: Params) -> None:
     shape = (p.design_px, p.design_px) if p.design_px else (target.shape[0], target.shape[1])
     require_memory(f"design.hologram of a {shape[0]} x {shape[1]} px design at ratio {forward.ratio}",
                    hologram_bytes(max(shape), forward.ratio), "lower design_px or use a smaller target")
-    out_shape = forward.output_grid(shape).shape
-    if target.shape[0] > out_shape[0] or target.shape[1] > out_shape[1]:
-        raise InputError(f"target {tgt.name} is {tuple(target.shape)} px, larger than the {out_shape} far "
-                         f"field of a {shape} px design at ratio {forward.ratio}; raise design_px or shrink "
-                         f"the target")
+    check_far_field(forward, shape, target, tgt.name)
     pitch = (p.design_pitch_m, p.design_pitch_m)
-    digest = hashlib.sha256(np.ascontiguousarray(tgt.intensity, np.float32).tobytes()).hexdigest()
-    meta: dict[str, Any] = {
-        "description": f"hologram of target {tgt.name} through {stage.label}",
-        "method": f"design.hologram/{p.method}", "material": material.name,
-        "wavelengths_m": [p.wavelength_m], "pitch_m": list(pitch), "polarity": "depth",
-        "extra": {"optic": p.optic, "litho_model": stage.label, "target_sha256": digest,
-                  "levels": len(levels),
-                  "max_height_m": max_height, "simulation_pitch_m": forward.simulation_pitch,
-                  "distance_m": p.distance_m, "propagation": p.propagation}}
+    meta = metadata(p, tgt, stage, material, len(levels), max_height, forward)
 
     def gs_start() -> torch.Tensor:
         heights = gs_heights(target, shape, p.wavelength_m, material, max_height, p.gs_iterations, p.seed)
         return heights.to(device)
 
-    losses: list[float] = []
-    psnrs: list[float] = []
     if p.method == "gs":
         tgt.store(ctx)
-        heights = quantise(gs_start(), levels.float())
+        heights, losses, psnrs = quantise(gs_start(), levels.float()), [], []
         intensity, final_loss, final_psnr = score(forward, heights, target, p.beta, p.eps)
     else:
         config = {k: v for k, v in as_config(p).items() if k not in RESUME_FREE} | {
-            "target_sha256": digest, "litho": ctx.store.resolve(p.litho) if p.litho else "conventional"}
-        start = load_checkpoint(ctx, p.resume, base, p.steps, config) if p.resume else (
-            gs_start() if p.init == "gs" else random_heights(shape, max_height, p.seed).to(device))
+            "target_sha256": tgt.sha256, "litho": ctx.store.resolve(p.litho) if p.litho else "conventional"}
+        resume = load_checkpoint(ctx, p.resume, base, p.steps, config) if p.resume else None
         tgt.store(ctx)
-
-        def progress(step: int, loss: float, quality: float) -> None:
-            ctx.progress(f"step {step}/{p.steps}: loss {loss:.4g}, PSNR {quality:.2f} dB",
-                         step / max(p.steps, 1))
-
-        def save(ckpt) -> None:
-            save_checkpoint(ctx, base, meta, p.steps, config, ckpt, pitch)
-
-        try:
-            result = design_hologram(forward, target, start, steps=p.steps, lr=p.lr, beta=p.beta, eps=p.eps,
-                                     max_height=max_height, checkpoint_every=p.checkpoint_every,
-                                     on_checkpoint=save, progress=progress)
-        except LossNotFinite as e:
-            kept = (f"design:{checkpoint_name(base)}@latest (step {e.checkpoint.step}) is kept"
-                    if e.checkpoint else "no checkpoint was stored")
-            raise InputError(f"design.hologram stopped: the loss is not finite at step {e.step}; {kept}; "
-                             f"resume with --set resume=latest and a smaller lr") from None
+        fresh = gs_start if p.init == "gs" else lambda: random_heights(shape, max_height, p.seed).to(device)
+        result = optimise(
+            partial(design_hologram, forward, target, steps=p.steps, lr=p.lr, beta=p.beta, eps=p.eps,
+                    max_height=max_height), fresh, resume,
+            who="design.hologram", device=device, checkpoint_every=p.checkpoint_every,
+            save=lambda ckpt: save_checkpoint(ctx, base, meta, p.steps, config, ckpt, pitch),
+            kept_as=f"design:{checkpoint_name(base)}", progress=progress_reporter(
+                ctx.progress, p.steps, lambda step, loss, db: f"step {step}/{p.steps}: loss {loss:.4g}, "
+                                                              f"PSNR {db:.2f} dB"))
         heights, losses, psnrs = result.heights, result.losses, result.psnr_db
         final_loss, final_psnr = result.final_loss, result.final_psnr_db
         intensity = score(forward, heights, target, p.beta, p.eps)[0]
     if not math.isfinite(final_psnr):
         raise InputError(f"design.hologram: the final design has PSNR {final_psnr}; it is not stored")
     meta["metrics"] = {"psnr_db": final_psnr, "loss": final_loss, "steps": len(losses)}
-    arrays = {"height": Array(heights.detach().cpu().numpy().astype(np.float32), "m", pitch=pitch),
-              "intensity": Array(intensity[0].detach().cpu().numpy().astype(np.float32), "1")}
-    if losses:
-        arrays |= {"loss": Array(np.asarray(losses, np.float64), "1"),
-                   "psnr_db": Array(np.asarray(psnrs, np.float64), "dB")}
-    ctx.put("design", base, meta, arrays)
+    ctx.put("design", base, meta, design_arrays(heights, intensity[0], losses, psnrs, pitch))

@@ -11,8 +11,7 @@ from its last good step (the conventional design, run after it, is made again in
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from labflow.errors import InputError
@@ -24,7 +23,11 @@ from labflow.store import Array
 from labflow.validate import POSITIVE, Range
 
 if TYPE_CHECKING:
+    import torch
+
     from labflow.design.forward import LithoStage
+    from labflow.design.imaging import ImagingDesign, ImagingForward, Spectrum
+    from labflow.optics.materials import Material
 
 RESUME_FREE = ("steps", "resume", "checkpoint_every", "name", "device", "report")
 """Parameters a resumed design may change; every other one must match its checkpoint's."""
@@ -88,11 +91,11 @@ class Params:
         """Peak memory estimate, bytes (:func:`labflow.design.footprint.imaging_bytes`): per
         simulation pixel ~48 B of relief and mask plus, per wavelength kept for the backward pass,
         ~160 B (its field, the 2×-padded spectrum, |U|², gradients); per channel its PSF on the sensor."""
-        from labflow.design.footprint import imaging_bytes
+        from labflow.design.footprint import imaging_aperture_bytes
 
         sim = self.simulation_pitch_m or self.design_pitch_m
         count = len(self.wavelengths_m) or self.channels
-        return imaging_bytes(math.ceil(self.aperture_m / sim), count, self.sensor_px)
+        return imaging_aperture_bytes(self.aperture_m, sim, count, self.sensor_px)
 
 
 def _spectrum(p: Params):
@@ -111,142 +114,123 @@ def _spectrum(p: Params):
     return Spectrum(band.wavelengths, p.channel_weights, names)
 
 
-def run(ctx: RunContext, p: Params) -> None:
-    """Design a broadband imaging DOE lens through a litho model; compare it with Fresnel and conventional."""
-    import json
-    import warnings
-
-    import numpy as np
-    import torch
-
-    from labflow.design.forward import LithoStage
-    from labflow.design.hologram import Checkpoint, LossNotFinite, random_heights
-    from labflow.design.imaging import ImagingForward, Lens, design_imaging, psf_metrics, target_psf
-    from labflow.litho.neural import NearestUpsample
-    from labflow.optics.thin_element import wave_height
-
-    if not (p.lr > 0 and p.eps >= 0):
-        raise InputError(f"design.imaging: lr ({p.lr}) must be > 0 and eps ({p.eps}) >= 0")
-    if p.device == "cuda" and not torch.cuda.is_available():
-        raise InputError("design.imaging: device = 'cuda' but torch sees no CUDA device; use 'auto' or 'cpu'")
-    device = torch.device("cuda" if p.device == "cuda" or (p.device == "auto" and torch.cuda.is_available())
-                          else "cpu")
-    spectrum = _spectrum(p)
-    material = resolve_material(ctx, p.material)
-    stage = litho_stage(ctx, p.litho, p.design_pitch_m)
-    nearest = LithoStage(NearestUpsample(r=stage.r), stage.input_pitch, stage.output_pitch,
-                         f"nearest r = {stage.r}") if p.litho else stage
-    if p.simulation_pitch_m and not math.isclose(p.simulation_pitch_m, stage.output_pitch, rel_tol=1e-9):
-        raise InputError(f"litho model {stage.label} outputs at {stage.output_pitch:.6g} m (r = {stage.r}); "
-                         f"this design simulates at {p.simulation_pitch_m:.6g} m: train a model for that "
-                         f"pitch or set simulation_pitch_m = {stage.output_pitch:.6g}")
-    lens = Lens(p.focal_length_m, p.aperture_m, p.aperture_shape)
-    max_height = p.max_height_m or wave_height(max(spectrum.wavelengths), material)
-    levels = writer_levels(ctx, p.calibration, max_height, p.levels, p.level_height_m)
-
-    def forward_for(litho: LithoStage) -> ImagingForward:
-        return ImagingForward(litho, p.design_pitch_m, material, spectrum, lens, p.sensor_pitch_m,
-                              p.sensor_px, levels=levels, polarity=p.optic, tile=p.tile_px)
-
-    with warnings.catch_warnings(record=True) as caught:  # kept for the report, then shown as usual
-        warnings.simplefilter("always")
-        aware = forward_for(stage)
-        conventional = forward_for(nearest) if p.litho else aware
-    notes = list(dict.fromkeys(str(w.message) for w in caught))
-    for w in caught:
-        warnings.warn(w.message, stacklevel=2)
-    target = target_psf(aware.channels, p.sensor_px, p.target_sigma_px).to(device)
-    centre = spectrum.wavelengths[len(spectrum.wavelengths) // 2]
-    ee_radius = p.ee_radius_m or 1.22 * centre * p.focal_length_m / p.aperture_m
-    pitch = (p.design_pitch_m, p.design_pitch_m)
-    fresnel = aware.fresnel_heights(p.fresnel_wavelength_m, max_height).to(device)
-    config = json.loads(json.dumps({k: v for k, v in as_config(p).items() if k not in RESUME_FREE} | {
-        "litho": ctx.store.resolve(p.litho) if p.litho else "conventional"}))  # as a checkpoint reads it back
-    meta: dict[str, Any] = {
+def metadata(p: Params, spectrum: Spectrum, stage: LithoStage, material: Material, levels: int,
+             max_height: float, aware: ImagingForward) -> dict[str, Any]:
+    """The design record's metadata (its checkpoints' and the conventional design's too), less metrics."""
+    return {
         "description": f"broadband imaging lens f = {p.focal_length_m * 1e3:g} mm, "
                        f"D = {p.aperture_m * 1e3:g} mm through {stage.label}",
         "method": "design.imaging", "material": material.name, "wavelengths_m": list(spectrum.wavelengths),
-        "pitch_m": list(pitch), "polarity": "depth",
-        "extra": {"optic": p.optic, "litho_model": stage.label, "levels": len(levels),
+        "pitch_m": [p.design_pitch_m, p.design_pitch_m], "polarity": "depth",
+        "extra": {"optic": p.optic, "litho_model": stage.label, "levels": levels,
                   "max_height_m": max_height,
                   "simulation_pitch_m": aware.forward.simulation_pitch, "focal_length_m": p.focal_length_m,
                   "aperture_m": p.aperture_m, "aperture_shape": p.aperture_shape,
                   "channels": list(spectrum.names), "sensor_pitch_m": p.sensor_pitch_m,
                   "sensor_px": p.sensor_px}}
+
+
+def store_designs(ctx: RunContext, base: str, meta: dict[str, Any], designs: dict[str, ImagingDesign],
+                  psfs: dict[str, torch.Tensor], evaluated: dict[str, Any], pitch: tuple[float, float],
+                  parents: list[str]) -> dict[str, str]:
+    """The design records: the last of ``designs`` (with its PSF stack) as ``base``, and a conventional
+    one (``conventional (nearest upsample)``) as ``<base>.conventional``; their ids by label."""
+    import numpy as np
+
+    def arrays(label: str, psf: bool) -> dict[str, Array]:
+        return {"height": Array(designs[label].heights.cpu().numpy().astype(np.float32), "m", pitch=pitch),
+                **({"intensity": Array(psfs[label].cpu().numpy().astype(np.float32), "1")} if psf else {}),
+                "loss": Array(np.asarray(designs[label].losses, np.float64), "1")}
+
+    mine, conventional = list(designs)[-1], "conventional (nearest upsample)"
+    ids = {mine: ctx.put("design", base, meta, arrays(mine, True), parents)}
+    if conventional in designs:
+        ids[conventional] = ctx.put("design", f"{base}.conventional", meta | {
+            "description": f"conventional (nearest-upsample) design of {base}",
+            "metrics": evaluated[conventional]}, arrays(conventional, False), parents)
+    return ids
+
+
+def store_report(ctx: RunContext, base: str, spectrum: Spectrum, p: Params, psfs: dict[str, torch.Tensor],
+                 evaluated: dict[str, Any], ee_radius: float, extra: dict[str, Any],
+                 designs: dict[str, ImagingDesign], notes: list[str], ids: dict[str, str],
+                 parents: list[str]) -> None:
+    """The ``report`` record comparing the designs (``designs``: the optimised ones, this run's last;
+    ``ids``: their records, this run's design first)."""
+    import numpy as np
+
+    from labflow.report.imaging_report import build
+
+    histories = {"design": designs[list(designs)[-1]].losses}
+    if "conventional (nearest upsample)" in designs:
+        histories["conventional"] = designs["conventional (nearest upsample)"].losses
+
+    page = build({k: v.cpu().numpy() for k, v in psfs.items()}, evaluated, list(spectrum.names),
+                 p.sensor_pitch_m, ee_radius, extra, histories, notes)
+    design_id, *others = ids.values()
+    ctx.put("report", f"{base}.report", {
+        "report_type": "imaging_design", "title": f"Broadband imaging lens {base}",
+        "inputs": {"design": design_id, **({"conventional": others[0]} if others else {})},
+        "metrics": {"designs": evaluated, "ee_radius_m": ee_radius}, "warnings": notes},
+        {"html": Array(np.frombuffer(page.html().encode("utf-8"), np.uint8), "1")}, [*parents, design_id])
+
+
+def run(ctx: RunContext, p: Params) -> None:
+    """Design a broadband imaging DOE lens through a litho model; compare it with Fresnel and conventional."""
+    import json
+    import math
+    from functools import partial
+
+    from labflow.design import imaging as im
+    from labflow.design.driver import caught_warnings, choose_device, optimise, progress_reporter
+    from labflow.design.hologram import random_heights
+    from labflow.optics.thin_element import wave_height
+
+    device = choose_device(p.device, "design.imaging")
+    spectrum, material = _spectrum(p), resolve_material(ctx, p.material)
+    stage = litho_stage(ctx, p.litho, p.design_pitch_m)
+    im.check_simulation_pitch(stage, p.simulation_pitch_m)
+    lens = im.Lens(p.focal_length_m, p.aperture_m, p.aperture_shape)
+    max_height = p.max_height_m or wave_height(max(spectrum.wavelengths), material)
+    levels = writer_levels(ctx, p.calibration, max_height, p.levels, p.level_height_m)
+    forward_for = partial(im.ImagingForward, design_pitch=p.design_pitch_m, material=material,
+                          spectrum=spectrum, lens=lens, sensor_pitch=p.sensor_pitch_m, sensor_px=p.sensor_px,
+                          levels=levels, polarity=p.optic, tile=p.tile_px)
+    (aware, conventional), notes = caught_warnings(  # kept for the report, and shown as usual
+        lambda: (forward_for(stage), forward_for(im.nearest_stage(stage)) if p.litho else None))
+    target = im.target_psf(aware.channels, p.sensor_px, p.target_sigma_px).to(device)
+    ee_radius = p.ee_radius_m or im.airy_radius(spectrum, lens)
+    pitch = (p.design_pitch_m, p.design_pitch_m)
+    fresnel = aware.fresnel_heights(p.fresnel_wavelength_m, max_height).to(device)
+    config = json.loads(json.dumps({k: v for k, v in as_config(p).items() if k not in RESUME_FREE} | {
+        "litho": ctx.store.resolve(p.litho) if p.litho else "conventional"}))  # as a checkpoint reads it back
+    meta = metadata(p, spectrum, stage, material, len(levels), max_height, aware)
     base = p.name[:117]
-
-    def start() -> torch.Tensor:
-        if p.init == "fresnel":
-            return fresnel
-        return random_heights(aware.design_shape, max_height, p.seed).to(device)
-
+    start = (lambda: fresnel) if p.init == "fresnel" else (
+        lambda: random_heights(aware.design_shape, max_height, p.seed).to(device))
     resume = load_checkpoint(ctx, p.resume, base, p.steps, config) if p.resume else None
-    if resume is not None:
-        resume = replace(resume, heights=resume.heights.to(device))
-
-    def save(ckpt: Checkpoint) -> None:
-        save_checkpoint(ctx, base, meta, p.steps, config, ckpt, pitch)
-
-    def progress(label: str, share: float, offset: float):
-        def report(step: int, loss: float) -> None:
-            ctx.progress(f"{label} step {step}/{p.steps}: L_total {loss:.4g}",
-                         offset + share * step / max(p.steps, 1))
-        return report
-
     share = 0.5 if p.litho else 1.0
-    try:
-        result = design_imaging(aware, target, resume or start(), steps=p.steps, lr=p.lr,
-                                max_height=max_height, eps=p.eps, checkpoint_every=p.checkpoint_every,
-                                on_checkpoint=save,
-                                progress=progress("fabrication-aware", share, 0.0))
-    except LossNotFinite as e:
-        kept = (f"design:{base}.checkpoint@latest (step {e.checkpoint.step}) is kept" if e.checkpoint
-                else "no checkpoint was stored")
-        raise InputError(f"design.imaging stopped: the loss is not finite at step {e.step}; {kept}; resume "
-                         f"with --set resume=latest and a smaller lr") from None
-    designs = {"Fresnel (λ0 = {:.0f} nm)".format(p.fresnel_wavelength_m * 1e9): fresnel}
-    if p.litho:
-        try:
-            conv = design_imaging(conventional, target, start(), steps=p.steps, lr=p.lr,
-                                  max_height=max_height, eps=p.eps,
-                                  progress=progress("conventional", share, share))
-        except LossNotFinite as e:
-            raise InputError(f"design.imaging stopped: the conventional design's loss is not finite at step "
-                             f"{e.step}; lower lr") from None
-        designs["conventional (nearest upsample)"] = conv.heights
-    designs["fabrication-aware" if p.litho else "optimised (conventional grid)"] = result.heights
-
-    with torch.no_grad():  # every design evaluated under the litho model (the best fabrication estimate)
-        psfs = {label: aware.psf(h) for label, h in designs.items()}
-        evaluated = {label: psf_metrics(psf, spectrum.names, p.sensor_pitch_m, ee_radius, p.eps) | {
-            "loss": aware.loss(designs[label], target, p.eps).as_floats()} for label, psf in psfs.items()}
+    design = partial(im.design_imaging, steps=p.steps, lr=p.lr, max_height=max_height, eps=p.eps)
+    result = optimise(partial(design, aware, target), start, resume, who="design.imaging", device=device,
+                      checkpoint_every=p.checkpoint_every, kept_as=f"design:{base}.checkpoint",
+                      save=lambda ckpt: save_checkpoint(ctx, base, meta, p.steps, config, ckpt, pitch),
+                      progress=progress_reporter(ctx.progress, p.steps, lambda step, loss, _: (
+                          f"fabrication-aware step {step}/{p.steps}: L_total {loss:.4g}"), share))
+    designs = {im.fresnel_label(p.fresnel_wavelength_m): fresnel}
+    found = {"fabrication-aware" if p.litho else "optimised (conventional grid)": result}
+    if conventional is not None:
+        found = {"conventional (nearest upsample)": optimise(
+            partial(design, conventional, target), start, None, who="design.imaging", device=device,
+            what="the conventional design's loss", advice="lower lr", progress=progress_reporter(
+                ctx.progress, p.steps, lambda step, loss, _: f"conventional step {step}/{p.steps}: "
+                                                             f"L_total {loss:.4g}", share, share))} | found
+    designs |= {label: d.heights for label, d in found.items()}
+    psfs, evaluated = im.evaluate_designs(aware, designs, target, p.sensor_pitch_m, ee_radius, p.eps)
     if not all(math.isfinite(m["loss"]["total"]) for m in evaluated.values()):
         raise InputError("design.imaging: a design's final loss is not finite; nothing is stored")
-    mine = list(designs)[-1]
-    meta["metrics"] = evaluated[mine] | {"steps": len(result.losses), "ee_radius_m": ee_radius}
-    arrays = {"height": Array(result.heights.cpu().numpy().astype(np.float32), "m", pitch=pitch),
-              "intensity": Array(psfs[mine].cpu().numpy().astype(np.float32), "1"),
-              "loss": Array(np.asarray(result.losses, np.float64), "1")}
+    meta["metrics"] = evaluated[list(designs)[-1]] | {"steps": len(result.losses), "ee_radius_m": ee_radius}
     parents = list(ctx.inputs)
-    design_id = ctx.put("design", base, meta, arrays, parents)
-    ids = {mine: design_id}
-    if p.litho:
-        conv_meta = meta | {"description": f"conventional (nearest-upsample) design of {base}",
-                            "metrics": evaluated["conventional (nearest upsample)"]}
-        ids["conventional (nearest upsample)"] = ctx.put(
-            "design", f"{base}.conventional", conv_meta,
-            {"height": Array(conv.heights.cpu().numpy().astype(np.float32), "m", pitch=pitch),
-             "loss": Array(np.asarray(conv.losses, np.float64), "1")}, parents)
+    ids = store_designs(ctx, base, meta, found, psfs, evaluated, pitch, parents)
     if p.report:
-        from labflow.report.imaging_report import build
-
-        page = build({k: v.cpu().numpy() for k, v in psfs.items()}, evaluated, list(spectrum.names),
-                     p.sensor_pitch_m, ee_radius, meta["extra"] | {"litho_model": stage.label},
-                     {"design": result.losses, **({"conventional": conv.losses} if p.litho else {})}, notes)
-        ctx.put("report", f"{base}.report", {
-            "report_type": "imaging_design", "title": f"Broadband imaging lens {base}",
-            "inputs": {"design": design_id, **({"conventional": ids["conventional (nearest upsample)"]}
-                                               if p.litho else {})},
-            "metrics": {"designs": evaluated, "ee_radius_m": ee_radius}, "warnings": notes},
-            {"html": Array(np.frombuffer(page.html().encode("utf-8"), np.uint8), "1")},
-            parents + [design_id])
+        store_report(ctx, base, spectrum, p, psfs, evaluated, ee_radius, meta["extra"], found, notes, ids,
+                     parents)

@@ -16,7 +16,7 @@ from labflow.recipes._runtime.runner import RunContext
 from labflow.store import Array, Record
 
 if TYPE_CHECKING:
-    from labflow.design.hologram import Checkpoint
+    from labflow.design.adam import Checkpoint
 
 
 def checkpoint_name(base: str) -> str:
@@ -51,7 +51,7 @@ def load_checkpoint(ctx: RunContext, resume: str, base: str, steps: int,
     """
     import torch
 
-    from labflow.design.hologram import Checkpoint
+    from labflow.design.adam import Checkpoint
 
     rec = ctx.input(f"design:{checkpoint_name(base)}@latest" if resume == "latest" else resume, "design")
     saved = rec.metadata.get("checkpoint")
