@@ -42,8 +42,11 @@ def scratch_arrays(scratch_path: Callable[[], Path], spectrum_shape: tuple[int, 
                          f"wavelength(s); {free / 1e9:.3g} GB are free; free space and retry")
     try:
         with h5py.File(path, "w") as f:
-            yield (f.create_dataset("spectrum", spectrum_shape, np.complex64, chunks=(1, *chunk)),
-                   f.create_dataset("intensity", intensity_shape, np.float32,
-                                    chunks=(1, chunk[0], min(intensity_shape[2], 1024))))
+            spectrum = f.create_dataset("spectrum", spectrum_shape, np.complex64, chunks=(1, *chunk))
+            spectrum.attrs["units"] = "1"
+            intensity = f.create_dataset("intensity", intensity_shape, np.float32,
+                                         chunks=(1, chunk[0], min(intensity_shape[2], 1024)))
+            intensity.attrs["units"] = "1"
+            yield spectrum, intensity
     finally:
         path.unlink(missing_ok=True)
