@@ -26,7 +26,7 @@ Numbers without a ``Range`` follow rules stated once here:
 
 Sizes whose memory depends on several fields (a grid of ``n`` pixels at ``r`` times finer) are
 checked against the machine's memory by the owner's ``memory_bytes()`` estimate
-(:func:`labflow.recipes.params.check_memory`), after these rules.
+(:func:`labflow.recipes._runtime.params.check_memory`), after these rules.
 
 Entry points, one coercer: :func:`fill` builds a dataclass from mappings (a recipe file, then
 ``--set`` flags), refusing unknown keys with the allowed ones; :func:`check_fields`, called from a
@@ -51,6 +51,7 @@ from dataclasses import dataclass
 from typing import Annotated, Any, Literal, TypeVar, get_args, get_origin
 
 from labflow.errors import InputError
+from labflow.units import parse_length
 
 T = TypeVar("T")
 F = TypeVar("F", bound=Callable[..., Any])
@@ -164,6 +165,18 @@ def check_pitch(pitch: float | Sequence[float], where: str = "pitch", hint: str 
     except InputError as e:
         raise InputError(f"{e}{tail}") from None
     return tuple(float(v) for v in values)
+
+
+def parse_pitch(text: str, what: str = "pitch") -> tuple[float, float]:
+    """``"100nm"`` (square) or ``"100nm,120nm"`` (dy, dx) to metres.
+
+    ``what`` names the value in errors (``--pitch``).
+    """
+    parts = [parse_length(p, what) for p in text.split(",")]
+    if len(parts) not in (1, 2):
+        raise InputError(f"{what} {text!r} must be one positive length or two (dy,dx), e.g. 100nm")
+    check_pitch(parts, f"{what} {text!r}", "give it with its unit, e.g. 100nm")
+    return (parts[0], parts[-1])
 
 
 class _WrongType(InputError):
@@ -387,8 +400,6 @@ def _in_metres(key: str | None, value: object) -> str:
     """For a ``*_m`` parameter given a length with a unit (``"10mm"``): the number in metres to write."""
     if not (key and key.endswith("_m") and isinstance(value, str)):
         return ""
-    from labflow.units import parse_length
-
     try:
         metres = parse_length(value.replace(" ", ""))
     except InputError:

@@ -99,7 +99,8 @@ def test_every_file_the_readme_names_exists_or_is_made_first():
     made_by_examples = set(re.findall(r"``([\w.-]+)``", examples))
     for stem, first, ext, last in re.findall(r"``([\w-]+)-(\d)\.(\w+)`` \.\. ``\1-(\d)\.\3``", examples):
         made_by_examples |= {f"{stem}-{i}.{ext}" for i in range(int(first), int(last) + 1)}
-    demo_files = set(re.findall(r'demo\.root / f?"([\w.{}-]+)"', (ROOT / "labflow/demo.py").read_text()))
+    demo_code = "".join(p.read_text() for p in (ROOT / "labflow/demo").glob("*.py"))
+    demo_files = set(re.findall(r'demo\.root / f?"([\w.{}-]+)"', demo_code))
     missing = []
     for block in bash_blocks():
         written: set[str] = set()

@@ -52,8 +52,8 @@ def design_hologram(
 
         click_errors = sys.modules[typer.BadParameter.__module__]  # click's, or typer's copy of click
         raise click_errors.MissingParameter(param_hint="'--target'", param_type="option")
-    from labflow.recipes.params import parse_overrides
-    from labflow.recipes.runner import run_recipe
+    from labflow.recipes._runtime.params import parse_overrides
+    from labflow.recipes._runtime.runner import run_recipe
     from labflow.units import parse_length
 
     params = {"target": target, "litho": litho, "method": method, "steps": steps, "name": name,
@@ -76,8 +76,8 @@ def _cross_table(recipe_file: Path, recipe: str, key: str, set_: list[str] | Non
     """Run a cross-evaluation recipe file; print its table (``{key: {...}}`` with --json)."""
     from labflow.errors import InputError
     from labflow.outputs import HTML, OutputFile, check_output
-    from labflow.recipes.params import parse_overrides
-    from labflow.recipes.runner import load_recipe_file, run_recipe
+    from labflow.recipes._runtime.params import parse_overrides
+    from labflow.recipes._runtime.runner import load_recipe_file, run_recipe
 
     files = []
     if output is not None:  # checked before any work; written with the run's records, or neither
@@ -171,8 +171,8 @@ def design_imaging(
     """
     if plan:
         return _print_plan("imaging", plan, device_memory, as_json)
-    from labflow.recipes.params import parse_overrides
-    from labflow.recipes.runner import run_recipe
+    from labflow.recipes._runtime.params import parse_overrides
+    from labflow.recipes._runtime.runner import run_recipe
     from labflow.units import parse_length
 
     params = {"focal_length_m": parse_length(focal_length, "--focal-length"),

@@ -1,7 +1,7 @@
 """Peak memory estimates of the designs and trainings, bytes, from their sizes alone (nothing allocated).
 
 Recipes refuse parameters whose estimate exceeds the memory available before any work starts
-(:func:`labflow.recipes.params.check_memory`). Each figure is a per-sample cost times a sample count;
+(:func:`labflow.recipes._runtime.params.check_memory`). Each figure is a per-sample cost times a sample count;
 the per-sample costs were read from the runs' ``peak_memory_bytes`` (above the memory at start) and
 rounded up, so an estimate errs towards refusing: a conventional ``design.hologram`` of 1536² px
 peaked 844 MB and of 512² px 341 MB, ~240 B per added simulation pixel; ``design.imaging`` of a
@@ -56,3 +56,14 @@ def blur_bytes(side_px: int, sigma_px: float, batch: int) -> int:
     its kernel's half-width ``ceil(4 sigma_px)`` each side: float32, with gradients (×4), bytes."""
     padded = side_px + 2 * math.ceil(4 * sigma_px)
     return 16 * max(batch, 1) * padded * padded
+
+
+def hologram_pitch_bytes(design_px: int, design_pitch: float, simulation_pitch: float) -> int:
+    """:func:`hologram_bytes` of a design at ``design_pitch`` simulated at ``simulation_pitch`` metres
+    (0: on the design grid itself)."""
+    return hologram_bytes(design_px, design_pitch / (simulation_pitch or design_pitch))
+
+
+def imaging_aperture_bytes(aperture: float, simulation_pitch: float, channels: int, sensor_px: int) -> int:
+    """:func:`imaging_bytes` of an aperture ``aperture`` metres wide simulated at ``simulation_pitch``."""
+    return imaging_bytes(math.ceil(aperture / simulation_pitch), channels, sensor_px)

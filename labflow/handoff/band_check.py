@@ -27,7 +27,7 @@ import numpy as np
 
 from labflow.errors import InputError
 from labflow.handoff.grid import MAX_EXTENT_M, Grid
-from labflow.handoff.package import PREVIEW_PX, LayoutSource
+from labflow.handoff.manifest import PREVIEW_PX, LayoutSource
 from labflow.io.gds_bulk import NotBulk, Scanned, scan
 
 BAND_PIXELS = 1 << 24
@@ -49,7 +49,7 @@ class Summary:
     rows, cols : numpy.ndarray
         Whether each row and column holds a non-zero pixel.
     preview : numpy.ndarray
-        Every ``step``-th pixel of the layout (step as :func:`labflow.handoff.package.preview_of`).
+        Every ``step``-th pixel of the layout (step as :func:`labflow.handoff.manifest.preview_of`).
     first_difference : tuple or None
         (row, col, gray in the file, gray in the layout) of the first pixel that differs from the
         layout record, when one is given.

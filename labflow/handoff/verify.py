@@ -47,8 +47,16 @@ import numpy as np
 from labflow.errors import InputError
 from labflow.handoff.band_check import BAND_PIXELS, Bands, Summary, bulk_gds, gds_bands
 from labflow.handoff.bitmap_check import read_bitmap
-from labflow.handoff.manifest import MAX_MANIFEST_BYTES, max_file_bytes, parse_manifest
-from labflow.handoff.package import MANIFEST, PREVIEW, LayoutSource, _preview_bytes, sha256_file
+from labflow.handoff.manifest import (
+    MANIFEST,
+    MAX_MANIFEST_BYTES,
+    PREVIEW,
+    LayoutSource,
+    max_file_bytes,
+    parse_manifest,
+    preview_bytes,
+    sha256_file,
+)
 from labflow.handoff.swap import pending, zip_manifest_bytes
 
 CHECKER = [sys.executable, "-m", "labflow.handoff.vector_check"]
@@ -288,7 +296,7 @@ def _check_derived(manifest: dict[str, Any], summary: Summary) -> str | None:
 def _check_preview(folder: Path, entry: dict[str, Any], manifest: dict[str, Any],
                    summary: Summary) -> str | None:
     path = folder / entry["path"]
-    want = _preview_bytes(summary.preview, manifest["levels"])
+    want = preview_bytes(summary.preview, manifest["levels"])
     got, problem = read_bitmap(path, "png", want.shape, bits=8)
     if problem:
         return f"{PREVIEW}: {problem}"

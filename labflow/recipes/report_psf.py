@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Annotated
 
 from labflow.errors import InputError
-from labflow.recipes.runner import RunContext
+from labflow.recipes._runtime.runner import RunContext
 from labflow.store import Array, Record
 from labflow.validate import POSITIVE
 
@@ -130,7 +130,9 @@ def run(ctx: RunContext, p: Params) -> None:
     psf = extract_psf(rgb, pitch, size=crop_px, clipped=clipped(frame), min_snr=p.min_snr)
     warnings = [f"channel {c}: {n} pixel(s) of the PSF crop at the white level (saturated core): its peak "
                 f"ratio and MTF are biased; capture again with a shorter exposure"
-                for c, n in zip(psf.channels, psf.saturated) if n] + ([crop_warning] if crop_warning else [])
+                for c, n in zip(psf.channels, psf.saturated) if n]
+    if crop_warning:
+        warnings.append(crop_warning)
     if p.strict and warnings:
         raise InputError(f"{measured.ref}: {warnings[0]} (strict)")
     ctx.progress("PSF extracted", 0.3)
