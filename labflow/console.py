@@ -1,15 +1,10 @@
 """The ``labflow`` console script: Ctrl-C at any moment ends it with one line and exit code 130.
 
-Before a command starts nothing can have been stored, so an interrupt then exits at once
-(:func:`labflow.interrupt.guard_start_up`). While the command runs, Python's usual
-KeyboardInterrupt lets every writer discard its temporary file, and the CLI reports what had
-been stored. After it finished, an interrupt is ignored: the exit runs its course.
+The start-up handler goes in first (importing the CLI takes a while); then
+:func:`labflow.cli.__main__.main` runs the command.
 """
 
 from __future__ import annotations
-
-import os
-import signal
 
 from labflow import interrupt
 
@@ -19,15 +14,6 @@ INTERRUPTED = interrupt.INTERRUPTED
 def main() -> None:
     """Entry point of the ``labflow`` command."""
     interrupt.guard_start_up()
-    from labflow.cli import app  # the CLI's group restores Python's handler when a command starts
+    from labflow.cli.__main__ import main as run_cli  # imports the CLI, under the start-up handler
 
-    try:
-        try:
-            app()
-        finally:  # the command has finished (its results are complete): let the exit run its course
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except KeyboardInterrupt:  # Ctrl-C as the command ended, before the line above took effect
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        stored = interrupt.committed_in_this_process()
-        os.write(2, f"labflow: {interrupt.interrupted_message(stored)}\n".encode())
-        raise SystemExit(INTERRUPTED) from None
+    run_cli()

@@ -1,5 +1,0 @@
-"""``python -m labflow``: the ``labflow`` console script."""
-
-from labflow.console import main
-
-main()
