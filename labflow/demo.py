@@ -38,6 +38,8 @@ from typing import Any
 import numpy as np
 
 from labflow.errors import StoreError
+from labflow.records import AfmScan, Handoff, Layout, LithoModel, Simulation
+from labflow.records import Report as ReportRecord
 
 FOCAL_LENGTH_M = 10e-3
 DIAMETER_M = 0.5e-3
@@ -212,7 +214,8 @@ def _capture(demo: _Demo, sim) -> dict[str, Any]:
     offset = window / 2 - (n // 2 + 0.5 + np.array([0.3, -0.2])) * SENSOR_PITCH_M  # axis 0.3 px off
     truth = np.stack([pixel_integrate(gaussian_filter(psf, SCATTER_SIGMA_M / pitch[0]), pitch, (n, n),
                                       (SENSOR_PITCH_M, SENSOR_PITCH_M), tuple(offset))
-                      for psf in channel_psfs(sim.read("intensity"), sim.metadata["wavelengths_m"]).values()])
+                      for psf in channel_psfs(sim.read("intensity"),
+                                              Simulation.from_record(sim).wavelengths_m).values()])
     # (R, G, B: the order of labflow.capture.compare.BANDS_M)
     sensor = SensorModel()
     spot = demo.root / "spot.dng"
@@ -230,7 +233,8 @@ def _capture(demo: _Demo, sim) -> dict[str, Any]:
     (report,) = demo.run("report.psf", {"measured": spot_rec.id, "simulated": sim.id, "scene": scene_rec.id,
                                         "crop_px": 128, "name": "demo-lens"})
     page, data = save(report, demo.root / "psf-report.html")
-    return {"record": report, "html": page, "json": data, "metrics": report.metadata["metrics"]}
+    metrics = dict(ReportRecord.from_record(report).metrics)
+    return {"record": report, "html": page, "json": data, "metrics": metrics}
 
 
 def _handoff(demo: _Demo, layout) -> dict[str, Any]:
@@ -238,9 +242,10 @@ def _handoff(demo: _Demo, layout) -> dict[str, Any]:
 
     (package,) = demo.run("handoff.export", {"layout": layout.id, "out": str(demo.root / "lens-handoff"),
                                              "formats": ["gds", "tiff"]})
-    report = verify_against_store(Path(package.metadata["package"]), demo.store.root)
+    folder = Handoff.from_record(package).package
+    report = verify_against_store(Path(folder), demo.store.root)
     demo.say(report.verdict)
-    return {"package": package.metadata["package"], "record": package.id, "verified": report.ok,
+    return {"package": folder, "record": package.id, "verified": report.ok,
             "verdict": report.verdict}
 
 
@@ -302,15 +307,15 @@ def _run(demo: _Demo, say: Callable[[str], Any]) -> dict[str, Any]:
     report = demo.wrote(_report(demo, lens, calib, litho, hologram, verify, len(bundle), capture))
     design_check = next(c for c in lens["psf_checks"]
                         if math.isclose(c["wavelength_m"], DESIGN_WAVELENGTH_M))
-    metrics = litho["model"].metadata["metrics"]
+    metrics = dict(LithoModel.from_record(litho["model"]).metrics or {})
     say("step 6 of 6: the lens layout handed to the writer (GDS and TIFF), read back and verified")
     handoff = _handoff(demo, lens["layout"])
     return {"store": str(demo.store.root), "report": str(report), "bundle": str(root / "demo-bundle.h5"),
             "records": [r.id for r in demo.store.log()], "verified": bool(verify),
             "airy_check": design_check, "psf_checks": lens["psf_checks"],
-            "registration_ncc": calib["scan"].metadata["registration"]["ncc"],
+            "registration_ncc": (AfmScan.from_record(calib["scan"]).registration or {})["ncc"],
             "contrast_curve_error_rms_m": calib["fit_error_rms_m"], "litho_metrics": metrics,
-            "physical_litho_metrics": litho["physical"].metadata["metrics"],
+            "physical_litho_metrics": dict(LithoModel.from_record(litho["physical"]).metrics or {}),
             "hologram": {"table": hologram["table"].to_json(), "seconds": hologram["seconds"],
                          "designs": {k: d.id for k, d in hologram["designs"].items()},
                          "surface_error_m": hologram["surface_error_m"]},
@@ -321,16 +326,16 @@ def _run(demo: _Demo, say: Callable[[str], Any]) -> dict[str, Any]:
 
 def _litho_section(rep, store, litho: dict) -> None:
     """The litho models against nearest upsampling on held-out scans: what each number is, on which scans."""
-    neural, physical = litho["model"], litho["physical"]
-    t, names = neural.metadata["training"], lambda ids: ", ".join(store.get(i).ref for i in ids)
-    if physical.metadata["training"]["test_scans"] != t["test_scans"]:
+    neural, physical = (LithoModel.from_record(litho[k]) for k in ("model", "physical"))
+    t, names = neural.training or {}, lambda ids: ", ".join(store.get(i).ref for i in ids)
+    if (physical.training or {})["test_scans"] != t["test_scans"]:
         raise RuntimeError("the demo's litho models were split differently; their test errors do not compare")
     rep.text(f"Pairs: {t['train_pairs'] + t['val_pairs'] + t['test_pairs']} crops of 24 × 24 layout pixels "
              "(48 × 48 scan pixels) from the registered replica scans, each of a layout of a smooth relief "
              "in 10 gray steps with a checkerboard of tiles of random 2 µm pixels like a hologram's. "
              f"Split by scan: {t['train_pairs']} crops of {names(t['train_scans'])} trained the models, "
              f"{t['val_pairs']} of {names(t['val_scans'])} chose their epoch (early stopping; the neural "
-             f"model's best of {t['epochs']} was {neural.metadata['metrics']['best_epoch'] + 1}), and the "
+             f"model's best of {t['epochs']} was {(neural.metrics or {})['best_epoch'] + 1}), and the "
              f"{t['test_pairs']} of {names(t['test_scans'])} did neither: the test errors are the ones to "
              "judge by. The neural model is Table S1's with 12 channels; the physical one a Gaussian dose "
              "blur (fitted σ) and a monotone resist curve; nearest-neighbour upsampling takes the layout's "
@@ -341,13 +346,13 @@ def _litho_section(rep, store, litho: dict) -> None:
         for what, key, unit in (("RMS height error", "rmse_nm", "nm"),
                                 ("RMS error, each crop's mean removed (shape)", "rmse_piston_free_nm", "nm"),
                                 ("PSNR (peak = the scans' height range)", "psnr_db", "dB")):
-            m, q = neural.metadata["metrics"], physical.metadata["metrics"]
+            m, q = neural.metrics or {}, physical.metrics or {}
             rows.append([f"{what} on the {label} scan ({unit})", f"{m[f'{part}_{key}']:.1f}",
                          f"{q[f'{part}_{key}']:.1f}", f"{m[f'nearest_{part}_{key}']:.1f}"])
     rep.table(["held-out scans", "neural model", "physical model", "nearest-neighbour upsampling"], rows)
     lost = [f"the {name} model on {what}" for name, rec in (("neural", neural), ("physical", physical))
             for what, key in (("RMS height", "test_rmse_nm"), ("shape", "test_rmse_piston_free_nm"))
-            if rec.metadata["metrics"][key] >= rec.metadata["metrics"][f"nearest_{key}"]]
+            if (rec.metrics or {})[key] >= (rec.metrics or {})[f"nearest_{key}"]]
     if lost:
         rep.warning(f"Nearest upsampling is as good as or better than {' and '.join(lost)} on the test scan: "
                     "the demo trains briefly on few scans so that it finishes in minutes.")
@@ -363,7 +368,7 @@ def _report(demo: _Demo, lens: dict, calib: dict, litho: dict, hologram: dict, v
     rep.text(f"Store: {store.root}. Every record was made by a recipe; `labflow lineage "
              f"{litho['model'].ref} --store {store.root}` prints the history of the litho model.")
     rep.heading("1. Contrast curve from a step wedge")
-    reg = calib["scan"].metadata["registration"]
+    reg = AfmScan.from_record(calib["scan"]).registration or {}
     rep.image(calib["wedge"].read("gray"), f"{calib['wedge'].ref}: the step-wedge layout")
     rep.image(calib["scan"].read("overlay"), f"registered scan (green) on the layout (magenta): "
               f"NCC {reg['ncc']:.4f} (correlation, dimensionless), scale {reg['scale']:.4f} (the scan's true "
@@ -379,8 +384,9 @@ def _report(demo: _Demo, lens: dict, calib: dict, litho: dict, hologram: dict, v
     h = design.read("height")
     rep.image(h, f"{design.ref}: height 0 (black) to {h.max() * 1e6:.3f} µm, pitch "
               f"{design.arrays['height'].pitch[0] * 1e6:g} µm")
+    quantisation_rms_m = (Layout.from_record(layout).extra or {})["quantisation_rms_m"]
     rep.image(layout.read("gray"), f"{layout.ref}: gray levels through the measured contrast curve, "
-              f"quantisation RMS {layout.metadata['extra']['quantisation_rms_m'] * 1e9:.2f} nm")
+              f"quantisation RMS {quantisation_rms_m * 1e9:.2f} nm")
     psf = sim.read("intensity")
     cy, cx, crop = psf.shape[1] // 2, psf.shape[2] // 2, 40
     for lam, image in zip(WAVELENGTHS_M, psf, strict=True):

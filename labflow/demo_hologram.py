@@ -65,6 +65,7 @@ def design_holograms(demo, models: dict[str, Any], material, wavelength_m: float
     from labflow.design.crosseval import cross_evaluate
     from labflow.design.forward import DesignForward, LithoStage
     from labflow.recipes.inputs import load_litho_model, material_from_record
+    from labflow.records import LithoModel
 
     path = demo.root / "hologram-target.png"
     cv2.imwrite(str(path), target_image())
@@ -84,7 +85,8 @@ def design_holograms(demo, models: dict[str, Any], material, wavelength_m: float
     dispersion = material_from_record(material)
 
     def forward(model, rec, label: str) -> DesignForward:
-        pin, pout = rec.metadata["input_pitch_m"][0], rec.metadata["output_pitch_m"][0]
+        stored = LithoModel.from_record(rec)
+        pin, pout = stored.input_pitch_m[0], stored.output_pitch_m[0]
         return DesignForward(LithoStage(model, pin, pout, label), DESIGN_PITCH_M, dispersion, wavelength_m,
                              DISTANCE_M)
 
@@ -101,6 +103,8 @@ def design_holograms(demo, models: dict[str, Any], material, wavelength_m: float
 
 def hologram_section(rep, result: dict[str, Any]) -> None:
     """The hologram step in the demo's report: target, designs, and the PSNR of each under each model."""
+    from labflow.records import Design
+
     table, designs = result["table"], result["designs"]
     rep.image(result["target"].read("intensity"),
               f"{result['target'].ref}: the target, {TARGET_PX}² far-field pixels", width_px=160)
@@ -111,8 +115,9 @@ def hologram_section(rep, result: dict[str, Any]) -> None:
              f"Fraunhofer propagation to {DISTANCE_M * 1e3:g} mm. The last row fabricates it with the demo's "
              f"synthetic process itself (the truth the models were trained to imitate).")
     for name, design in designs.items():
+        psnr_db = (Design.from_record(design).metrics or {})["psnr_db"]
         rep.image(design.read("intensity"), f"{design.ref}: its far field through the {name} model it was "
-                  f"designed with, PSNR {design.metadata['metrics']['psnr_db']:.1f} dB, designed in "
+                  f"designed with, PSNR {psnr_db:.1f} dB, designed in "
                   f"{result['seconds'][name]:.1f} s", width_px=160)
     rep.table(["evaluated under ↓ / designed through →", *table.columns],
               [[row, *(f"{v:.1f}" for v in values)] for row, values in zip(table.rows, table.psnr_db)])

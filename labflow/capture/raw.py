@@ -122,21 +122,25 @@ def frame_metadata(frame: RawFrame) -> dict[str, Any]:
             "source": {"filename": frame.source_name, "sha256": frame.sha256, "format": frame.format}}
 
 
-def frame_from_metadata(metadata: Mapping[str, Any], mosaic: np.ndarray) -> RawFrame:
-    """Rebuild a :class:`RawFrame` from stored metadata (:func:`frame_metadata`) and its mosaic."""
-    source = metadata.get("source", {})
+def frame_from_metadata(fields: Mapping[str, Any], mosaic: np.ndarray) -> RawFrame:
+    """Rebuild a :class:`RawFrame` from the fields :func:`frame_metadata` gives, and its mosaic.
+
+    A stored capture is read through :meth:`labflow.records.PsfCapture.frame`, which passes its
+    typed fields here.
+    """
+    source = fields.get("source", {})
     try:
         return RawFrame(
-            mosaic=np.asarray(mosaic), pattern=str(metadata["bayer_pattern"]),
-            black_level=tuple(float(b) for b in metadata["black_level"]),  # type: ignore[arg-type]
-            white_level=float(metadata["white_level"]),
-            white_balance=tuple(float(w) for w in metadata["as_shot_wb"]),  # type: ignore[arg-type]
-            color_matrix=np.asarray(metadata.get("color_matrix", np.zeros((3, 4))), float),
-            rgb_xyz_matrix=np.asarray(metadata.get("rgb_xyz_matrix", np.zeros((4, 3))), float),
-            exposure=dict(metadata.get("exposure", {})), camera=str(metadata.get("camera", "")),
+            mosaic=np.asarray(mosaic), pattern=str(fields["bayer_pattern"]),
+            black_level=tuple(float(b) for b in fields["black_level"]),  # type: ignore[arg-type]
+            white_level=float(fields["white_level"]),
+            white_balance=tuple(float(w) for w in fields["as_shot_wb"]),  # type: ignore[arg-type]
+            color_matrix=np.asarray(fields.get("color_matrix", np.zeros((3, 4))), float),
+            rgb_xyz_matrix=np.asarray(fields.get("rgb_xyz_matrix", np.zeros((4, 3))), float),
+            exposure=dict(fields.get("exposure", {})), camera=str(fields.get("camera", "")),
             source_name=str(source.get("filename", "")), sha256=str(source.get("sha256", "")),
-            format=str(source.get("format", "")), frames=int(metadata.get("frames", 1)),
-            white_balance_source=str(metadata.get("white_balance_source", "as_shot")))
+            format=str(source.get("format", "")), frames=int(fields.get("frames", 1)),
+            white_balance_source=str(fields.get("white_balance_source", "as_shot")))
     except KeyError as e:
         raise InputError(f"capture metadata lacks {e}; it was not stored from a Bayer RAW file") from None
 

@@ -165,8 +165,10 @@ def run_and_print(store: Path, name: str, *layers: dict[str, Any], as_json: bool
         print_json({"run": record_summary(result.run),
                     "outputs": [record_summary(r) for r in result.outputs]})
         return result
+    from labflow.records import Run
+
     typer.echo(f"{result.run.ref}  {result.run.short_id}  "
-               f"{result.run.metadata['wall_time_s']:.2f} s")
+               f"{Run.from_record(result.run).wall_time_s:.2f} s")
     for rec in result.outputs:
         typer.echo(f"  -> {rec.ref}  {rec.short_id}" + (f"  {describe(rec)}" if describe else ""))
     return result

@@ -52,13 +52,16 @@ def design_hologram(
     with progress_bar("design.hologram") as progress:
         result = run_recipe(open_store(store), "design.hologram", params, parse_overrides(set_ or []),
                             progress=progress)
+    from labflow.records import Design, Run
+
     design = result.outputs[-1]
+    metrics = dict(Design.from_record(design).metrics or {})
     if as_json:
         print_json({"run": record_summary(result.run), "outputs": [record_summary(r) for r in result.outputs],
-                    "metrics": design.metadata["metrics"]})
+                    "metrics": metrics})
         return
-    typer.echo(f"{design.ref}  {design.short_id}  PSNR {design.metadata['metrics']['psnr_db']:.2f} dB  "
-               f"loss {design.metadata['metrics']['loss']:.4g}  ({result.run.metadata['wall_time_s']:.1f} s)")
+    typer.echo(f"{design.ref}  {design.short_id}  PSNR {metrics['psnr_db']:.2f} dB  "
+               f"loss {metrics['loss']:.4g}  ({Run.from_record(result.run).wall_time_s:.1f} s)")
 
 
 def _cross_table(recipe_file: Path, recipe: str, key: str, set_: list[str] | None, store: Path,
@@ -80,13 +83,16 @@ def _cross_table(recipe_file: Path, recipe: str, key: str, set_: list[str] | Non
     with progress_bar(recipe) as progress:
         result = run_recipe(open_store(store), recipe, params, parse_overrides(set_ or []), progress=progress,
                             files=files)
+    from labflow.records import CrossEvaluation, Run
+
     rec = result.outputs[-1]
-    rows, columns, psnr = rec.metadata["rows"], rec.metadata["columns"], rec.metadata["psnr_db"]
+    table = CrossEvaluation.from_record(rec)
+    rows, columns, psnr = list(table.rows), list(table.columns), [list(r) for r in table.psnr_db]
     if as_json:
         print_json({key: {"rows": rows, "columns": columns, "psnr_db": psnr}})
         return
     typer.echo(f"{rec.ref}  {rec.short_id}  PSNR (dB), rows = evaluation, columns = design"
-               f"  ({result.run.metadata['wall_time_s']:.1f} s)")
+               f"  ({Run.from_record(result.run).wall_time_s:.1f} s)")
     width = max(len(r) for r in rows) + 2
     typer.echo(" " * width + "".join(f"{c:>14}" for c in columns))
     for row, values in zip(rows, psnr):
@@ -146,11 +152,13 @@ def design_imaging(
     with progress_bar("design.imaging") as progress:
         result = run_recipe(open_store(store), "design.imaging", params, parse_overrides(set_ or []),
                             progress=progress)
+    from labflow.records import Design, Run
+
     design = next(r for r in result.outputs if r.kind == "design")
-    m = design.metadata["metrics"]
+    m = dict(Design.from_record(design).metrics or {})
     if as_json:
         print_json({"run": record_summary(result.run), "outputs": [record_summary(r) for r in result.outputs],
                     "metrics": m})
         return
     typer.echo(f"{design.ref}  {design.short_id}  L_total {m['loss']['total']:.4g}  L_cst {m['cst']:.3g}  "
-               f"worst peak {m['worst_peak']:.3g}  ({result.run.metadata['wall_time_s']:.1f} s)")
+               f"worst peak {m['worst_peak']:.3g}  ({Run.from_record(result.run).wall_time_s:.1f} s)")

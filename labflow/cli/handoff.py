@@ -51,14 +51,17 @@ def export(layout: Annotated[str, typer.Argument(help="layout record to hand off
               "zip": zip_, "force": force, "write_zero": write_zero, "layer_map": layer_map or []}
     with progress_bar("handoff.export") as progress:
         result = run_recipe(open_store(store), "handoff.export", params, progress=progress)
+    from labflow.records import Handoff
+
     (rec,) = result.outputs
-    package = rec.metadata["package"]
+    handoff = Handoff.from_record(rec)
+    package = handoff.package
     if as_json:
         manifest = json.loads((Path(package) / "manifest.json").read_text())
         print_json({"run": record_summary(result.run), "package": package, "manifest": manifest})
         return
     typer.echo(f"{rec.ref}  {rec.short_id}  {package}")
-    typer.echo(rec.metadata["verification"]["verdict"])
+    typer.echo(handoff.verification.verdict)
 
 
 @handoff_app.command("verify")

@@ -183,8 +183,10 @@ def afm_register(scan: Annotated[str, typer.Argument(help="afm_scan record (heig
 
     Example: labflow afm register afm_scan:FOV11-Height --layout layout:FOV11 --overlay check.png
     """
+    from labflow.records import AfmScan
+
     def describe(rec) -> str:
-        reg = rec.metadata["registration"]
+        reg = AfmScan.from_record(rec).registration or {}
         return (f"NCC {reg['ncc']:.4f}, residual {reg['residual']:.4f} (RMS of the robustly normalised "
                 f"difference, dimensionless), scale {reg['scale']:.4f} (true / nominal pitch), "
                 f"{reg['method']}")
@@ -200,7 +202,7 @@ def afm_register(scan: Annotated[str, typer.Argument(help="afm_scan record (heig
                                                    "drift": drift, "upsample": upsample},
                            as_json=as_json, describe=describe, files=files)
     if not as_json:
-        reg = result.outputs[0].metadata["registration"]
+        reg = AfmScan.from_record(result.outputs[0]).registration or {}
         typer.echo("  scan px -> layout px: " + json.dumps(reg["matrix_scan_px_to_layout_px"]))
 
 

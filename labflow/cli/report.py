@@ -54,7 +54,9 @@ def report_psf(measured: Annotated[str, typer.Option(help="psf_capture record of
                                               "white": white, "dark": dark, "strict": strict},
                             parse_overrides(set_ or []), progress=progress, files=files)
     (rec,) = result.outputs
-    metrics = rec.metadata["metrics"]
+    from labflow.records import Report
+
+    metrics = dict(Report.from_record(rec).metrics)
     if as_json:
         print_json({"run": record_summary(result.run), "output": record_summary(rec), "html": str(page),
                     "json": str(data), "metrics": metrics})

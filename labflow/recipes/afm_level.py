@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
+from labflow.records import AfmScan
 from labflow.store import Array
 
 
@@ -42,19 +43,15 @@ def run(ctx: RunContext, p: Params) -> None:
     """Level a scan: apply the steps in order, store the result with the steps in its provenance."""
     from labflow.afm.level import Step, level
 
-    scan = ctx.input(p.scan, "afm_scan")
-    if scan.metadata.get("quantity", "height") != "height" or scan.metadata["z_unit"] != "m":
-        raise InputError(f"{scan.ref} holds {scan.metadata['channel']} "
-                         f"({scan.metadata.get('quantity', 'height')}) in {scan.metadata['z_unit']}; "
-                         f"only height channels (m) are levelled")
+    scan = AfmScan.from_record(ctx.input(p.scan, "afm_scan"))
+    stored = scan.require_height("only height channels (m) are levelled")
     steps = [Step.from_dict(parse_step(s)) for s in p.steps]
-    heights = scan.read("height")
+    heights = stored.read()
     z, provenance = level(heights, steps)
-    info = scan.arrays["height"]
+    info = stored.info
     # stored at the precision of the scan levelled (float32 stays float32); the vendor file stays
     # in the scan's afm_source ancestor, never copied
     arrays = {"height": Array(z.astype(heights.dtype, copy=False), "m", pitch=info.pitch,
                               origin=info.origin)}
-    ctx.put("afm_scan", scan.name, {**scan.metadata,
-                                    "levelling": scan.metadata.get("levelling", []) + provenance},
-            arrays, parents=[scan.id])
+    levelled = replace(scan, levelling=(*(scan.levelling or ()), *provenance))
+    ctx.put("afm_scan", scan.name, levelled.to_metadata(), arrays, parents=[scan.id])

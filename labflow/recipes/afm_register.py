@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Annotated
 
 from labflow.choices import Motion
 from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
+from labflow.records import AfmScan, Layout
 from labflow.store import Array
 from labflow.validate import FRACTION, Range
 
@@ -38,20 +39,17 @@ def run(ctx: RunContext, p: Params) -> None:
     from labflow.afm.register import overlay, register, sample_on_layout
     from labflow.recipes.params import require_memory
 
-    scan = ctx.input(p.scan, "afm_scan")
-    layout = ctx.input(p.layout, "layout")
-    if scan.metadata.get("quantity", "height") != "height" or scan.metadata["z_unit"] != "m":
-        raise InputError(f"{scan.ref} holds {scan.metadata['channel']} "
-                         f"({scan.metadata.get('quantity', 'height')}) in {scan.metadata['z_unit']}; "
-                         f"register a height channel (m)")
-    info = layout.arrays["gray"]
+    scan = AfmScan.from_record(ctx.input(p.scan, "afm_scan"))
+    layout = Layout.from_record(ctx.input(p.layout, "layout"))
+    heights = scan.require_height("register a height channel (m)")
+    info = layout.gray.info
     if info.pitch is None:
         raise InputError(f"{layout.ref}: its gray array has no pitch; re-import the layout with --pitch")
     require_memory(f"afm.register of {layout.ref} ({info.shape[0]} x {info.shape[1]} px) at upsample "
                    f"{p.upsample}", 32 * info.shape[0] * info.shape[1] * p.upsample**2, "lower upsample")
-    gray = layout.read("gray").astype(np.float64)
-    z = scan.read("height")
-    result = register(z, gray, tuple(scan.metadata["pitch_m"]), tuple(layout.metadata["pitch_m"]),
+    gray = layout.gray.read().astype(np.float64)
+    z = heights.read()
+    result = register(z, gray, scan.pitch_m, layout.pitch_m,
                       motion=p.motion, drift=p.drift, max_scale_error=p.max_scale_error,
                       min_ncc=p.min_ncc)
     if not result:
@@ -65,9 +63,9 @@ def run(ctx: RunContext, p: Params) -> None:
         "method": result.method, "k90": int(result.k90), "mirror": bool(result.mirror),
         "polarity": int(result.polarity), "scale": float(result.scale),
         "coarse_ncc": float(result.coarse_ncc), "message": result.message, "upsample": p.upsample}
-    ctx.put("afm_scan", f"{scan.name}-on-{layout.name}"[:128], {
-        **scan.metadata, "pitch_m": list(on.pitch), "registration": registration},
-        {"height": Array(on.height, "m", pitch=on.pitch, origin=on.origin),
-         "valid": Array(on.valid, "1", pitch=on.pitch, origin=on.origin),
-         "overlay": Array(overlay(gray, on.coarse, result.polarity), "1")},
-        parents=[scan.id, layout.id])
+    registered = replace(scan, pitch_m=on.pitch, registration=registration)
+    ctx.put("afm_scan", f"{scan.name}-on-{layout.name}"[:128], registered.to_metadata(),
+            {"height": registered.grid_array("height", on.height, "m", origin=on.origin),
+             "valid": registered.grid_array("valid", on.valid, "1", origin=on.origin),
+             "overlay": Array(overlay(gray, on.coarse, result.polarity), "1")},
+            parents=[scan.id, layout.id])

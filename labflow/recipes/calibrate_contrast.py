@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
+from labflow.records import AfmScan, Layout
 from labflow.store import Array
 
 
@@ -38,9 +39,9 @@ def run(ctx: RunContext, p: Params) -> None:
     from labflow.litho.step_wedge import wedge_from_table
     from labflow.report.contrast_curve import curve_image
 
-    scan = ctx.input(p.scan, "afm_scan")
-    layout = ctx.input(p.wedge, "layout")
-    registration = scan.metadata.get("registration")
+    scan = AfmScan.from_record(ctx.input(p.scan, "afm_scan"))
+    layout = Layout.from_record(ctx.input(p.wedge, "layout"))
+    registration = scan.registration
     if registration is None:
         raise InputError(f"{scan.ref} is not on a layout grid; run afm.register with layout = {layout.ref}")
     if registration.get("layout", layout.id) != layout.id:
@@ -49,14 +50,9 @@ def run(ctx: RunContext, p: Params) -> None:
     if registration.get("polarity", -1) > 0:
         raise InputError(f"{scan.ref} rises with gray level (registration polarity +1): a replica, not "
                          f"the resist master; calibrate on a scan of the master")
-    if scan.metadata.get("quantity", "height") != "height" or scan.metadata["z_unit"] != "m":
-        raise InputError(f"{scan.ref} holds {scan.metadata['channel']} "
-                         f"({scan.metadata.get('quantity', 'height')}) in {scan.metadata['z_unit']}; "
-                         f"calibrate on a height channel (m)")
-    wedge = wedge_from_table(layout.read("gray"), layout.metadata.get("extra", {}),
-                             layout.metadata["levels"], layout.ref)
-    height = scan.read("height")
-    valid = scan.read("valid") if "valid" in scan.arrays else None
+    height = scan.require_height("calibrate on a height channel (m)").read()
+    wedge = wedge_from_table(layout.gray.read(), layout.extra or {}, layout.levels, layout.ref)
+    valid = scan.valid.read() if scan.has_array("valid") else None
     if height.shape != wedge.image.shape:
         raise InputError(f"{scan.ref} is {height.shape} px but wedge {layout.ref} is {wedge.image.shape} px; "
                          f"register the scan onto this wedge with afm.register")

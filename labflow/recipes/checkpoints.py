@@ -2,17 +2,20 @@
 
 A checkpoint is a ``design`` record named ``<name>.checkpoint`` holding the heights, Adam's two
 moments and the loss history so far (and PSNR where the design tracks it), with the step and the
-settings it was made with under ``metadata["checkpoint"]``. It is stored at once, outside the run's
-all-or-nothing outputs, so that a design stopped by a non-finite loss, a crash or Ctrl-C resumes
-from its last checkpoint; a resume must use the same settings except those a design lists as free.
+settings it was made with as its :attr:`~labflow.records.Design.checkpoint`. It is stored at once,
+outside the run's all-or-nothing outputs, so that a design stopped by a non-finite loss, a crash or
+Ctrl-C resumes from its last checkpoint; a resume must use the same settings except those a design
+lists as free.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
+from labflow.records import CheckpointState, Design
 from labflow.store import Array, Record
 
 if TYPE_CHECKING:
@@ -35,9 +38,10 @@ def save_checkpoint(ctx: RunContext, base: str, meta: dict[str, Any], steps: int
               "loss": Array(np.asarray(ckpt.losses, np.float64), "1")}
     if ckpt.psnr_db:
         arrays["psnr_db"] = Array(np.asarray(ckpt.psnr_db, np.float64), "dB")
-    return ctx.store.put("design", checkpoint_name(base),
-                         meta | {"checkpoint": {"step": ckpt.step, "steps": steps, "config": config}},
-                         arrays, parents=list(ctx.inputs))
+    state = CheckpointState(ckpt.step, steps, config)
+    design = replace(Design.from_metadata(meta), checkpoint=state)
+    return ctx.store.put("design", checkpoint_name(base), design.to_metadata(), arrays,
+                         parents=list(ctx.inputs))
 
 
 def load_checkpoint(ctx: RunContext, resume: str, base: str, steps: int,
@@ -54,19 +58,19 @@ def load_checkpoint(ctx: RunContext, resume: str, base: str, steps: int,
     from labflow.design.hologram import Checkpoint
 
     rec = ctx.input(f"design:{checkpoint_name(base)}@latest" if resume == "latest" else resume, "design")
-    saved = rec.metadata.get("checkpoint")
+    saved = Design.from_record(rec).checkpoint
     if not saved:
         raise InputError(f"{rec.ref} is a finished design, not a checkpoint; resume from a '.checkpoint' "
                          f"record")
-    differ = sorted(k for k in set(saved["config"]) | set(config) if saved["config"].get(k) != config.get(k))
+    differ = sorted(k for k in set(saved.config) | set(config) if saved.config.get(k) != config.get(k))
     if differ:
         raise InputError(f"{rec.ref} was made with other settings ({', '.join(differ)}: "
-                         + "; ".join(f"{k} {saved['config'].get(k)!r} vs now {config.get(k)!r}"
+                         + "; ".join(f"{k} {saved.config.get(k)!r} vs now {config.get(k)!r}"
                                      for k in differ)
                          + "); resume with the same parameters")
-    if saved["step"] > steps:
-        raise InputError(f"{rec.ref} is at step {saved['step']}, beyond steps = {steps}")
+    if saved.step > steps:
+        raise InputError(f"{rec.ref} is at step {saved.step}, beyond steps = {steps}")
     read = lambda name: torch.as_tensor(rec.read(name))  # noqa: E731
     psnr = read("psnr_db").tolist() if "psnr_db" in rec.arrays else []
-    return Checkpoint(saved["step"], read("height").float(), read("adam_exp_avg"), read("adam_exp_avg_sq"),
+    return Checkpoint(saved.step, read("height").float(), read("adam_exp_avg"), read("adam_exp_avg_sq"),
                       read("loss").tolist(), psnr)

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
-from labflow.store import Array
+from labflow.records import AfmScan, Dataset, Layout
 
 
 @dataclass(frozen=True)
@@ -40,14 +40,15 @@ def run(ctx: RunContext, p: Params) -> None:
     cropping = Cropping(p.input_pitch_m, p.output_pitch_m, p.crop_px, p.stride_px)
     inputs, targets, pairs = [], [], []
     for ref in p.scans:
-        scan = ctx.input(ref, "afm_scan")
-        reg = scan.metadata.get("registration")
+        scan = AfmScan.from_record(ctx.input(ref, "afm_scan"))
+        reg = scan.registration
         if not reg:
             raise InputError(f"{scan.ref} is not registered to a layout; run `labflow afm register` first")
-        layout = ctx.input(reg["layout"], "layout")
+        stored = ctx.input(reg["layout"], "layout")
+        layout = Layout.from_record(stored)
         sign = -1 if reg.get("polarity", 1) < 0 else 1  # -1: the master, whose pits are the written depth
-        cut = cut_pairs(written_depth(ctx, layout), layout.metadata["pitch_m"], sign * scan.read("height"),
-                        scan.read("valid"), scan.metadata["pitch_m"], cropping, scan.ref)
+        cut = cut_pairs(written_depth(ctx, stored), layout.pitch_m, sign * scan.array("height").read(),
+                        scan.valid.read(), scan.pitch_m, cropping, scan.ref)
         inputs.append(cut.inputs)
         targets.append(cut.targets)
         pairs += [{"scan": scan.id, "layout": layout.id, "crop_px": corner, "target_sign": sign}
@@ -55,8 +56,10 @@ def run(ctx: RunContext, p: Params) -> None:
     if not pairs:
         raise InputError(f"no {p.crop_px} px crop lies fully inside the registered scans; use a smaller "
                          f"crop_px")
-    ctx.put("dataset", p.name, {
-        "input_pitch_m": [p.input_pitch_m] * 2, "output_pitch_m": [p.output_pitch_m] * 2, "pairs": pairs,
-        "extra": {"upsample_ratio": cropping.r, "crop_px": p.crop_px, "stride_px": cropping.stride}},
-        {"inputs": Array(np.concatenate(inputs), "m", pitch=(p.input_pitch_m,) * 2),
-         "targets": Array(np.concatenate(targets), "m", pitch=(p.output_pitch_m,) * 2)})
+    dataset = Dataset(input_pitch_m=(p.input_pitch_m, p.input_pitch_m),
+                      output_pitch_m=(p.output_pitch_m, p.output_pitch_m), pairs=tuple(pairs),
+                      extra={"upsample_ratio": cropping.r, "crop_px": p.crop_px,
+                             "stride_px": cropping.stride})
+    ctx.put("dataset", p.name, dataset.to_metadata(),
+            {"inputs": dataset.grid_array("inputs", np.concatenate(inputs), "m"),
+             "targets": dataset.grid_array("targets", np.concatenate(targets), "m")})

@@ -13,6 +13,7 @@ from typing import Any
 
 from labflow.recipes.inputs import resolve_material
 from labflow.recipes.runner import RunContext
+from labflow.records import Design
 
 TILE_PX = 1024  # tile side, samples: ~60 MB of float64 planes in flight
 CHUNK_PX = 256  # HDF5 chunk side of height and phase (512 KiB float64): tiles cover whole chunks
@@ -54,17 +55,18 @@ def run(ctx: RunContext, p: Params) -> None:
     lens.check_sampling()
     chunks = (min(CHUNK_PX, lens.side),) * 2
 
+    design = Design(
+        description=f"Fresnel lens f = {p.focal_length_m * 1e3:g} mm, D = {p.diameter_m * 1e3:g} mm",
+        method="design.fresnel-lens", material=material.name, wavelengths_m=(p.design_wavelength_m,),
+        pitch_m=grid.pitch, polarity="height",
+        extra={"focal_length_m": p.focal_length_m, "diameter_m": p.diameter_m})
+
     def fill(writer: Any) -> None:
-        height, phase = (writer.create_array(name, grid.shape, np.float64, units, pitch=grid.pitch,
+        height, phase = (writer.create_array(name, grid.shape, np.float64, units, pitch=design.pitch_m,
                                              origin=grid.origin, chunks=chunks)
                          for name, units in (("height", "m"), ("phase", "rad")))
         for window, h, phi in lens.tiles(TILE_PX):
             height[window], phase[window] = h.numpy(), phi.numpy()
         ctx.progress("designed", 1.0)
 
-    ctx.put("design", p.name, {
-        "description": f"Fresnel lens f = {p.focal_length_m * 1e3:g} mm, D = {p.diameter_m * 1e3:g} mm",
-        "method": "design.fresnel-lens", "material": material.name,
-        "wavelengths_m": [p.design_wavelength_m], "pitch_m": [p.pitch_m, p.pitch_m],
-        "polarity": "height",
-        "extra": {"focal_length_m": p.focal_length_m, "diameter_m": p.diameter_m}}, fill=fill)
+    ctx.put("design", p.name, design.to_metadata(), fill=fill)

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Annotated
 from labflow.errors import InputError
 from labflow.recipes.cross_tables import TableParams, put_model, put_table, target_of
 from labflow.recipes.runner import RunContext
+from labflow.records import LithoModel
 from labflow.validate import POSITIVE
 
 if TYPE_CHECKING:
@@ -61,17 +62,18 @@ def trained_model(ctx: RunContext, ref: str, setup: Setup, r: int, kind: str) ->
     from labflow.litho.registry import build_model
 
     rec = ctx.input(ref, "litho_model")
-    pin, pout = rec.metadata["input_pitch_m"], rec.metadata["output_pitch_m"]
+    stored = LithoModel.from_record(rec)
+    pin, pout = stored.input_pitch_m, stored.output_pitch_m
     want = (setup.input_pitch, setup.input_pitch / r)
     same = [math.isclose(a, b, rel_tol=1e-9) for a, b in zip((*pin, *pout), (want[0],) * 2 + (want[1],) * 2)]
-    if rec.metadata["model"] != kind or not all(same):
-        raise InputError(f"{rec.ref} is a {rec.metadata['model']} model for {pin[0]:.4g} m → {pout[0]:.4g} m "
-                         f"(r = {rec.metadata['upsample_ratio']}); this table needs a {kind} model for "
+    if stored.model != kind or not all(same):
+        raise InputError(f"{rec.ref} is a {stored.model} model for {pin[0]:.4g} m → {pout[0]:.4g} m "
+                         f"(r = {stored.upsample_ratio}); this table needs a {kind} model for "
                          f"{want[0]:.4g} m → {want[1]:.4g} m (r = {r}): train one for these pitches or leave "
                          f"{kind}_model empty")
-    model = build_model(**rec.metadata["config"]["model"])
-    model.load_state_dict({k[2:]: torch.from_numpy(rec.read(k)) for k in rec.arrays if k.startswith("w.")})
-    return Trained(model.eval().requires_grad_(False), pin[0], pout[0], rec.metadata.get("metrics", {}),
+    model = build_model(**stored.architecture)
+    model.load_state_dict({k: torch.from_numpy(v) for k, v in stored.weights().items()})
+    return Trained(model.eval().requires_grad_(False), pin[0], pout[0], dict(stored.metrics or {}),
                    {"record": rec.id})
 
 

@@ -8,6 +8,7 @@ from typing import Annotated, Any
 
 from labflow.choices import ExportFormat
 from labflow.recipes.runner import RunContext
+from labflow.records import Calibration, ContrastCurve, Handoff, Layout, PackageFile, Verification
 from labflow.store import Record, Store
 from labflow.validate import Range
 
@@ -52,9 +53,10 @@ def _depth_columns(store: Store, rec: Record, ancestors: list[Record]) -> dict[s
     from labflow.litho.written import written_depth
 
     cols: dict[str, Any] = {}
-    meta = rec.metadata
-    if meta.get("level_height_m"):
-        cols["target_depth_m"] = lambda g: written_depth(g, meta["level_height_m"])
+    layout = Layout.from_record(rec)
+    step = layout.level_height_m
+    if step:
+        cols["target_depth_m"] = lambda g: written_depth(g, step)
     designs = [a for a in ancestors if a.kind == "design" and a.id in rec.parents
                and a.arrays.get("height") and a.arrays["height"].shape == rec.arrays["gray"].shape]
     if designs and "target_depth_m" not in cols:
@@ -62,16 +64,14 @@ def _depth_columns(store: Store, rec: Record, ancestors: list[Record]) -> dict[s
 
         def mean_design_depth(g):
             tiles = zip(rec.tiles("gray", (1024, 1024)), design.tiles("height", (1024, 1024)))
-            return mean_per_level(((gray, height) for (_, gray), (_, height) in tiles), meta["levels"])[
+            return mean_per_level(((gray, height) for (_, gray), (_, height) in tiles), layout.levels)[
                 np.asarray(g)]
 
         cols["target_depth_m"] = mean_design_depth
     curves = [a for a in ancestors if a.kind == "calibration"
-              and a.metadata.get("calibration_type") == "contrast_curve"]
+              and Calibration.from_record(a).calibration_type == "contrast_curve"]
     if curves:
-        from labflow.litho.contrast_curve import ContrastCurve
-
-        curve = ContrastCurve.from_dict(curves[0].metadata["params"])
+        curve = ContrastCurve.from_record(curves[0]).curve()
         cols["predicted_depth_m"] = lambda g: np.asarray(curve.forward(np.asarray(g, float)), float)
     return cols
 
@@ -81,16 +81,16 @@ def layout_source(store: Store, rec: Record):
     from labflow.handoff.package import LayoutSource
 
     ancestors = _ancestors(store, rec)
-    info = rec.arrays["gray"]
+    layout = Layout.from_record(rec)
+    info = layout.gray.info
     lineage = {"design": [a.id for a in ancestors if a.kind == "design"],
                "calibration": [a.id for a in ancestors if a.kind == "calibration"],
                "ancestors": [a.id for a in ancestors]}
-    dy, dx = rec.metadata["pitch_m"]
-    tiles: Any = lambda tile: rec.tiles("gray", tile)  # noqa: E731  ((rows, cols) slices of a 2-D array)
-    return LayoutSource((info.shape[0], info.shape[1]), (dy, dx), int(rec.metadata["levels"]),
+    tiles: Any = layout.gray.tiles  # ((rows, cols) slices of a 2-D array)
+    return LayoutSource((info.shape[0], info.shape[1]), layout.pitch_m, layout.levels,
                         info.dtype, info.sha256, tiles,
                         {"id": rec.id, "ref": rec.ref, "lineage": lineage,
-                         "polarity": rec.metadata.get("polarity"), "writer": rec.metadata.get("writer")})
+                         "polarity": layout.polarity, "writer": layout.writer})
 
 
 def run(ctx: RunContext, p: Params) -> None:
@@ -108,13 +108,14 @@ def run(ctx: RunContext, p: Params) -> None:
     manifest = export_package(layout_source(ctx.store, rec), out, opt, name=rec.name)
     ctx.progress("verified", 1.0)
     ver = manifest["verification"]
-    ctx.put("handoff", p.name or rec.name, {
-        "package": str(out), "zip": str(out.with_name(out.name + ".zip")) if p.zip else None,
-        "layout_sha256": rec.arrays["gray"].sha256, "manifest_sha256": sha256_file(out / MANIFEST),
-        "files": [{k: f[k] for k in ("path", "format", "bytes", "sha256")} for f in manifest["files"]
-                  if f["format"] != "preview"],
-        "verification": {"ok": ver["ok"], "verdict": ver["verdict"]},
-        "extra": {"formats": list(p.formats), "levels_written": len(manifest["level_table"])}})
+    handoff = Handoff(
+        package=str(out), zip=str(out.with_name(out.name + ".zip")) if p.zip else None,
+        layout_sha256=rec.arrays["gray"].sha256, manifest_sha256=sha256_file(out / MANIFEST),
+        files=tuple(PackageFile(f["path"], f["format"], f["bytes"], f["sha256"]) for f in manifest["files"]
+                    if f["format"] != "preview"),
+        verification=Verification(ver["ok"], ver["verdict"]),
+        extra={"formats": list(p.formats), "levels_written": len(manifest["level_table"])})
+    ctx.put("handoff", p.name or rec.name, handoff.to_metadata())
 
 
 def store_lookup(store_root: Path | None):
@@ -159,7 +160,7 @@ def store_lookup(store_root: Path | None):
             return Against(note=f"layout id {short} is not in {where}")
         made = store.catalog.query("kind='handoff' AND id IN (SELECT child FROM parents WHERE parent=?)",
                                    (rec.id,))
-        handoffs = {h.ref: h.metadata["manifest_sha256"] for h in made}
+        handoffs = {h.ref: Handoff.from_record(h).manifest_sha256 for h in made}
         return Against(reference=layout_source(store, rec), where=where, handoffs=handoffs)
 
     return lookup

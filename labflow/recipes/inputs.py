@@ -26,12 +26,9 @@ if TYPE_CHECKING:
 
 def material_from_record(rec: Record) -> Material:
     """The Cauchy or Sellmeier model stored in a ``dispersion`` calibration record."""
-    from labflow.optics.materials import material_from_dict
+    from labflow.records import Material
 
-    if rec.metadata.get("calibration_type") != "dispersion":
-        raise InputError(f"{rec.ref} is a {rec.metadata.get('calibration_type')} calibration, "
-                         f"not a material dispersion")
-    return material_from_dict(rec.metadata["params"])
+    return Material.from_record(rec).material()
 
 
 def resolve_material(ctx: RunContext, name: str) -> Material:
@@ -45,13 +42,10 @@ def resolve_material(ctx: RunContext, name: str) -> Material:
 
 def contrast_curve(ctx: RunContext, ref: str) -> tuple[ContrastCurve, Record]:
     """The contrast curve of a ``calibration`` record, and the record; refuses other calibrations."""
-    from labflow.litho.contrast_curve import ContrastCurve
+    from labflow.records import ContrastCurve as CurveRecord
 
     cal = ctx.input(ref, "calibration")
-    if cal.metadata["calibration_type"] != "contrast_curve":
-        raise InputError(f"{cal.ref} is a {cal.metadata['calibration_type']} calibration, not a "
-                         f"contrast curve")
-    return ContrastCurve.from_dict(cal.metadata["params"]), cal
+    return CurveRecord.from_record(cal).curve(), cal
 
 
 def writer_levels(ctx: RunContext, calibration: str, max_height: float, n_levels: int,
@@ -80,12 +74,14 @@ def depth_source(ctx: RunContext, layout: Record) -> tuple[float | None, Contras
     InputError
         If the layout says neither.
     """
-    step = layout.metadata.get("level_height_m")
+    from labflow.records import Calibration, Layout
+
+    step = Layout.from_record(layout).level_height_m
     if step:
         return float(step), None, layout.ref
     for parent in layout.parents:
         rec = ctx.store.get(parent)
-        if rec.kind == "calibration" and rec.metadata["calibration_type"] == "contrast_curve":
+        if rec.kind == "calibration" and Calibration.from_record(rec).calibration_type == "contrast_curve":
             curve, cal = contrast_curve(ctx, rec.id)
             return None, curve, f"{layout.ref} through {cal.ref}"
     raise InputError(f"{layout.ref} has neither level_height_m nor a contrast-curve parent, so the depth it "
@@ -114,13 +110,12 @@ def written_depth(ctx: RunContext, layout: Record) -> np.ndarray:
 
 def frame_from_record(rec: Record) -> RawFrame:
     """The :class:`~labflow.capture.raw.RawFrame` of a ``psf_capture`` or dark/white ``calibration``."""
-    from labflow.capture.raw import frame_from_metadata
+    from labflow.records import Calibration, PsfCapture
 
     if rec.kind == "psf_capture":
-        return frame_from_metadata(rec.metadata, rec.read("image"))
-    if rec.kind == "calibration" and rec.metadata.get("calibration_type") in ("dark_reference",
-                                                                            "white_reference"):
-        return frame_from_metadata(rec.metadata["params"], rec.read("image"))
+        return PsfCapture.from_record(rec).frame()
+    if rec.kind == "calibration":
+        return Calibration.from_record(rec).frame()
     raise InputError(f"{rec.ref} is not a RAW capture or a dark/white reference")
 
 
@@ -141,13 +136,14 @@ def load_litho_model(record: Record) -> LithoModel:
     import torch
 
     from labflow.litho.registry import build_model
+    from labflow.records import LithoModel as ModelRecord
 
     if record.kind != "litho_model":
         raise InputError(f"{record.ref} is {article(record.kind)} {record.kind}, but this needs a "
                          f"litho_model record")
-    model = build_model(**record.metadata["config"]["model"])
-    weights = {k[2:]: torch.from_numpy(record.read(k)) for k in record.arrays if k.startswith("w.")}
-    model.load_state_dict(weights)
+    stored = ModelRecord.from_record(record)
+    model = build_model(**stored.architecture)
+    model.load_state_dict({k: torch.from_numpy(v) for k, v in stored.weights().items()})
     return model.eval()
 
 
@@ -158,8 +154,12 @@ def litho_stage(ctx: RunContext, ref: str, design_pitch: float) -> LithoStage:
 
     if not ref:
         return LithoStage(Conventional(), design_pitch, design_pitch, "conventional")
+    from labflow.records import LithoModel as ModelRecord
+
     rec = ctx.input(ref, "litho_model")
-    pin, pout = rec.metadata["input_pitch_m"], rec.metadata["output_pitch_m"]
+    stored = ModelRecord.from_record(rec)
+    pin, pout = stored.input_pitch_m, stored.output_pitch_m
     if pin[0] != pin[1] or pout[0] != pout[1]:
-        raise InputError(f"{rec.ref} has non-square pitches {pin} → {pout} m; a design needs square ones")
+        raise InputError(f"{rec.ref} has non-square pitches {list(pin)} → {list(pout)} m; a design needs "
+                         f"square ones")
     return LithoStage(load_litho_model(rec), pin[0], pout[0], rec.ref)

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from labflow.recipes.runner import RunContext
+from labflow.records import Design, Layout
 
 TILE_PX = 1024  # tile side, samples: ~40 MB of float64 depth, error and levels in flight
 CHUNK_PX = 512  # HDF5 chunk side of gray (512 KiB uint16): tiles cover whole chunks
@@ -43,26 +44,26 @@ def run(ctx: RunContext, p: Params) -> None:
     from labflow.litho.levels import curve_level_map, deepest, linear_level_map, quantise_tiles
     from labflow.recipes.inputs import contrast_curve
 
-    design = ctx.input(p.design, "design")
+    design = Design.from_record(ctx.input(p.design, "design"))
     curve, cal = contrast_curve(ctx, p.calibration) if p.calibration else (None, None)
-    info = design.arrays["height"]
-    tiles = lambda: design.tiles("height", (TILE_PX, TILE_PX))  # noqa: E731  ((index, block) pairs)
+    info = design.height.info
+    tiles = lambda: design.height.tiles((TILE_PX, TILE_PX))  # noqa: E731  ((index, block) pairs)
     top = deepest((block for _, block in tiles()), design.ref)
-    meta = {"description": f"depth levels of {design.ref}", "pitch_m": design.metadata["pitch_m"],
-            "polarity": "depth"}
+    description = f"depth levels of {design.ref}"
     if curve is not None and cal is not None:
         level_map = curve_level_map(top, curve, design.ref, cal.ref)
-        meta["description"] += f" through {cal.ref}"
+        description += f" through {cal.ref}"
     else:
         level_map = linear_level_map(top, p.levels, p.level_height_m, design.ref)
-        meta["level_height_m"] = level_map.level_height
-    meta["levels"] = level_map.levels
+    layout = Layout(pitch_m=design.pitch_m, levels=level_map.levels, polarity="depth",
+                    description=description,
+                    level_height_m=None if curve is not None else level_map.level_height)
 
     def fill(writer: Any) -> dict[str, Any]:
         chunks = tuple(min(CHUNK_PX, n) for n in info.shape)
-        out = writer.create_array("gray", info.shape, np.uint16, "1", pitch=info.pitch, origin=info.origin,
-                                  chunks=chunks)
+        out = writer.create_array("gray", info.shape, np.uint16, "1", pitch=layout.pitch_m,
+                                  origin=info.origin, chunks=chunks)
         q = quantise_tiles(level_map, tiles(), out)
         return {"extra": {"quantisation_rms_m": q.rms_error, "quantisation_max_m": q.max_error}}
 
-    ctx.put("layout", p.name or design.name, meta, fill=fill)
+    ctx.put("layout", p.name or design.name, layout.to_metadata(), fill=fill)

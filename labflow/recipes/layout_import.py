@@ -9,7 +9,7 @@ from pathlib import Path
 from labflow.choices import Polarity
 from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
-from labflow.store import Array
+from labflow.records import Layout, Source
 
 
 @dataclass(frozen=True)
@@ -59,14 +59,11 @@ def run(ctx: RunContext, p: Params) -> None:
     if top >= levels:
         raise InputError(f"{path} has gray level {top}, beyond the {levels} levels (0..{levels - 1}); "
                          f"raise levels")
-    meta = {"description": f"imported from {path.name}", "pitch_m": [p.pitch_m, p.pitch_m],
-            "levels": levels, "polarity": p.polarity,
-            "source": {"filename": path.name, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
-                       "format": path.suffix.lstrip(".").lower()}}
-    if p.level_height_m:
-        meta["level_height_m"] = p.level_height_m
-    if extra:
-        meta["extra"] = extra
+    layout = Layout(pitch_m=(p.pitch_m, p.pitch_m), levels=levels, polarity=p.polarity,
+                    description=f"imported from {path.name}", level_height_m=p.level_height_m or None,
+                    source=Source(path.name, hashlib.sha256(path.read_bytes()).hexdigest(),
+                                  path.suffix.lstrip(".").lower()),
+                    extra=extra or None)
     dtype = np.uint16 if levels <= 65536 else np.uint32
-    ctx.put("layout", p.name or path.name.split(".")[0], meta,
-            {"gray": Array(gray.astype(dtype), "1", pitch=(p.pitch_m, p.pitch_m))})
+    ctx.put("layout", p.name or path.name.split(".")[0], layout.to_metadata(),
+            {"gray": layout.grid_array("gray", gray.astype(dtype), "1")})

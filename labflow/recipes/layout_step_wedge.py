@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from labflow.recipes.runner import RunContext
-from labflow.store import Array
+from labflow.records import Layout
 
 
 @dataclass(frozen=True)
@@ -44,13 +44,12 @@ def run(ctx: RunContext, p: Params) -> None:
 
     wedge = step_wedge((p.rows, p.cols), p.patch_px, p.gap_px, n_levels=p.levels)
     grays = wedge.grays
-    pitch = (p.pitch_m, p.pitch_m)
     ctx.progress("drawn", 1.0)
-    ctx.put("layout", p.name, {
-        "description": f"{p.rows}x{p.cols} step wedge, gray {grays.min()}..{grays.max()} of {p.levels}, "
-                       f"{p.patch_px} px patches, {p.gap_px} px gaps, crosses at gray {p.levels - 1}",
-        "pitch_m": list(pitch), "levels": p.levels, "polarity": "depth",
-        "extra": {"patches": patch_table(wedge), "patch_columns": ["row", "col", "gray", "y0", "x0",
-                                                                   "y1", "x1"],
-                  "fiducials": [list(f) for f in wedge.fiducials], "margin_px": 2 * p.gap_px}},
-        {"gray": Array(wedge.image, "1", pitch=pitch, origin=(0.0, 0.0))})
+    layout = Layout(
+        description=f"{p.rows}x{p.cols} step wedge, gray {grays.min()}..{grays.max()} of {p.levels}, "
+                    f"{p.patch_px} px patches, {p.gap_px} px gaps, crosses at gray {p.levels - 1}",
+        pitch_m=(p.pitch_m, p.pitch_m), levels=p.levels, polarity="depth",
+        extra={"patches": patch_table(wedge), "patch_columns": ["row", "col", "gray", "y0", "x0", "y1", "x1"],
+               "fiducials": [list(f) for f in wedge.fiducials], "margin_px": 2 * p.gap_px})
+    ctx.put("layout", p.name, layout.to_metadata(),
+            {"gray": layout.grid_array("gray", wedge.image, "1", origin=(0.0, 0.0))})

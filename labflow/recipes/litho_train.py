@@ -10,6 +10,7 @@ from labflow.choices import LithoModelName
 from labflow.errors import InputError
 from labflow.litho.train_config import TrainConfig
 from labflow.recipes.runner import RunContext
+from labflow.records import Dataset, LithoModel
 from labflow.store import Array
 from labflow.validate import Range
 
@@ -102,15 +103,15 @@ def run(ctx: RunContext, p: Params) -> None:
     from labflow.litho.registry import build_model
     from labflow.litho.train import TrainResult, evaluate, piston_free_rmse, split_by_scan, train
 
-    ds = ctx.input(p.dataset, "dataset")
-    pin, pout = ds.metadata["input_pitch_m"], ds.metadata["output_pitch_m"]
+    ds = Dataset.from_record(ctx.input(p.dataset, "dataset"))
+    pin, pout = list(ds.input_pitch_m), list(ds.output_pitch_m)
     r = upsample_ratio(pin, pout, ds.ref)
     _require_memory(p, r, pout)
-    if ds.arrays["inputs"].units != "m":
-        raise InputError(f"{ds.ref} inputs are in '{ds.arrays['inputs'].units}'; litho.train needs layout "
+    if ds.inputs.units != "m":
+        raise InputError(f"{ds.ref} inputs are in '{ds.inputs.units}'; litho.train needs layout "
                          f"heights in m")
-    inputs, targets = ds.read("inputs").astype(np.float32), ds.read("targets").astype(np.float32)
-    meta = ds.metadata["pairs"]
+    inputs, targets = ds.inputs.read().astype(np.float32), ds.targets.read().astype(np.float32)
+    meta = ds.pairs
     n, h, w = inputs.shape
     if targets.shape != (n, r * h, r * w) or len(meta) != n:
         raise InputError(f"{ds.ref}: inputs {inputs.shape}, targets {targets.shape} and {len(meta)} pairs "
@@ -147,15 +148,16 @@ def run(ctx: RunContext, p: Params) -> None:
     if result.val_loss:
         arrays |= {"train_loss": Array(np.array(result.train_loss) * to_m2, "m^2"),
                    "val_loss": Array(np.array(result.val_loss) * to_m2, "m^2")}
-    ctx.put("litho_model", (p.name or f"{ds.name}-{p.model}")[:128], {
-        "model": p.model, "config": {"model": trained.config, "training": result.config},
-        "input_pitch_m": pin, "output_pitch_m": pout, "upsample_ratio": r,
-        "metrics": {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in metrics.items()},
-        "training": {"train_scans": result.train_scans, "val_scans": result.val_scans,
-                     "test_scans": result.test_scans,
-                     "train_pairs": len(pairs) - len(held["val"]) - len(held["test"]),
-                     "val_pairs": len(held["val"]), "test_pairs": len(held["test"]),
-                     "epochs": len(result.val_loss), "loss": p.loss, "loss_units": "m^2",
-                     "train_loss_last_m2": result.train_loss[-1] * to_m2 if result.train_loss else None,
-                     "val_loss_best_m2": min(result.val_loss) * to_m2 if result.val_loss else None}},
-        arrays, parents=[ds.id])
+    model = LithoModel(
+        model=p.model, config={"model": trained.config, "training": result.config},
+        input_pitch_m=ds.input_pitch_m, output_pitch_m=ds.output_pitch_m, upsample_ratio=r,
+        metrics={k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in metrics.items()},
+        training={"train_scans": result.train_scans, "val_scans": result.val_scans,
+                  "test_scans": result.test_scans,
+                  "train_pairs": len(pairs) - len(held["val"]) - len(held["test"]),
+                  "val_pairs": len(held["val"]), "test_pairs": len(held["test"]),
+                  "epochs": len(result.val_loss), "loss": p.loss, "loss_units": "m^2",
+                  "train_loss_last_m2": result.train_loss[-1] * to_m2 if result.train_loss else None,
+                  "val_loss_best_m2": min(result.val_loss) * to_m2 if result.val_loss else None})
+    ctx.put("litho_model", (p.name or f"{ds.name}-{p.model}")[:128], model.to_metadata(), arrays,
+            parents=[ds.id])

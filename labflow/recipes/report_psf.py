@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Annotated
 
 from labflow.errors import InputError
 from labflow.recipes.runner import RunContext
+from labflow.records import Calibration, PsfCapture, Simulation
 from labflow.store import Array, Record
 from labflow.validate import POSITIVE
 
@@ -53,8 +54,9 @@ def _references(ctx: RunContext, p: Params) -> dict[str, np.ndarray]:
                               (p.dark, "dark_reference", {"dark": "image", "hot_pixels": "hot_pixels"})):
         if ref:
             rec = ctx.input(ref, "calibration")
-            if rec.metadata["calibration_type"] != role:
-                raise InputError(f"{rec.ref} is a {rec.metadata['calibration_type']}, not a {role}; "
+            kind = Calibration.from_record(rec).calibration_type
+            if kind != role:
+                raise InputError(f"{rec.ref} is a {kind}, not a {role}; "
                                  f"store one with `labflow capture ingest --as {role.split('_')[0]}`")
             refs.update({key: rec.read(name) for key, name in arrays.items()})
     return refs
@@ -63,12 +65,13 @@ def _references(ctx: RunContext, p: Params) -> dict[str, np.ndarray]:
 def _capture(rec: Record, refs: dict[str, np.ndarray]) -> tuple[RawFrame, np.ndarray, float]:
     """A stored capture as (RawFrame, linear RGB (3, H, W) by B.4, square pixel pitch in metres)."""
     from labflow.capture.linear import linear_rgb
-    from labflow.capture.raw import frame_from_metadata
 
-    pitch = rec.metadata["pixel_pitch_m"]
+    capture = PsfCapture.from_record(rec)
+    pitch = capture.pixel_pitch_m
     if not math.isclose(pitch[0], pitch[1], rel_tol=1e-9):
-        raise InputError(f"{rec.ref} has non-square pixels {pitch} m; the PSF comparison needs square ones")
-    frame = frame_from_metadata(rec.metadata, rec.read("image"))
+        raise InputError(f"{rec.ref} has non-square pixels {list(pitch)} m; the PSF comparison needs square "
+                         f"ones")
+    frame = capture.frame()
     try:
         rgb = linear_rgb(frame, white=refs.get("white"), dark=refs.get("dark"),
                          hot_pixels=refs.get("hot_pixels"))
@@ -111,9 +114,11 @@ def run(ctx: RunContext, p: Params) -> None:
     measured = ctx.input(p.measured, "psf_capture")
     sim = ctx.input(p.simulated, "simulation")
     scene = ctx.input(p.scene, "psf_capture") if p.scene else None
-    if scene and scene.metadata["pixel_pitch_m"] != measured.metadata["pixel_pitch_m"]:
-        raise InputError(f"scene {scene.ref} has pixels of {scene.metadata['pixel_pitch_m']} m but the PSF "
-                         f"capture {measured.ref} {measured.metadata['pixel_pitch_m']} m; restore a scene "
+    scene_pitch = PsfCapture.from_record(scene).pixel_pitch_m if scene else None
+    measured_pitch = PsfCapture.from_record(measured).pixel_pitch_m
+    if scene and scene_pitch != measured_pitch:
+        raise InputError(f"scene {scene.ref} has pixels of {list(scene_pitch or ())} m but the PSF "
+                         f"capture {measured.ref} {list(measured_pitch)} m; restore a scene "
                          f"taken with the same camera")
     refs = _references(ctx, p)
     frame, rgb, pitch = _capture(measured, refs)
@@ -124,11 +129,11 @@ def run(ctx: RunContext, p: Params) -> None:
     if p.strict and warnings:
         raise InputError(f"{measured.ref}: {warnings[0]} (strict)")
     ctx.progress("PSF extracted", 0.3)
-    info = sim.arrays["intensity"]  # read in tiles and where the sensor window falls, never whole
-    sim_pitch = info.pitch or tuple(sim.metadata["pitch_m"])
-    channels = streamed_cells(sim.tiles("intensity", (TILE_PX, TILE_PX)),
-                              lambda index: sim.region("intensity", index), info.shape,
-                              sim.metadata["wavelengths_m"])
+    simulation = Simulation.from_record(sim)
+    info = simulation.intensity.info  # read in tiles and where the sensor window falls, never whole
+    sim_pitch = info.pitch or simulation.pitch_m
+    channels = streamed_cells(simulation.intensity.tiles((TILE_PX, TILE_PX)), simulation.intensity.region,
+                              info.shape, list(simulation.wavelengths_m))
     cmp = compare({c: psf.channel(c) for c in psf.channels}, pitch, channels, sim_pitch,
                   psf.centroids_in_crop, bayer=(frame.pattern, psf.origin_px))
     ctx.progress("compared", 0.6)

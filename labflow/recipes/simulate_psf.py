@@ -14,6 +14,7 @@ from typing import Any
 from labflow.errors import InputError
 from labflow.recipes.inputs import depth_source, resolve_material
 from labflow.recipes.runner import RunContext
+from labflow.records import Layout, Simulation
 
 
 @dataclass(frozen=True)
@@ -55,7 +56,7 @@ def run(ctx: RunContext, p: Params) -> None:
     if p.working_memory_bytes < 1 << 20:
         raise InputError(f"simulate.psf: working_memory_bytes = {p.working_memory_bytes} is below 1 MiB; "
                          f"give it at least 1048576")
-    info = layout.arrays.get("gray")
+    info = Layout.from_record(layout).gray.info if "gray" in layout.arrays else None  # pitches checked equal
     if info is None or len(info.shape) != 2 or info.pitch is None:
         found = "none" if info is None else f"shape {info.shape}, pitch {info.pitch}"
         raise InputError(f"{layout.ref}: simulate.psf needs a 2-D 'gray' array with a pitch (found {found}); "
@@ -84,14 +85,15 @@ def run(ctx: RunContext, p: Params) -> None:
                              f"{list(p.wavelengths_m)} m (aperture {p.aperture_diameter_m} m); "
                              f"open the aperture or check the layout")
 
+        simulation = Simulation(
+            method="band-limited angular spectrum, 2x padding (Matsushima & Shimobaba 2009)",
+            wavelengths_m=tuple(p.wavelengths_m), distance_m=p.distance_m, pitch_m=pitch, material=p.material,
+            extra={"normalisation": "each wavelength's intensity sums to 1 over the window"})
+
         def fill(writer: Any) -> None:
-            out = writer.create_array("intensity", shape, np.float32, "1", pitch=pitch, origin=info.origin)
+            out = writer.create_array("intensity", shape, np.float32, "1", pitch=simulation.pitch_m,
+                                      origin=info.origin)
             for ys, block in normalised_strips(raw, sums, rows):
                 out[:, ys, :] = block
 
-        ctx.put("simulation", p.name or layout.name, {
-            "method": "band-limited angular spectrum, 2x padding (Matsushima & Shimobaba 2009)",
-            "wavelengths_m": list(p.wavelengths_m), "distance_m": p.distance_m,
-            "pitch_m": list(pitch), "material": p.material,
-            "extra": {"normalisation": "each wavelength's intensity sums to 1 over the window"}},
-            parents=[layout.id], fill=fill)
+        ctx.put("simulation", p.name or layout.name, simulation.to_metadata(), parents=[layout.id], fill=fill)

@@ -215,7 +215,9 @@ def metrics_json(record) -> bytes:
     """A report record's metrics file: its id, ref and metrics as JSON (UTF-8)."""
     import json
 
-    return (json.dumps({"record": record.id, "ref": record.ref, **record.metadata["metrics"]},
+    from labflow.records import Report
+
+    return (json.dumps({"record": record.id, "ref": record.ref, **Report.from_record(record).metrics},
                        indent=2, allow_nan=False) + "\n").encode("utf-8")
 
 

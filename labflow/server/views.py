@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from labflow.records import Run
 from labflow.server import images
 from labflow.store.record import ArrayInfo, Record
 from labflow.store.store import Store
@@ -168,5 +169,6 @@ def record_context(store: Store, rec: Record) -> dict[str, Any]:
             "parents": [(p, kin.get(p)) for p in rec.parents],
             "children": [(c, kin.get(c)) for c in children],
             "more_children": len(all_children) - len(children),
-            "runs": [{"rec": r, "config": metadata_rows(r.metadata.get("config", {}))} for r in runs],
+            "runs": [{"rec": r, "run": run, "config": metadata_rows(dict(run.config))}
+                     for r, run in ((r, Run.from_record(r)) for r in runs)],
             "arrays": arrays}

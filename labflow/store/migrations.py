@@ -11,15 +11,15 @@ from collections.abc import Callable
 from typing import Any
 
 
-def psf_capture_v1_to_v2(metadata: dict[str, Any]) -> dict[str, Any]:
+def psf_capture_v1_to_v2(v1: dict[str, Any]) -> dict[str, Any]:
     """v2 adds optional white balance, colour matrices, exposure, sources and a frame count (1)."""
-    out = {**metadata, "frames": metadata.get("frames", 1)}
-    if "source" in metadata and "sources" not in metadata:
-        out["sources"] = [metadata["source"]]
+    out = {**v1, "frames": v1.get("frames", 1)}
+    if "source" in v1 and "sources" not in v1:
+        out["sources"] = [v1["source"]]
     return out
 
 
-def afm_scan_v1_to_v2(metadata: dict[str, Any]) -> dict[str, Any]:
+def afm_scan_v1_to_v2(v1: dict[str, Any]) -> dict[str, Any]:
     """afm_scan v1 kept every channel in an array named ``height``; v2 names what it measures.
 
     The quantity comes from the vendor's channel name (``AmplitudeRetrace`` → amplitude), as the
@@ -27,8 +27,8 @@ def afm_scan_v1_to_v2(metadata: dict[str, Any]) -> dict[str, Any]:
     """
     from labflow.io.afm.quantity import quantity_of
 
-    quantity = quantity_of(str(metadata.get("channel", "")))
-    return {**metadata, "quantity": "height" if quantity in ("other", "unknown") else quantity}
+    quantity = quantity_of(str(v1.get("channel", "")))
+    return {**v1, "quantity": "height" if quantity in ("other", "unknown") else quantity}
 
 
 MIGRATIONS: dict[tuple[str, int], Callable[[dict[str, Any]], dict[str, Any]]] = {

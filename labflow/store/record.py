@@ -66,7 +66,12 @@ def _pair(value: Any) -> tuple[float, float] | None:
 
 @dataclass(frozen=True)
 class Record:
-    """An immutable record: header fields plus lazy access to its arrays on disk."""
+    """An immutable record: header fields plus lazy access to its arrays on disk.
+
+    ``migrated`` is true where :meth:`labflow.store.Store.get` has brought ``metadata`` from the
+    stored ``schema_version`` up to the newest schema; a record listed by :meth:`Store.log` holds
+    its metadata as stored.
+    """
 
     id: str
     kind: str
@@ -79,6 +84,7 @@ class Record:
     arrays: dict[str, ArrayInfo]
     labflow_version: str
     path: Path
+    migrated: bool = False
 
     @property
     def ref(self) -> str:

@@ -56,6 +56,8 @@ class KindSchema:
     other_arrays: ArrayRule | None
     path: Path
     array_named_by: dict[str, str] | None = None
+    named_choices: tuple[str, ...] = ()
+    """Where ``array_named_by`` is set: the values its field may take (the field's ``enum``)."""
 
     def rule(self, array: str) -> ArrayRule | None:
         """The rule for ``array``, or ``None`` where the kind holds no such array."""
@@ -106,11 +108,13 @@ class SchemaRegistry:
                 doc = json.loads(path.read_text())
                 xl = doc.pop("x-labflow")
                 other = xl.get("other_arrays") or None
+                named = xl.get("array_named_by")
                 schema = KindSchema(
                     kind=m["kind"], version=int(m["version"]), metadata=doc,
                     arrays={k: ArrayRule.from_json(v) for k, v in xl.get("arrays", {}).items()},
                     other_arrays=ArrayRule.from_json(other) if other else None, path=path,
-                    array_named_by=xl.get("array_named_by"))
+                    array_named_by=named,
+                    named_choices=tuple(doc["properties"][named["field"]]["enum"]) if named else ())
                 self._schemas.setdefault(schema.kind, {})[schema.version] = schema
 
     @property
@@ -196,7 +200,7 @@ class SchemaRegistry:
         if schema.array_named_by:
             key, default = schema.array_named_by["field"], schema.array_named_by["default"]
             want = metadata.get(key, default)
-            choices = schema.metadata["properties"][key]["enum"]
+            choices = schema.named_choices
             others = sorted(a for a in arrays if a in choices and a != want)
             if want not in arrays or others:
                 raise SchemaError(f"{kind} record rejected: its {key} is {want!r}, so its data "

@@ -499,7 +499,7 @@ class Store:
                               f"{article(kind)} {kind} record")
         newest = self.schemas.current(rec.kind).version
         if rec.schema_version != newest:
-            rec = Record(**{**rec.__dict__,
+            rec = Record(**{**rec.__dict__, "migrated": True,
                             "metadata": self.schemas.migrate(rec.kind, rec.schema_version,
                                                              dict(rec.metadata))})
         return rec
