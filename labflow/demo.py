@@ -324,9 +324,11 @@ def _run(demo: _Demo, say: Callable[[str], Any]) -> dict[str, Any]:
             "handoff": handoff}
 
 
-def _litho_section(rep, store, litho: dict) -> None:
-    """The litho models against nearest upsampling on held-out scans: what each number is, on which scans."""
-    neural, physical = (LithoModel.from_record(litho[k]) for k in ("model", "physical"))
+def _litho_section(rep, store, litho: dict[str, LithoModel]) -> None:
+    """The litho models against nearest upsampling on held-out scans: what each number is, on which scans.
+
+    ``litho`` holds the typed ``model`` (neural) and ``physical`` litho model records."""
+    neural, physical = litho["model"], litho["physical"]
     t, names = neural.training or {}, lambda ids: ", ".join(store.get(i).ref for i in ids)
     if (physical.training or {})["test_scans"] != t["test_scans"]:
         raise RuntimeError("the demo's litho models were split differently; their test errors do not compare")
@@ -401,7 +403,7 @@ def _report(demo: _Demo, lens: dict, calib: dict, litho: dict, hologram: dict, v
                 f"{c['first_zero_m'] * 1e6:.2f}", f"{c['airy_first_zero_m'] * 1e6:.2f}", f"{c['peak']:.4f}"]
                for c in lens["psf_checks"]])
     rep.heading("3. Neural and physical litho models trained on synthetic fabricated pairs")
-    _litho_section(rep, store, litho)
+    _litho_section(rep, store, {k: LithoModel.from_record(litho[k]) for k in ("model", "physical")})
     rep.heading("4. A hologram designed through each litho model")
     hologram_section(rep, hologram)
     rep.heading("5. The fabricated lens photographed, and compared with its simulation")

@@ -5,6 +5,7 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 from labflow.demo import _litho_section
+from labflow.records import LithoModel
 from labflow.report.html import Report
 
 SPLIT = {"train_scans": ["a", "b"], "val_scans": ["c"], "test_scans": ["d"], "train_pairs": 50,
@@ -16,7 +17,8 @@ def _model(test_rmse: float, test_shape: float):
     metrics = {"best_epoch": 5} | {f"{p}_{k}": 30.0 for p in ("val", "test") for k in keys}
     metrics |= {f"nearest_{p}_{k}": 100.0 for p in ("val", "test") for k in keys}
     metrics |= {"test_rmse_nm": test_rmse, "test_rmse_piston_free_nm": test_shape}
-    return SimpleNamespace(metadata={"metrics": metrics, "training": SPLIT})
+    return LithoModel(model="neural", config={}, input_pitch_m=(1e-6, 1e-6), output_pitch_m=(5e-7, 5e-7),
+                      upsample_ratio=2, metrics=metrics, training=SPLIT)
 
 
 def _page(neural, physical) -> str:
