@@ -146,6 +146,7 @@ LAYERS: dict[str, set[str]] = {
     "core": {"optics", "litho", "afm", "capture", "design", "handoff", "synthetic",
              "distributed"},  # pure maths
     "store": {"store"},  # records on disk
+    "records": {"records"},  # the typed record kinds, over the store and the cores
     "report": {"report"},  # pages and plots of numbers
     "recipes": {"recipes"},  # store records in -> core -> store records out
     "server": {"server"},  # the store's one writer across machines
@@ -159,11 +160,12 @@ MAY_IMPORT: dict[str, set[str]] = {
     "io": {"base", "io"},
     "core": {"base", "io", "core"},
     "store": {"base", "io", "store"},
-    "report": {"base", "io", "core", "report"},
-    "recipes": {"base", "io", "core", "store", "report", "recipes"},
-    "server": {"base", "io", "store", "server"},
-    "demo": {"base", "io", "core", "store", "report", "recipes", "demo"},
-    "cli": {"base", "io", "core", "store", "report", "recipes", "server", "demo", "cli"},
+    "records": {"base", "io", "core", "store", "records"},
+    "report": {"base", "io", "core", "records", "report"},
+    "recipes": {"base", "io", "core", "store", "records", "report", "recipes"},
+    "server": {"base", "io", "store", "records", "server"},
+    "demo": {"base", "io", "core", "store", "records", "report", "recipes", "demo"},
+    "cli": {"base", "io", "core", "store", "records", "report", "recipes", "server", "demo", "cli"},
     "entry": {"base", "cli", "entry"},
 }
 """The layers a layer may import: itself and those below it, never one above (no upward arrow);

@@ -12,6 +12,7 @@ from labflow.errors import InputError, NotFoundError
 from labflow.recipes._runtime.checkpoints import checkpoint_name, load_checkpoint, save_checkpoint
 from labflow.recipes._runtime.inputs import litho_stage, resolve_material, writer_levels
 from labflow.recipes._runtime.runner import RunContext
+from labflow.records import Design, HologramSettings
 from labflow.store import Array, Record
 from labflow.validate import POSITIVE, Range
 
@@ -155,14 +156,14 @@ def check_inputs(ctx: RunContext, p: Params) -> None:
 def metadata(p: Params, tgt: Target, stage: LithoStage, material: Material, levels: int, max_height: float,
              forward: DesignForward) -> dict[str, Any]:
     """The design record's metadata (its checkpoints' too), less the final metrics."""
-    return {
-        "description": f"hologram of target {tgt.name} through {stage.label}",
-        "method": f"design.hologram/{p.method}", "material": material.name,
-        "wavelengths_m": [p.wavelength_m], "pitch_m": [p.design_pitch_m, p.design_pitch_m],
-        "polarity": "depth",
-        "extra": {"optic": p.optic, "litho_model": stage.label, "target_sha256": tgt.sha256, "levels": levels,
-                  "max_height_m": max_height, "simulation_pitch_m": forward.simulation_pitch,
-                  "distance_m": p.distance_m, "propagation": p.propagation}}
+    settings = HologramSettings(
+        optic=p.optic, litho_model=stage.label, target_sha256=tgt.sha256, levels=levels,
+        max_height_m=max_height, simulation_pitch_m=forward.simulation_pitch, distance_m=p.distance_m,
+        propagation=p.propagation)
+    return Design(description=f"hologram of target {tgt.name} through {stage.label}",
+                  method=f"design.hologram/{p.method}", material=material.name,
+                  wavelengths_m=(p.wavelength_m,), pitch_m=(p.design_pitch_m, p.design_pitch_m),
+                  polarity="depth", extra=settings.to_extra()).to_metadata()
 
 
 def design_arrays(heights: torch.Tensor, intensity: torch.Tensor, losses: list[float], psnrs: list[float],

@@ -20,6 +20,7 @@ from labflow.recipes._runtime.checkpoints import load_checkpoint, save_checkpoin
 from labflow.recipes._runtime.inputs import litho_stage, resolve_material, writer_levels
 from labflow.recipes._runtime.params import as_config
 from labflow.recipes._runtime.runner import RunContext
+from labflow.records import Design, ImagingSettings
 from labflow.store import Array
 from labflow.validate import POSITIVE, Range
 
@@ -124,17 +125,16 @@ def refuse_aliasing_zones(p: Params) -> None:
 def metadata(p: Params, spectrum: Spectrum, stage: LithoStage, material: Material, levels: int,
              max_height: float, aware: ImagingForward) -> dict[str, Any]:
     """The design record's metadata (its checkpoints' and the conventional design's too), less metrics."""
-    return {
-        "description": f"broadband imaging lens f = {p.focal_length_m * 1e3:g} mm, "
-                       f"D = {p.aperture_m * 1e3:g} mm through {stage.label}",
-        "method": "design.imaging", "material": material.name, "wavelengths_m": list(spectrum.wavelengths),
-        "pitch_m": [p.design_pitch_m, p.design_pitch_m], "polarity": "depth",
-        "extra": {"optic": p.optic, "litho_model": stage.label, "levels": levels,
-                  "max_height_m": max_height,
-                  "simulation_pitch_m": aware.forward.simulation_pitch, "focal_length_m": p.focal_length_m,
-                  "aperture_m": p.aperture_m, "aperture_shape": p.aperture_shape,
-                  "channels": list(spectrum.names), "sensor_pitch_m": p.sensor_pitch_m,
-                  "sensor_px": p.sensor_px}}
+    settings = ImagingSettings(
+        optic=p.optic, litho_model=stage.label, levels=levels, max_height_m=max_height,
+        simulation_pitch_m=aware.forward.simulation_pitch, focal_length_m=p.focal_length_m,
+        aperture_m=p.aperture_m, aperture_shape=p.aperture_shape, channels=tuple(spectrum.names),
+        sensor_pitch_m=p.sensor_pitch_m, sensor_px=p.sensor_px)
+    return Design(description=f"broadband imaging lens f = {p.focal_length_m * 1e3:g} mm, "
+                              f"D = {p.aperture_m * 1e3:g} mm through {stage.label}",
+                  method="design.imaging", material=material.name, wavelengths_m=tuple(spectrum.wavelengths),
+                  pitch_m=(p.design_pitch_m, p.design_pitch_m), polarity="depth",
+                  extra=settings.to_extra()).to_metadata()
 
 
 def store_designs(ctx: RunContext, base: str, meta: dict[str, Any], designs: dict[str, ImagingDesign],
