@@ -17,6 +17,7 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 
 from labflow.errors import IntegrityError, NotFoundError, reason
+from labflow.records import Handoff
 from labflow.store.record import Record
 
 MANIFEST = "manifest.json"
@@ -43,9 +44,9 @@ def report_page(rec: Record) -> bytes:
 
 def _listed(rec: Record) -> list[tuple[str, str, int | None]]:
     """``(path in the package, sha256, bytes or None)`` of the manifest and each file the record lists."""
-    meta = rec.metadata
-    files: list[tuple[str, str, int | None]] = [(MANIFEST, str(meta["manifest_sha256"]), None)]
-    files += [(str(f["path"]), str(f["sha256"]), int(f["bytes"])) for f in meta["files"]]
+    handoff = Handoff.from_record(rec)
+    files: list[tuple[str, str, int | None]] = [(MANIFEST, handoff.manifest_sha256, None)]
+    files += [(f.path, f.sha256, f.bytes) for f in handoff.files]
     for rel, _, _ in files:
         parts = PurePosixPath(rel).parts
         if not parts or rel.startswith("/") or "\\" in rel or any(p in ("..", ".") for p in parts) \
@@ -87,9 +88,10 @@ def _copy_checked(rec: Record, path: Path, rel: str, digest: str, size: int | No
 def manifest(rec: Record) -> bytes:
     """The manifest of a ``handoff`` record's package, checked against the record's ``manifest_sha256``."""
     _require_handoff(rec)
-    folder = Path(rec.metadata["package"])
+    handoff = Handoff.from_record(rec)
+    folder = Path(handoff.package)
     data = _package_file(rec, folder, MANIFEST).read_bytes()
-    if hashlib.sha256(data).hexdigest() != rec.metadata["manifest_sha256"]:
+    if hashlib.sha256(data).hexdigest() != handoff.manifest_sha256:
         raise IntegrityError(f"the manifest of the package of {rec.ref} ({folder}) is not the one the record "
                              f"lists: it changed since the package was made; nothing was sent")
     return data
@@ -113,7 +115,7 @@ def package_zip(rec: Record, dest: Path) -> str:
         sha256 is not the record's. ``dest`` is then left incomplete, for the caller to delete.
     """
     _require_handoff(rec)
-    folder = Path(rec.metadata["package"])
+    folder = Path(Handoff.from_record(rec).package)
     files = _listed(rec)
     paths = [_package_file(rec, folder, rel) for rel, _, _ in files]  # all there, before any is read
     try:

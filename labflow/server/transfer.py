@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from labflow.errors import InputError
+from labflow.records import Run
 from labflow.store.store import Store
 
 ID = re.compile(r"^[0-9a-f]{64}$")
@@ -51,8 +52,7 @@ def units(store: Store, ids: Sequence[str], piece_bytes: int | None = None) -> l
     position = {rid: i for i, rid in enumerate(ids)}
     reach = list(range(len(ids)))  # the last position the piece of each record must extend to
     for i, rec in enumerate(records):
-        outputs = rec.metadata.get("outputs") if rec.kind == "run" else None
-        for out in outputs if isinstance(outputs, list) else []:
+        for out in Run.from_record(rec).outputs if rec.kind == "run" else ():
             j = position.get(out) if isinstance(out, str) else None
             if j is not None and j < i:
                 reach[j] = max(reach[j], i)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import time
 import zipfile
 
 import numpy as np
@@ -14,6 +15,15 @@ from labflow.report.html import Report
 from labflow.server.packages import REPORT_POLICY
 from labflow.store import Array, Store
 from tests.server.conftest import lineage
+
+
+def _emptied(folder, within_s: float = 10.0) -> bool:
+    """Whether ``folder`` is empty, waiting up to ``within_s`` for the server's removal after the reply
+    (the zip is unlinked by a task that runs once the response has been sent)."""
+    end = time.monotonic() + within_s
+    while list(folder.iterdir()) and time.monotonic() < end:
+        time.sleep(0.05)
+    return not list(folder.iterdir())
 
 
 def put_report(store: Store, parent: str):
@@ -80,7 +90,7 @@ def test_a_handoff_package_downloads_whole_with_its_manifest(store, served, keys
             assert z.read(f"lens/{rel}") == (folder / rel).read_bytes()
     r = server.request("GET", f"/records/{rec.id}/package/manifest.json", keys["read"])
     assert r.status == 200 and r.body == (folder / "manifest.json").read_bytes()
-    assert not list(store.tmp_dir.iterdir())  # the zip was served from tmp/ and removed
+    assert _emptied(store.tmp_dir)  # the zip was served from tmp/ and removed
 
 
 def test_a_changed_missing_or_escaping_package_file_is_never_sent(store, served, keys, tmp_path):
