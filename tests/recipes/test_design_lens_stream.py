@@ -95,7 +95,7 @@ def test_a_lens_too_large_is_refused_in_one_line_and_stores_nothing(store, setti
 
 
 CHILD = textwrap.dedent("""
-    import json, resource, sys
+    import json, resource, sys, threading
     import numpy as np
     import labflow.store.writer as writer
     from labflow.recipes import design_lens
@@ -103,6 +103,9 @@ CHILD = textwrap.dedent("""
     from labflow.store import Store
 
     root, headroom, side = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+    # a worker thread a pool starts only when the machine is busy reserves its stack (8 MiB by default)
+    # in the address space; small stacks keep that from counting as the recipe's memory
+    threading.stack_size(256 << 10)
     writer.BAND_BYTES = headroom // 4  # the store's read-back band (64 MiB) scaled with the limit
     design_lens.TILE_PX = design_lens.CHUNK_PX = 128  # tiles of ~0.9 MB of float64 planes
     store = Store.open(root)
@@ -133,7 +136,8 @@ def test_a_lens_four_times_the_memory_limit_is_designed_and_is_right(store: Stor
     side = math.ceil(math.sqrt(4 * headroom / 48))  # its six whole-grid float64 planes are 4x the headroom
     child = subprocess.run([sys.executable, "-c", CHILD, str(store.root), str(headroom), str(side)],
                            capture_output=True, text=True, timeout=120,
-                           env={**os.environ, "OMP_NUM_THREADS": "1", **EXACT_MALLOC})
+                           env={**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+                                **EXACT_MALLOC})
     assert child.returncode == 0, child.stderr[-3000:]
     lens = store.get(json.loads(child.stdout.strip().splitlines()[-1])["id"])
     assert lens.arrays["height"].shape == (side, side)
