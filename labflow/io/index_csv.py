@@ -7,7 +7,7 @@ is refused at once.
 from __future__ import annotations
 
 import csv
-import io
+import math
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +15,8 @@ import numpy as np
 from labflow.errors import InputError
 
 _WAVELENGTH_UNITS = {"m": 1.0, "um": 1e-6, "µm": 1e-6, "nm": 1e-9}
+_OPTICAL = (100e-9, 30e-6)
+"""The wavelengths a table may hold, metres: deep UV to thermal IR, where resists and glasses are measured."""
 
 
 def read_index_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -60,7 +62,10 @@ def parse_index_csv(text: str) -> tuple[np.ndarray, np.ndarray]:
 
     The header must name the wavelength column with its unit, ``wavelength_nm``, ``wavelength_um`` or
     ``wavelength_m``, and the index column ``n``. Blank lines and lines starting with ``#`` are
-    skipped; extra columns are ignored.
+    skipped; extra columns are ignored, but every row has as many fields as the header. Each row is
+    checked where it stands, so an error names its line: a wavelength between 100 nm and 30 µm (a unit
+    slip such as ``wavelength_um`` over nanometre values lands outside it), an index >= 1, and no
+    wavelength given twice.
 
     Parameters
     ----------
@@ -77,8 +82,9 @@ def parse_index_csv(text: str) -> tuple[np.ndarray, np.ndarray]:
     Raises
     ------
     InputError
-        On a missing or unit-less wavelength column, a missing ``n`` column, or a value that is not a
-        number (the message gives the line).
+        On a missing or unit-less wavelength column, a missing ``n`` column, a row with the wrong number
+        of fields, a value that is not a number or not optical, or a repeated wavelength (the message
+        gives the line).
     """
     lines = [(i, line) for i, line in enumerate(text.splitlines(), 1)
              if line.strip() and not line.lstrip().startswith("#")]
@@ -94,15 +100,29 @@ def parse_index_csv(text: str) -> tuple[np.ndarray, np.ndarray]:
         )
     (lam_column, unit), = units.items()
     lam_index, n_index = columns.index(lam_column), columns.index("n")
-    rows = csv.reader(io.StringIO("\n".join(line for _, line in lines[1:])))
-    lam, n = [], []
-    for (number, _), row in zip(lines[1:], rows):
+    lam: list[float] = []
+    n: list[float] = []
+    first_line: dict[float, int] = {}
+    for number, line in lines[1:]:
+        row = next(csv.reader([line]))  # one line at a time: a stray quote cannot swallow the next rows
+        if len(row) != len(columns):
+            fields = f"{len(row)} field{'s' * (len(row) != 1)}"
+            raise InputError(f"index CSV line {number} has {fields} but the header (line {header_line}) "
+                             f"names {len(columns)}; give one value per column")
         try:
             lam.append(float(row[lam_index]) * _WAVELENGTH_UNITS[unit])
             n.append(float(row[n_index]))
-        except (ValueError, IndexError):
+        except ValueError:
             raise InputError(
                 f"index CSV line {number}: {row} is not two numbers under {lam_column}, n") from None
+        if not (_OPTICAL[0] <= lam[-1] <= _OPTICAL[1] and math.isfinite(n[-1]) and n[-1] >= 1):
+            raise InputError(f"index CSV line {number}: {row[lam_index]} {unit}, n = {row[n_index]} is not "
+                             f"an optical wavelength (100 nm to 30 um) with an index >= 1; check the "
+                             f"value and the column's unit")
+        if lam[-1] in first_line:
+            raise InputError(f"index CSV lines {first_line[lam[-1]]} and {number} both give "
+                             f"{row[lam_index]} {unit}; a table holds one index per wavelength")
+        first_line[lam[-1]] = number
     return checked_index_table(np.array(lam), np.array(n))
 
 
