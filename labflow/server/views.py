@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from labflow.records import Run
+from labflow.records import Handoff, Run
 from labflow.server import images
 from labflow.store.record import ArrayInfo, Record
 from labflow.store.store import Store
@@ -171,4 +171,5 @@ def record_context(store: Store, rec: Record) -> dict[str, Any]:
             "more_children": len(all_children) - len(children),
             "runs": [{"rec": r, "run": run, "config": metadata_rows(dict(run.config))}
                      for r, run in ((r, Run.from_record(r)) for r in runs)],
-            "arrays": arrays}
+            "arrays": arrays,
+            "handoff": Handoff.from_record(rec) if rec.kind == Handoff.KIND else None}
