@@ -37,6 +37,7 @@ import urllib.request
 from pathlib import Path
 
 import numpy as np
+from bench_store import evict  # run as a script from benchmarks/, beside it
 
 OUT = Path(__file__).parent / "results" / "serve.json"
 ROWS = 4096  # rows per tile written
@@ -74,15 +75,6 @@ def timed(fn) -> float:
     t = time.perf_counter()
     fn()
     return time.perf_counter() - t
-
-
-def drop_cache(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-        os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
-    finally:
-        os.close(fd)
 
 
 def get(url: str, token: str) -> float:
@@ -173,11 +165,11 @@ def first_view(work: Path) -> dict:
     server = Server(store.root)
     try:
         get(f"{server.url}/records", secret)  # the server's first request (imports) is not the view's
-        drop_cache(rec.path)
+        evict(rec.path)
         page_s = get(f"{server.url}/records/{rec.id}", secret)
-        drop_cache(rec.path)
+        evict(rec.path)
         array_s = get(f"{server.url}/records/{rec.id}/arrays/gray", secret)
-        drop_cache(rec.path)
+        evict(rec.path)
         window_s = get(f"{server.url}/records/{rec.id}/arrays/gray?y0=4000&y1=5024&x0=4000&x1=5024", secret)
     finally:
         server.stop()

@@ -85,7 +85,7 @@ def _fsync(path: Path) -> None:
         os.close(fd)
 
 
-def _evict(path: Path) -> None:
+def evict(path: Path) -> None:
     """Drop a file's clean pages from the page cache, so that its next read comes from the disk."""
     fd = os.open(path, os.O_RDONLY)
     try:
@@ -110,7 +110,7 @@ def case(name: str, folder: Path, gib: float, cold: bool = False) -> dict:
     if op == "read":  # memory the host has not backed costs up to 2 s/GiB to touch first (see above)
         np.ones(make_shape(gib), np.float32)
     if cold and op == "read":
-        _evict(Store.open(folder / f"store-{codec}").get("design:bench@latest").path if who == "store"
+        evict(Store.open(folder / f"store-{codec}").get("design:bench@latest").path if who == "store"
                else path)
     t0 = time.perf_counter()
     if name == "write:raw":
