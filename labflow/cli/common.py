@@ -164,13 +164,14 @@ def stderr_console():
 
 
 @contextmanager
-def progress_bar(description: str) -> Iterator[Callable[[str, float], None]]:
+def progress_bar(description: str, quiet: bool = False) -> Iterator[Callable[[str, float], None]]:
     """A transient progress bar on stderr; yields ``update(message, fraction done)``.
 
     Only on a terminal: where stderr is a file or a pipe, nothing is drawn (a bar there would leave a
-    blank line before the one-line error or result).
+    blank line before the one-line error or result), nor with ``quiet`` (``--json``: a program reads
+    the output, and its stderr holds errors only).
     """
-    if not sys.stderr.isatty():
+    if quiet or not sys.stderr.isatty():
         yield lambda message, fraction: None
         return
     from rich.progress import Progress
@@ -192,7 +193,7 @@ def run_and_print(store: Path, name: str, *layers: dict[str, Any], as_json: bool
     from labflow.recipes._runtime.runner import run_recipe
 
     s = open_store(store)
-    with progress_bar(name) as progress:
+    with progress_bar(name, quiet=as_json) as progress:
         result = run_recipe(s, name, *layers, progress=progress, files=files)
     if as_json:
         print_json({"run": record_summary(result.run),

@@ -59,7 +59,7 @@ def design_hologram(
     params = {"target": target, "litho": litho, "method": method, "steps": steps, "name": name,
               "resume": resume, "design_pitch_m": parse_length(design_pitch, "--design-pitch"),
               "wavelength_m": parse_length(wavelength, "--wavelength")}
-    with progress_bar("design.hologram") as progress:
+    with progress_bar("design.hologram", quiet=as_json) as progress:
         result = run_recipe(open_store(store), "design.hologram", params, parse_overrides(set_ or []),
                             progress=progress)
     from labflow.records import Design, Run
@@ -90,7 +90,7 @@ def _cross_table(recipe_file: Path, recipe: str, key: str, set_: list[str] | Non
     if name != recipe:
         raise InputError(f"{recipe_file} is a '{name}' recipe; `labflow design {recipe.split('.')[1]}` runs "
                          f"'{recipe}' files (recipes/hologram_{key}*.toml); run others with `labflow run`")
-    with progress_bar(recipe) as progress:
+    with progress_bar(recipe, quiet=as_json) as progress:
         result = run_recipe(open_store(store), recipe, params, parse_overrides(set_ or []), progress=progress,
                             files=files)
     from labflow.records import CrossEvaluation, Run
@@ -186,7 +186,7 @@ def design_imaging(
               "design_pitch_m": parse_length(design_pitch, "--design-pitch"),
               "sensor_pitch_m": parse_length(sensor_pitch, "--sensor-pitch"), "steps": steps, "name": name,
               "resume": resume}
-    with progress_bar("design.imaging") as progress:
+    with progress_bar("design.imaging", quiet=as_json) as progress:
         result = run_recipe(open_store(store), "design.imaging", params, parse_overrides(set_ or []),
                             progress=progress)
     from labflow.records import Design, Run

@@ -67,7 +67,7 @@ def export(layout: Annotated[str, typer.Argument(help="layout record to hand off
         for p in predictions if not as_json else []:
             typer.echo(f"{p.format:6s} {p.bytes / 1e9:9.3f} GB  about {p.seconds:7.1f} s to encode (one job)")
         return
-    with progress_bar("handoff.export") as progress:
+    with progress_bar("handoff.export", quiet=as_json) as progress:
         result = run_recipe(open_store(store), "handoff.export", params, progress=progress)
     from labflow.records import Handoff
 

@@ -151,7 +151,7 @@ def verify(store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
     total = max(1, len(s.log()))
     done = [0]
 
-    with progress_bar("verify") as update:  # drawn on a terminal only: no blank line in a log
+    with progress_bar("verify", quiet=as_json) as update:  # drawn on a terminal only: no blank line in a log
         def step(rec) -> None:
             done[0] += 1
             update(rec.ref, done[0] / total)

@@ -49,7 +49,7 @@ def report_psf(measured: Annotated[str, typer.Option(help="psf_capture record of
     s = open_store(store)
     files = [OutputFile(page, lambda records: records[0].read("html").tobytes()),
              OutputFile(data, lambda records: metrics_json(records[0]))]
-    with progress_bar("report.psf") as progress:
+    with progress_bar("report.psf", quiet=as_json) as progress:
         result = run_recipe(s, "report.psf", {"measured": measured, "simulated": simulated, "scene": scene,
                                               "white": white, "dark": dark, "strict": strict},
                             parse_overrides(set_ or []), progress=progress, files=files)

@@ -64,6 +64,13 @@ MAX_CELLS_AND_REFS = 8192  # Heidelberg DWL 66 conversion rule
 BLOCK = 1024  # rectangles are found in blocks of at most this many pixels a side
 BAND_BYTES = 1 << 24  # bitmap row bands, bytes of gray levels per band
 
+Progress = Callable[[str, float], None]
+"""``progress(message, fraction done)``: how an export tells how far it has come."""
+
+
+def _silent(message: str, fraction: float) -> None:
+    """The default :data:`Progress`: tell no one."""
+
 
 @dataclass(frozen=True)
 class ExportOptions:
@@ -209,12 +216,14 @@ def _encoded_tiles(src: LayoutSource, tile: tuple[int, int], jobs: int, encode: 
 
 
 def _write_vector(paths: dict[str, Path], src: LayoutSource, opt: ExportOptions, name: str,
-                  layer: np.ndarray, datatype: np.ndarray, now: dt.datetime | None = None) -> dict[str, Any]:
+                  layer: np.ndarray, datatype: np.ndarray, now: dt.datetime | None = None,
+                  progress: Progress = _silent) -> dict[str, Any]:
     """The GDS and/or OASIS files (``paths``: format -> path) in one pass over the layout's tiles.
 
     Both hold the same cells: one per tile placed once in the top cell, or one flat cell. Tiles
     are encoded by ``opt.jobs`` threads and written in order by this one, so the files are the
     same bytes for any number of jobs (the GDS's dates are ``now``, default the present).
+    ``progress(message, fraction of the layout's pixels written)`` is told after every tile.
     """
     from labflow.io.gds import GdsWriter, cell_name
     from labflow.io.oasis import OasisWriter
@@ -244,7 +253,10 @@ def _write_vector(paths: dict[str, Path], src: LayoutSource, opt: ExportOptions,
             for w in writers:
                 w.begin_cell(top)
         jobs = opt.jobs or default_jobs()
-        for ri, ci, _, done in _encoded_tiles(src, (BLOCK, BLOCK) if flat else tile, jobs, encode):
+        pixels, written = src.shape[0] * src.shape[1], 0
+        for ri, ci, shape, done in _encoded_tiles(src, (BLOCK, BLOCK) if flat else tile, jobs, encode):
+            written += shape[0] * shape[1]
+            progress(f"writing {'/'.join(paths)}", written / pixels)
             if not done.rectangles:
                 continue
             polygons += done.counts
@@ -331,7 +343,8 @@ def _check_targets(out: Path, zip_target: Path, opt: ExportOptions) -> None:
 
 
 def export_package(src: LayoutSource, out: Path | str, opt: ExportOptions, name: str = "layout",
-                   verify: Callable[[Path], Any] | None = None) -> dict[str, Any]:
+                   verify: Callable[[Path], Any] | None = None,
+                   progress: Progress = _silent) -> dict[str, Any]:
     """Write, verify and put into place the handoff package of ``src`` at folder ``out`` (and ``out.zip``).
 
     An earlier export of ``out`` that was killed is first recovered (:func:`labflow.handoff.swap.recover`).
@@ -344,6 +357,9 @@ def export_package(src: LayoutSource, out: Path | str, opt: ExportOptions, name:
         Called on the finished temporary folder; returns a report whose ``ok`` must be true and
         whose ``summary()`` goes into the manifest. Default: :func:`labflow.handoff.verify.verify_package`
         against ``src`` itself.
+    progress
+        ``progress(message, fraction done)``: told after each vector tile written (the fraction of
+        the layout's pixels), at each bitmap file, and when the read-back check starts.
 
     Returns
     -------
@@ -370,8 +386,9 @@ def export_package(src: LayoutSource, out: Path | str, opt: ExportOptions, name:
         begin(t, out)
         new.mkdir()
         t0, c0 = time.perf_counter(), _cpu_s()
-        manifest = _write_into(new, src, opt, name, zip_target.name if opt.zip else None)
+        manifest = _write_into(new, src, opt, name, zip_target.name if opt.zip else None, progress)
         t1, c1 = time.perf_counter(), _cpu_s()
+        progress("verifying by read-back", 1.0)
         check = (verify or (lambda folder: verify_package(folder, lookup=lambda _: Against(reference=src))))(
             new)
         manifest["timing_s"] = {"write": t1 - t0, "verify": time.perf_counter() - t1,
@@ -399,7 +416,7 @@ def export_package(src: LayoutSource, out: Path | str, opt: ExportOptions, name:
 
 
 def _write_into(tmp: Path, src: LayoutSource, opt: ExportOptions, name: str,
-                zip_name: str | None) -> dict[str, Any]:
+                zip_name: str | None, progress: Progress = _silent) -> dict[str, Any]:
     from labflow.io.bitmap import write_png
 
     counts, preview, bbox = _survey(src)
@@ -413,11 +430,12 @@ def _write_into(tmp: Path, src: LayoutSource, opt: ExportOptions, name: str,
         layer, datatype = layer_tables(src.levels, opt.layer_map,
                                        used if opt.write_zero else used[used != 0])
         paths: dict[str, Path] = {f: tmp / f"{stem}{SUFFIX[f]}" for f in ("gds", "oasis") if f in opt.formats}
-        gds_info = _write_vector(paths, src, opt, name, layer, datatype)
+        gds_info = _write_vector(paths, src, opt, name, layer, datatype, progress=progress)
         polygons = gds_info.pop("polygons_per_level")
         files += [{"path": p.name, "format": f} for f, p in paths.items()]
     for fmt in (f for f in opt.formats if f not in ("gds", "oasis")):
         path = tmp / f"{stem}{SUFFIX[fmt]}"
+        progress(f"writing {fmt}", 1.0 if vector else 0.0)
         _write_bitmap(path, fmt, src)
         files.append({"path": path.name, "format": fmt})
     write_png(tmp / PREVIEW, preview.shape, [preview_bytes(preview, src.levels)], bits=8)

@@ -138,9 +138,7 @@ def run(ctx: RunContext, p: Params) -> None:
     rec = ctx.input(p.layout, "layout")
     out = Path(p.out).resolve()
     opt = _options(ctx.store, rec, p)
-    ctx.progress("writing", 0.0)
-    manifest = export_package(layout_source(ctx.store, rec), out, opt, name=rec.name)
-    ctx.progress("verified", 1.0)
+    manifest = export_package(layout_source(ctx.store, rec), out, opt, name=rec.name, progress=ctx.progress)
     ver = manifest["verification"]
     handoff = Handoff(
         package=str(out), zip=str(out.with_name(out.name + ".zip")) if p.zip else None,
