@@ -49,8 +49,12 @@ def transmission_strips(gray_strips: Iterable[tuple[slice, np.ndarray]],
 
 
 def propagate_strips(strips: Iterable[tuple[slice, torch.Tensor]], spectrum: Any, raw: Any, grid: Grid,
-                     wavelengths: torch.Tensor, distance_m: float, strip_bytes: int) -> np.ndarray:
+                     wavelengths: torch.Tensor, distance_m: float, strip_bytes: int,
+                     progress: Callable[[str, float], None] | None = None) -> np.ndarray:
     """Propagate transmission strips by streamed BL-ASM, writing ``|U|²`` (float32) into ``raw``.
+
+    ``progress(message, fraction done)`` is told after each strip read (the first half) and each
+    strip of intensity written (the second half).
 
     Returns
     -------
@@ -58,13 +62,21 @@ def propagate_strips(strips: Iterable[tuple[slice, torch.Tensor]], spectrum: Any
         (C,) the total raw intensity of each wavelength over the window (float64).
     """
     sums = np.zeros(len(wavelengths))
+    rows = grid.shape[0]
+    tell = progress or (lambda message, fraction: None)
+
+    def read() -> Iterator[tuple[slice, torch.Tensor]]:
+        for ys, u in strips:
+            yield ys, u
+            tell(f"transmission rows {ys.stop}/{rows}", 0.5 * ys.stop / rows)
 
     def sink(ys: slice, u: torch.Tensor) -> None:
         block = u.abs().square().numpy()
         sums[:] += block.sum(axis=(-2, -1), dtype=np.float64)
         raw[:, ys, :] = block
+        tell(f"propagated rows {ys.stop}/{rows}", 0.5 + 0.5 * ys.stop / rows)
 
-    angular_spectrum_streamed(strips, sink, spectrum, grid, wavelengths, distance_m, strip_bytes=strip_bytes)
+    angular_spectrum_streamed(read(), sink, spectrum, grid, wavelengths, distance_m, strip_bytes=strip_bytes)
     return sums
 
 

@@ -78,8 +78,8 @@ def run(ctx: RunContext, p: Params) -> None:
     chunk = tuple(min(n, 64) for n in strip_shape(grid, len(lam), 2.0, p.working_memory_bytes))
     with scratch_arrays(ctx.store.scratch_path, (len(lam), ny, px), shape, p.working_memory_bytes,
                         chunk) as (spectrum, raw):
-        sums = propagate_strips(strips, spectrum, raw, grid, lam, p.distance_m, p.working_memory_bytes)
-        ctx.progress("propagated", 1.0)
+        sums = propagate_strips(strips, spectrum, raw, grid, lam, p.distance_m, p.working_memory_bytes,
+                                ctx.progress)
         if not all(s > 0 for s in sums):
             raise InputError(f"simulate.psf: no light reaches the {ny} x {nx} px window at "
                              f"{list(p.wavelengths_m)} m (aperture {p.aperture_diameter_m} m); "

@@ -205,3 +205,14 @@ def test_a_layout_four_times_the_memory_limit_runs_and_is_right(store: Store, tm
     n_open = int(((grid.y[:, None] ** 2 + grid.x[None, :] ** 2) <= radius**2).sum())
     assert total == pytest.approx(1.0, rel=1e-5)
     assert centre * n_open == pytest.approx(disc_on_axis(radius, distance, lam), rel=0.01)  # 50 px: 4e-4
+
+
+def test_the_propagation_tells_its_progress_strip_by_strip(store: Store) -> None:
+    layout = put_layout(store, "told", np.full((256, 256), 7))
+    told: list[tuple[str, float]] = []
+    run_recipe(store, "simulate.psf", {"layout": layout.ref, "distance_m": 1e-4, "wavelengths_m": [633e-9],
+                                       "working_memory_bytes": 1 << 20},
+               progress=lambda message, fraction: told.append((message, fraction)))
+    fractions = [f for _, f in told]
+    assert len(fractions) > 4 and fractions == sorted(fractions) and fractions[-1] == 1.0
+    assert told[0][0].startswith("transmission rows") and told[-1][0] == "propagated rows 256/256"
