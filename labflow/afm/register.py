@@ -465,6 +465,46 @@ def sample_on_layout(scan: np.ndarray, result: Registration, layout_shape: tuple
     return OnLayout(np.where(valid, warped, 0.0), valid, coarse, pitch, origin)
 
 
+SAMPLE_BYTES_PER_PIXEL = 32
+"""Peak memory of :func:`sample_on_layout` per pixel of the refined grid, bytes: the float64
+coordinates of every pixel (x, y and the homogeneous w) and their float32 maps
+(:func:`~labflow.afm.register_grid.source_coordinates`, 3 × 8 + 2 × 4 B); the float64 warp, its
+masked copy and the mask that follow fit in the same."""
+DRIFT_BYTES_PER_PIXEL = 16
+"""More per refined pixel where a drift correction is applied: two float64 arrays of the
+fixed-point inversion of the per-row shift."""
+SCAN_BYTES_PER_PIXEL = 13
+"""Per pixel of the scan: its float64 copy with non-finite values zeroed, the boolean mask of
+finite values and that mask as float32 (8 + 1 + 4 B)."""
+
+
+def sample_on_layout_bytes(scan_shape: tuple[int, ...], layout_shape: tuple[int, int], factor: int = 1,
+                           drift: bool = False) -> int:
+    """Memory :func:`sample_on_layout` needs at its peak, bytes (an upper bound).
+
+    Parameters
+    ----------
+    scan_shape : (int, int)
+        ``(rows, columns)`` of the scan, pixels (the scan itself, already in memory, is not counted).
+    layout_shape : (int, int)
+        ``(rows, columns)`` of the layout, pixels.
+    factor : int
+        Grid refinement (the recipe's ``upsample``); the refined grid has ``factor²`` times the
+        layout's pixels.
+    drift : bool
+        Whether the registration carries a per-row drift correction.
+
+    Returns
+    -------
+    int
+        :data:`SAMPLE_BYTES_PER_PIXEL` (+ :data:`DRIFT_BYTES_PER_PIXEL` with drift) per refined
+        pixel, plus :data:`SCAN_BYTES_PER_PIXEL` per scan pixel.
+    """
+    refined_px = layout_shape[0] * layout_shape[1] * factor**2
+    per_px = SAMPLE_BYTES_PER_PIXEL + (DRIFT_BYTES_PER_PIXEL if drift else 0)
+    return per_px * refined_px + SCAN_BYTES_PER_PIXEL * scan_shape[0] * scan_shape[1]
+
+
 def corner_error(result: Registration | Placement, true_matrix: np.ndarray,
                  scan_shape: tuple[int, int]) -> np.ndarray:
     """Distance, in layout pixels, between where ``result`` and ``true_matrix`` put each of the

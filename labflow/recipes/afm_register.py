@@ -36,7 +36,7 @@ def run(ctx: RunContext, p: Params) -> None:
     """Register the scan to the layout (coarse NCC search, then ECC) and store it on the layout grid."""
     import numpy as np
 
-    from labflow.afm.register import overlay, register, sample_on_layout
+    from labflow.afm.register import overlay, register, sample_on_layout, sample_on_layout_bytes
     from labflow.recipes._runtime.params import require_memory
 
     scan = AfmScan.from_record(ctx.input(p.scan, "afm_scan"))
@@ -46,7 +46,8 @@ def run(ctx: RunContext, p: Params) -> None:
     if info.pitch is None:
         raise InputError(f"{layout.ref}: its gray array has no pitch; re-import the layout with --pitch")
     require_memory(f"afm.register of {layout.ref} ({info.shape[0]} x {info.shape[1]} px) at upsample "
-                   f"{p.upsample}", 32 * info.shape[0] * info.shape[1] * p.upsample**2, "lower upsample")
+                   f"{p.upsample}", sample_on_layout_bytes(heights.shape, (info.shape[0], info.shape[1]),
+                                                          p.upsample, p.drift), "lower upsample")
     gray = layout.gray.read().astype(np.float64)
     z = heights.read()
     result = register(z, gray, scan.pitch_m, layout.pitch_m,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from labflow.errors import InputError
 from labflow.recipes._runtime.runner import RunContext
@@ -38,7 +39,8 @@ def run(ctx: RunContext, p: Params) -> None:
     from labflow.recipes._runtime.inputs import written_depth
 
     cropping = Cropping(p.input_pitch_m, p.output_pitch_m, p.crop_px, p.stride_px)
-    inputs, targets, pairs = [], [], []
+    inputs, targets = [], []
+    pairs: list[dict[str, Any]] = []
     for ref in p.scans:
         scan = AfmScan.from_record(ctx.input(ref, "afm_scan"))
         reg = scan.registration
@@ -46,13 +48,13 @@ def run(ctx: RunContext, p: Params) -> None:
             raise InputError(f"{scan.ref} is not registered to a layout; run `labflow afm register` first")
         stored = ctx.input(reg["layout"], "layout")
         layout = Layout.from_record(stored)
-        sign = -1 if reg.get("polarity", 1) < 0 else 1  # -1: the master, whose pits are the written depth
-        cut = cut_pairs(written_depth(ctx, stored), layout.pitch_m, sign * scan.array("height").read(),
+        cut = cut_pairs(written_depth(ctx, stored), layout.pitch_m, scan.layout_heights(),
                         scan.valid.read(), scan.pitch_m, cropping, scan.ref)
         inputs.append(cut.inputs)
         targets.append(cut.targets)
-        pairs += [{"scan": scan.id, "layout": layout.id, "crop_px": corner, "target_sign": sign}
-                  for corner in cut.corners.tolist()]
+        sign = scan.layout_sign
+        pairs.extend({"scan": scan.id, "layout": layout.id, "crop_px": corner, "target_sign": sign}
+                     for corner in cut.corners.tolist())
     if not pairs:
         raise InputError(f"no {p.crop_px} px crop lies fully inside the registered scans; use a smaller "
                          f"crop_px")

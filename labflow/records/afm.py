@@ -4,11 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from labflow.errors import InputError
 from labflow.records.base import RecordKind, StoredArray
 from labflow.records.common import Source
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,27 @@ class AfmScan(RecordKind):
             raise InputError(f"{self.record.ref} holds {self.channel} ({self.measures}) in {self.z_unit}; "
                              f"{what}")
         return self.array("height")
+
+    @property
+    def layout_sign(self) -> int:
+        """The sign that turns this registered scan's heights into its layout's sense: −1 for a scan
+        registered with polarity −1 (the resist master, whose pits are the written depth), else +1
+        (a registration stored before polarity was recorded counts as +1).
+
+        Raises
+        ------
+        InputError
+            For a scan not registered to a layout.
+        """
+        if not self.registration:
+            raise InputError(f"{self.record.ref} is not registered to a layout; run `labflow afm register` "
+                             f"first")
+        return -1 if self.registration.get("polarity", 1) < 0 else 1
+
+    def layout_heights(self) -> np.ndarray:
+        """The registered heights in the layout's sense, metres: the stored ``height`` array times
+        :attr:`layout_sign` (its dtype kept)."""
+        return self.layout_sign * self.array("height").read()
 
 
 @dataclass(frozen=True)

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
-import numpy as np
+import tracemalloc
+from dataclasses import replace
 
-from labflow.afm.register import Registration, sample_on_layout, warp_to_layout
+import numpy as np
+import pytest
+
+from labflow.afm.register import Registration, sample_on_layout, sample_on_layout_bytes, warp_to_layout
 
 PITCH = (1e-6, 1e-6)
 
@@ -59,3 +63,28 @@ def test_twice_finer_samples_a_plane_at_the_fine_centres_and_averages_back_to_th
     inner = np.s_[1:-1, 1:-1]
     np.testing.assert_allclose(on.coarse[inner], scan[inner], rtol=0, atol=1e-15)
     assert np.isnan(on.coarse[0]).all()
+
+
+@pytest.mark.parametrize(("scan_shape", "layout_shape", "factor"), [
+    ((40, 40), (100, 100), 4),     # the refined grid dominates
+    ((300, 200), (120, 80), 2),    # both matter
+    ((400, 400), (10, 10), 1),     # the scan dominates
+])
+@pytest.mark.parametrize("drift", [False, True])
+def test_the_memory_estimate_bounds_the_peak_that_sampling_allocates(scan_shape, layout_shape, factor, drift):
+    """``sample_on_layout_bytes`` is what ``afm.register`` refuses an upsample by: it must bound the
+    peak that numpy and OpenCV allocate (traced) with or without a drift correction, and not by
+    more than half again where the refined grid dominates."""
+    shift = np.full((scan_shape[0], 2), 0.1) if drift else None
+    registration = replace(_shift(0.3, 0.2), row_shift=shift)
+    scan = _plane(scan_shape)
+    tracemalloc.start()
+    try:
+        sample_on_layout(scan, registration, layout_shape, PITCH, (0.0, 0.0), factor=factor)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    estimate = sample_on_layout_bytes(scan_shape, layout_shape, factor, drift)
+    assert peak <= estimate
+    if factor == 4:
+        assert estimate < 1.5 * peak, (estimate, peak)
