@@ -385,7 +385,6 @@ MATHS_METHODS = {"mean", "sum", "std", "var", "median", "cumsum", "cumprod", "pr
                  "norm", "percentile", "quantile", "argsort", "sort", "bincount", "fft", "interp"}
 ARITHMETIC = (ast.Add, ast.Sub, ast.Mult, ast.Div, ast.FloorDiv, ast.Mod, ast.Pow, ast.MatMult)
 ARITHMETIC_NOT_YET_MOVED = {
-    "afm_ingest": 3, "capture_ingest": 1,
     "design_lens": 1, "design_table_s2": 5, "handoff_export": 1, "layout_step_wedge": 8, "litho_train": 11,
 }
 """Recipe modules with arithmetic on computed values still in them (findings each may keep, never more):

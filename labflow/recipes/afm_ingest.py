@@ -14,6 +14,7 @@ from pathlib import Path
 
 from labflow.errors import InputError
 from labflow.recipes._runtime.runner import RunContext
+from labflow.records import AfmScan, AfmSource, Source
 from labflow.store import Array
 
 
@@ -40,7 +41,7 @@ def record_name(path: Path, channel: str, direction: str) -> str:
     """
     stem = Path(path.name.removesuffix(".gz")).stem
     said = re.search(r"\b(re)?trace\b|\bforward\b|\bbackward\b", channel, re.IGNORECASE)
-    parts = [stem, channel] + ([direction] if direction != "unknown" and not said else [])
+    parts = [stem, channel, "" if direction == "unknown" or said else direction]
     return re.sub(r"[^A-Za-z0-9._+]+", "-", "-".join(p for p in parts if p)).strip("-.")[:128]
 
 
@@ -83,23 +84,22 @@ def run(ctx: RunContext, p: Params) -> None:
         raw = file_bytes(path)
         afm = read_afm_bytes(raw, path.name, channel=wanted, pitch=pitch, z_unit=p.z_unit or None)
         read.append((path, raw, afm, _chosen(afm, path, p.channel)))
-        ctx.progress(f"read {path.name}", (i + 1) / (2 * len(p.files)))
+        ctx.progress_step(f"read {path.name}", i + 1, len(p.files), end=0.5)
     sources: dict[tuple[str, str], str] = {}
     for i, (path, raw, afm, channels) in enumerate(read):
         key = (path.name, afm.source_sha256)
         if key not in sources:
-            sources[key] = ctx.put("afm_source", source_name(path), {
-                "filename": path.name, "sha256": afm.source_sha256, "size_bytes": len(raw),
-                "format": afm.format}, {"file": Array(np.frombuffer(raw, dtype=np.uint8), "1")},
-                parents=[])
+            source = AfmSource(filename=path.name, sha256=afm.source_sha256, size_bytes=len(raw),
+                               format=afm.format)
+            sources[key] = ctx.put("afm_source", source_name(path), source.to_metadata(),
+                                   {"file": Array(np.frombuffer(raw, dtype=np.uint8), "1")}, parents=[])
         for c in channels:
-            ctx.put("afm_scan", record_name(path, c.name, c.direction), {
-                "pitch_m": list(c.pitch), "pitch_convention": c.pitch_convention,
-                "channel": c.name, "quantity": c.quantity, "direction": c.direction,
-                "z_unit": c.z_unit,
-                "source": {"filename": path.name, "sha256": afm.source_sha256, "format": afm.format},
-                "instrument": afm.instrument_metadata, "levelling": [],
-                "extra": {"pitch_source": c.pitch_source}},
-                {c.quantity: Array(storage_precision(c.data), c.z_unit or "1", pitch=c.pitch,
-                                   origin=c.origin)}, parents=[sources[key]])
-        ctx.progress(f"stored {path.name}", 0.5 + (i + 1) / (2 * len(read)))
+            scan = AfmScan(pitch_m=c.pitch, channel=c.name, z_unit=c.z_unit,
+                           source=Source(path.name, afm.source_sha256, afm.format),
+                           pitch_convention=c.pitch_convention, quantity=c.quantity, direction=c.direction,
+                           instrument=afm.instrument_metadata, levelling=(),
+                           extra={"pitch_source": c.pitch_source})
+            ctx.put("afm_scan", record_name(path, c.name, c.direction), scan.to_metadata(),
+                    {c.quantity: scan.grid_array(c.quantity, storage_precision(c.data), c.z_unit or "1",
+                                                 origin=c.origin)}, parents=[sources[key]])
+        ctx.progress_step(f"stored {path.name}", i + 1, len(read), start=0.5)

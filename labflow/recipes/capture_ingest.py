@@ -13,6 +13,7 @@ from pathlib import Path
 from labflow.choices import CaptureRole
 from labflow.errors import InputError
 from labflow.recipes._runtime.runner import RunContext
+from labflow.records import Calibration, PsfCapture
 from labflow.store import Array
 
 
@@ -34,7 +35,7 @@ def record_name(path: Path) -> str:
 def run(ctx: RunContext, p: Params) -> None:
     """Read RAW files (repeated frames averaged) into a psf_capture or a dark/white calibration record."""
     from labflow.capture.linear import dark_reference, white_reference
-    from labflow.capture.raw import average_frames, clipped_count, frame_metadata, read_raw
+    from labflow.capture.raw import average_frames, clipped_count, read_raw
 
     if not p.files:
         raise InputError("capture.ingest: give at least one RAW file")
@@ -44,35 +45,26 @@ def run(ctx: RunContext, p: Params) -> None:
     frames = []
     for i, name in enumerate(p.files):
         frames.append(read_raw(Path(name)))
-        ctx.progress(Path(name).name, (i + 1) / (len(p.files) + 1))
+        ctx.progress_step(Path(name).name, i + 1, len(p.files) + 1)
     frame = average_frames(frames)
-    meta = frame_metadata(frame)
-    sources = [{"filename": f.source_name, "sha256": f.sha256, "format": f.format} for f in frames]
     clipped = clipped_count(frames)
     name = p.name or record_name(Path(p.files[0]))
-    image = Array(frame.mosaic, "DN")
     if p.role == "psf":
-        exposure = meta["exposure"]
-        ctx.put("psf_capture", name, {
-            **meta, "pixel_pitch_m": [p.pitch_m, p.pitch_m], "sources": sources,
-            "clipped_pixels": clipped, **({"exposure_s": exposure["exposure_s"]}
-                                          if "exposure_s" in exposure else {})},
-            {"image": Array(frame.mosaic, "DN", pitch=(p.pitch_m, p.pitch_m))})
+        capture = PsfCapture.of_frames(frame, frames, p.pitch_m, clipped)
+        ctx.put("psf_capture", name, capture.to_metadata(),
+                {"image": capture.grid_array("image", frame.mosaic, "DN")})
     elif p.role == "dark":
         hot, quality = dark_reference(frame)
-        ctx.put("calibration", name, {
-            "calibration_type": "dark_reference",
-            "description": f"dark frame, mean of {frame.frames} RAW frame(s)",
-            "params": meta, "quality": {**quality, "clipped_pixels": clipped},
-            "extra": {"sources": sources}},
-            {"image": image, "hot_pixels": Array(hot, "1")})
+        dark = Calibration.of_frames("dark_reference", f"dark frame, mean of {frame.frames} RAW frame(s)",
+                                     frame, frames, quality, clipped)
+        ctx.put("calibration", name, dark.to_metadata(),
+                {"image": Array(frame.mosaic, "DN"), "hot_pixels": Array(hot, "1")})
     else:
         mask, quality = white_reference(frame, clipped)
-        ctx.put("calibration", name, {
-            "calibration_type": "white_reference",
-            "description": f"white (flat-field) reference, mean of {frame.frames} RAW frame(s); "
-                           f"shading_mask is the B.4 vignetting mask over its mean",
-            "params": meta, "quality": {"clipped_pixels": clipped, **quality},
-            "extra": {"sources": sources}},
-            {"image": image, "shading_mask": Array(mask, "1")})
+        white = Calibration.of_frames(
+            "white_reference", f"white (flat-field) reference, mean of {frame.frames} RAW frame(s); "
+                               f"shading_mask is the B.4 vignetting mask over its mean",
+            frame, frames, quality, clipped)
+        ctx.put("calibration", name, white.to_metadata(),
+                {"image": Array(frame.mosaic, "DN"), "shading_mask": Array(mask, "1")})
     ctx.progress("stored", 1.0)

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 from labflow.errors import InputError
-from labflow.records.base import RecordKind
+from labflow.records.base import RecordKind, to_json
+from labflow.records.common import frame_sources
 from labflow.store.record import Record
 
 if TYPE_CHECKING:
@@ -55,6 +56,33 @@ class Calibration(RecordKind):
         if cls.TYPE is not None and obj.calibration_type != cls.TYPE:
             raise InputError(f"{rec.ref} is a {obj.calibration_type} calibration, not {cls.WHAT}")
         return obj
+
+    @classmethod
+    def of_frames(cls, calibration_type: str, description: str, frame: RawFrame,
+                  frames: Sequence[RawFrame], quality: Mapping[str, Any], clipped_pixels: int) -> Calibration:
+        """A dark or white reference of a RAW ``frame`` averaged from ``frames``; :meth:`frame` gives it back.
+
+        Parameters
+        ----------
+        calibration_type
+            ``dark_reference`` or ``white_reference``.
+        description
+            What the reference is, for a reader of the record.
+        frame
+            The mean frame (:func:`labflow.capture.raw.average_frames`); its fields are the ``params``.
+        frames
+            The RAW frames averaged, in order; each is named in ``extra["sources"]``.
+        quality
+            What the reference's check found (:func:`labflow.capture.linear.dark_reference`,
+            :func:`~labflow.capture.linear.white_reference`).
+        clipped_pixels
+            Saturated mosaic samples (:func:`labflow.capture.raw.clipped_count`), added to ``quality``.
+        """
+        from labflow.capture.raw import frame_metadata
+
+        return cls(calibration_type=calibration_type, params=frame_metadata(frame), description=description,
+                   quality={**quality, "clipped_pixels": clipped_pixels},
+                   extra={"sources": to_json(frame_sources(frames))})
 
     def frame(self) -> RawFrame:
         """The RAW frame of a dark or white reference (its ``params`` and array ``image``).

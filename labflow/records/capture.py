@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import typing
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
-from labflow.records.base import RecordKind, StoredArray, to_json
-from labflow.records.common import Source
+from labflow.records.base import RecordKind, StoredArray, from_fields, to_json
+from labflow.records.common import Source, frame_sources
 
 if TYPE_CHECKING:
     from labflow.capture.raw import RawFrame
@@ -63,6 +64,29 @@ class PsfCapture(RecordKind):
     clipped_pixels: int | None = None
     white_balance_source: str | None = None
     extra: Mapping[str, Any] | None = None
+
+    @classmethod
+    def of_frames(cls, frame: RawFrame, frames: Sequence[RawFrame], pixel_pitch_m: float,
+                  clipped_pixels: int) -> PsfCapture:
+        """The capture of a RAW ``frame`` averaged from ``frames``; its :meth:`frame` gives the fields back.
+
+        Parameters
+        ----------
+        frame
+            The mean frame (:func:`labflow.capture.raw.average_frames`).
+        frames
+            The RAW frames averaged, in order; each becomes one of :attr:`sources`.
+        pixel_pitch_m
+            Sensor pixel pitch, metres (square pixels), which RAW files do not record.
+        clipped_pixels
+            Saturated mosaic samples (:func:`labflow.capture.raw.clipped_count`).
+        """
+        from labflow.capture.raw import frame_metadata
+
+        return typing.cast(PsfCapture, from_fields(cls, {
+            **frame_metadata(frame), "pixel_pitch_m": (pixel_pitch_m, pixel_pitch_m),
+            "sources": to_json(frame_sources(frames)), "clipped_pixels": clipped_pixels,
+            "exposure_s": frame.exposure.get("exposure_s")}))
 
     @property
     def image(self) -> StoredArray:

@@ -1,8 +1,13 @@
-"""Small objects several record kinds hold: the outside file a record was read from."""
+"""Small objects several record kinds hold: the outside file a record, or each frame of it, was read from."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from labflow.capture.raw import RawFrame
 
 
 @dataclass(frozen=True)
@@ -22,3 +27,8 @@ class Source:
     filename: str
     sha256: str
     format: str | None = None
+
+
+def frame_sources(frames: Sequence[RawFrame]) -> tuple[Source, ...]:
+    """The file each RAW frame was read from, in order."""
+    return tuple(Source(f.source_name, f.sha256, f.format) for f in frames)

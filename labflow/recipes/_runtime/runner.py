@@ -53,6 +53,22 @@ class RunContext:
             self.inputs.append(rec.id)
         return rec
 
+    def progress_step(self, message: str, done: int, total: int, start: float = 0.0,
+                      end: float = 1.0) -> None:
+        """Report ``done`` of ``total`` equal steps of the part of the run from ``start`` to ``end``.
+
+        Parameters
+        ----------
+        message
+            What was just done.
+        done, total
+            Steps finished and steps in the part (a ``total`` below 1 counts as 1).
+        start, end
+            Fractions of the whole run (0 to 1) at which the part begins and ends; the fraction
+            reported is ``start + (end − start) · done / total``.
+        """
+        self.progress(message, start + (end - start) * done / max(total, 1))
+
     def put(self, kind: str, name: str, metadata: Mapping[str, Any],
             arrays: Mapping[str, Array] | None = None, parents: Sequence[str] | None = None,
             fill: Callable[[RecordWriter], Mapping[str, Any] | None] | None = None) -> str:
