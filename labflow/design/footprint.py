@@ -13,6 +13,7 @@ pixel and channel, and of 2 mm (1000² px) with 3 channels 720 MB, ~36 B per pix
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 HOLOGRAM_BYTES_PER_PIXEL = 256
 """Adam through the forward model: relief, field, 2×-padded spectrum, far field, their gradients."""
@@ -56,6 +57,15 @@ def blur_bytes(side_px: int, sigma_px: float, batch: int) -> int:
     its kernel's half-width ``ceil(4 sigma_px)`` each side: float32, with gradients (×4), bytes."""
     padded = side_px + 2 * math.ceil(4 * sigma_px)
     return 16 * max(batch, 1) * padded * padded
+
+
+def blur_pitch_bytes(crop_px: int, ratio: int, sigma_m: float, output_pitch_m: Sequence[float],
+                     batch: int) -> int:
+    """:func:`blur_bytes` of one training step of the physical litho model: ``batch`` crops of
+    ``crop_px``² input pixels predicted ``ratio`` times finer, on an output grid of pitch
+    ``output_pitch_m`` (dy, dx) metres, blurred by σ = ``sigma_m`` metres (in pixels of the finer axis),
+    bytes."""
+    return blur_bytes(crop_px * ratio, sigma_m / min(output_pitch_m), batch)
 
 
 def hologram_pitch_bytes(design_px: int, design_pitch: float, simulation_pitch: float) -> int:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -22,6 +22,38 @@ Pair = tuple[str, np.ndarray, np.ndarray]
 
 Progress = Callable[[int, float, float], None]
 """Called after each epoch with (epoch, training loss, validation loss)."""
+
+
+def epoch_fraction(epoch: int, max_epochs: int) -> float:
+    """The share of the epoch budget ``max_epochs`` spent once epoch ``epoch`` (counted from 0) ends."""
+    return (epoch + 1) / max_epochs
+
+
+def check_pair_stacks(inputs_shape: tuple[int, ...], targets_shape: tuple[int, ...], n_pairs: int, r: int,
+                      where: str) -> None:
+    """Check a dataset's stacks of pairs: inputs (N, H, W), targets (N, r·H, r·W), ``n_pairs`` = N.
+
+    Parameters
+    ----------
+    inputs_shape, targets_shape
+        Shapes of the layout-height and AFM-height stacks, samples.
+    n_pairs
+        Number of entries describing the pairs.
+    r
+        Output samples per input sample along each axis.
+    where
+        The dataset, as the message names it.
+
+    Raises
+    ------
+    InputError
+        When the three disagree.
+    """
+    agree = len(inputs_shape) == 3 and n_pairs == inputs_shape[0] and tuple(targets_shape) == (
+        inputs_shape[0], r * inputs_shape[1], r * inputs_shape[2])
+    if not agree:
+        raise InputError(f"{where}: inputs {inputs_shape}, targets {targets_shape} and {n_pairs} pairs "
+                         f"must be (N, H, W), (N, {r}·H, {r}·W) and N (r = {r} from the pitches)")
 
 
 @dataclass
@@ -74,6 +106,57 @@ class TrainResult:
         model = build_model(**self.model_config)
         model.load_state_dict(self.state_dict)
         return model
+
+    @property
+    def loss_unit_m2(self) -> float:
+        """What one unit of :attr:`train_loss` and :attr:`val_loss` is, m²: the config's ``unit`` squared
+        (residuals are divided by ``unit`` before the loss)."""
+        return self.config["unit"] ** 2
+
+    def train_loss_m2(self) -> np.ndarray:
+        """Training loss of each epoch, m² (float64)."""
+        return np.array(self.train_loss) * self.loss_unit_m2
+
+    def val_loss_m2(self) -> np.ndarray:
+        """Validation loss of each epoch, m² (float64)."""
+        return np.array(self.val_loss) * self.loss_unit_m2
+
+    @property
+    def last_train_loss_m2(self) -> float | None:
+        """Training loss of the last epoch, m²; ``None`` when no epoch ran (a fixed model)."""
+        return self.train_loss[-1] * self.loss_unit_m2 if self.train_loss else None
+
+    @property
+    def best_val_loss_m2(self) -> float | None:
+        """Lowest validation loss over the epochs (the kept weights'), m²; ``None`` when no epoch ran."""
+        return min(self.val_loss) * self.loss_unit_m2 if self.val_loss else None
+
+
+@dataclass(frozen=True)
+class SplitPairs:
+    """The pairs of each part of a split by scan.
+
+    Attributes
+    ----------
+    train, val, test : list of Pair
+        The pairs of the training, validation and test scans, in the order given.
+    """
+
+    train: list[Pair]
+    val: list[Pair]
+    test: list[Pair]
+
+    @property
+    def held_out(self) -> dict[str, list[Pair]]:
+        """``{"val": ..., "test": ...}``: the parts no training step saw."""
+        return {"val": self.val, "test": self.test}
+
+
+def split_pairs(pairs: Sequence[Pair], result: TrainResult) -> SplitPairs:
+    """The pairs whose scan lies in each part of ``result``'s split (:func:`split_by_scan`)."""
+    train, val, test = ([q for q in pairs if q[0] in scans]
+                        for scans in (set(result.train_scans), set(result.val_scans), set(result.test_scans)))
+    return SplitPairs(train, val, test)
 
 
 def split_by_scan(
@@ -191,6 +274,34 @@ def piston_free_rmse(model: LithoModel, pairs: Sequence[Pair]) -> float:
         squared += float((residual - residual.mean()).square().sum())
         count += residual.numel()
     return math.sqrt(squared / count)
+
+
+def held_out_metrics(models: Mapping[str, LithoModel],
+                     parts: Mapping[str, Sequence[Pair]]) -> dict[str, float]:
+    """Each model's errors on the whole pairs of each part.
+
+    Parameters
+    ----------
+    models
+        ``{key prefix: model}`` (e.g. ``{"": trained, "nearest_": nearest}``).
+    parts
+        ``{part name: pairs}`` (e.g. :attr:`SplitPairs.held_out`).
+
+    Returns
+    -------
+    dict
+        ``<prefix><part>_rmse_nm`` (RMSE, nm), ``<prefix><part>_psnr_db`` (PSNR, dB, as
+        :func:`evaluate`) and ``<prefix><part>_rmse_piston_free_nm`` (:func:`piston_free_rmse`, nm), by
+        part then model; NaN for a part without pairs.
+    """
+    metrics: dict[str, float] = {}
+    for part, part_pairs in parts.items():
+        for prefix, net in models.items():
+            rmse, psnr = evaluate(net, part_pairs) if part_pairs else (math.nan, math.nan)
+            metrics |= {f"{prefix}{part}_rmse_nm": rmse * 1e9, f"{prefix}{part}_psnr_db": psnr,
+                        f"{prefix}{part}_rmse_piston_free_nm":
+                            piston_free_rmse(net, part_pairs) * 1e9 if part_pairs else math.nan}
+    return metrics
 
 
 def _mean_loss(model: LithoModel, pairs: Sequence[Pair], cfg: TrainConfig) -> float:

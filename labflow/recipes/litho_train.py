@@ -61,13 +61,13 @@ class Params(TrainConfig):
 
 def _require_memory(p: Params, r: int, output_pitch: list[float]) -> None:
     """Refuse a training whose step, at the dataset's ratio ``r``, needs more memory than is available."""
-    from labflow.design.footprint import blur_bytes, training_bytes
+    from labflow.design.footprint import blur_pitch_bytes, training_bytes
     from labflow.recipes._runtime.params import require_memory
 
     if p.model == "neural":
         need = training_bytes(p.batch, p.crop, r, p.f0, p.fi, p.n_blocks)
     elif p.model == "physical":
-        need = blur_bytes(p.crop * r, p.sigma_m / min(output_pitch), p.batch)
+        need = blur_pitch_bytes(p.crop, r, p.sigma_m, output_pitch, p.batch)
     else:
         return
     require_memory(f"litho.train of a {p.model} model (batch {p.batch}, crop {p.crop}, r = {r})", need,
@@ -101,7 +101,15 @@ def run(ctx: RunContext, p: Params) -> None:
 
     from labflow.litho.base import upsample_ratio
     from labflow.litho.registry import build_model
-    from labflow.litho.train import TrainResult, evaluate, piston_free_rmse, split_by_scan, train
+    from labflow.litho.train import (
+        TrainResult,
+        check_pair_stacks,
+        epoch_fraction,
+        held_out_metrics,
+        split_by_scan,
+        split_pairs,
+        train,
+    )
 
     ds = Dataset.from_record(ctx.input(p.dataset, "dataset"))
     pin, pout = list(ds.input_pitch_m), list(ds.output_pitch_m)
@@ -112,10 +120,7 @@ def run(ctx: RunContext, p: Params) -> None:
                          f"heights in m")
     inputs, targets = ds.inputs.read().astype(np.float32), ds.targets.read().astype(np.float32)
     meta = ds.pairs
-    n, h, w = inputs.shape
-    if targets.shape != (n, r * h, r * w) or len(meta) != n:
-        raise InputError(f"{ds.ref}: inputs {inputs.shape}, targets {targets.shape} and {len(meta)} pairs "
-                         f"must be (N, H, W), (N, {r}·H, {r}·W) and N (r = {r} from the pitches)")
+    check_pair_stacks(inputs.shape, targets.shape, len(meta), r, ds.ref)
     if any("scan" not in m for m in meta):
         raise InputError(f"{ds.ref}: every entry of 'pairs' needs a 'scan' id (the split is by scan)")
     pairs = [(str(m["scan"]), x, y) for m, x, y in zip(meta, inputs, targets)]
@@ -124,7 +129,7 @@ def run(ctx: RunContext, p: Params) -> None:
 
     def progress(epoch: int, train_loss: float, val_loss: float) -> None:
         ctx.progress(f"epoch {epoch + 1}: loss {train_loss:.4g}, validation {val_loss:.4g} µm²",
-                     (epoch + 1) / p.max_epochs)
+                     epoch_fraction(epoch, p.max_epochs))
 
     if p.model in FIXED:
         net = build_model(**model_config)
@@ -133,31 +138,23 @@ def run(ctx: RunContext, p: Params) -> None:
     else:
         result = train(pairs, model_config, config, progress)
     trained, nearest = result.model(), build_model("nearest", r=r)
-    held = {part: [q for q in pairs if q[0] in scans]
-            for part, scans in (("val", result.val_scans), ("test", result.test_scans))}
-    metrics: dict[str, Any] = {"best_epoch": result.best_epoch}
-    for part, part_pairs in held.items():
-        for prefix, net in (("", trained), ("nearest_", nearest)):
-            rmse, psnr = evaluate(net, part_pairs) if part_pairs else (math.nan, math.nan)
-            metrics |= {f"{prefix}{part}_rmse_nm": rmse * 1e9, f"{prefix}{part}_psnr_db": psnr,
-                        f"{prefix}{part}_rmse_piston_free_nm":
-                            piston_free_rmse(net, part_pairs) * 1e9 if part_pairs else math.nan}
-    to_m2 = config.unit**2
+    parts = split_pairs(pairs, result)
+    metrics: dict[str, Any] = {"best_epoch": result.best_epoch,
+                               **held_out_metrics({"": trained, "nearest_": nearest}, parts.held_out)}
     arrays = {f"w.{k}": Array(v.detach().cpu().numpy().astype(np.float32), "1")
               for k, v in trained.state_dict().items()}
     if result.val_loss:
-        arrays |= {"train_loss": Array(np.array(result.train_loss) * to_m2, "m^2"),
-                   "val_loss": Array(np.array(result.val_loss) * to_m2, "m^2")}
+        arrays |= {"train_loss": Array(result.train_loss_m2(), "m^2"),
+                   "val_loss": Array(result.val_loss_m2(), "m^2")}
     model = LithoModel(
         model=p.model, config={"model": trained.config, "training": result.config},
         input_pitch_m=ds.input_pitch_m, output_pitch_m=ds.output_pitch_m, upsample_ratio=r,
         metrics={k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in metrics.items()},
         training={"train_scans": result.train_scans, "val_scans": result.val_scans,
                   "test_scans": result.test_scans,
-                  "train_pairs": len(pairs) - len(held["val"]) - len(held["test"]),
-                  "val_pairs": len(held["val"]), "test_pairs": len(held["test"]),
+                  "train_pairs": len(parts.train), "val_pairs": len(parts.val), "test_pairs": len(parts.test),
                   "epochs": len(result.val_loss), "loss": p.loss, "loss_units": "m^2",
-                  "train_loss_last_m2": result.train_loss[-1] * to_m2 if result.train_loss else None,
-                  "val_loss_best_m2": min(result.val_loss) * to_m2 if result.val_loss else None})
+                  "train_loss_last_m2": result.last_train_loss_m2,
+                  "val_loss_best_m2": result.best_val_loss_m2})
     ctx.put("litho_model", (p.name or f"{ds.name}-{p.model}")[:128], model.to_metadata(), arrays,
             parents=[ds.id])
