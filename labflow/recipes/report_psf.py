@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Annotated
 
 from labflow.errors import InputError
 from labflow.recipes._runtime.runner import RunContext
-from labflow.records import Calibration, PsfCapture, Simulation
+from labflow.records import Calibration, PsfCapture, Report, Simulation
 from labflow.store import Array, Record
 from labflow.validate import POSITIVE
 
@@ -155,10 +155,10 @@ def run(ctx: RunContext, p: Params) -> None:
                           "saturated_pixels": dict(zip(psf.channels, psf.saturated))}
     page = np.frombuffer(report.html().encode("utf-8"), np.uint8)
     ctx.progress("report made", 1.0)
-    ctx.put("report", p.name or f"psf-{measured.name}", {
-        "report_type": "psf_comparison", "title": title,
-        "inputs": {role: rec.id for role, rec in roles.items()}, "metrics": data,
-        "warnings": data["warnings"]}, {
+    record = Report(report_type="psf_comparison", title=title,
+                    inputs={role: rec.id for role, rec in roles.items()}, metrics=data,
+                    warnings=tuple(data["warnings"]))
+    ctx.put("report", p.name or f"psf-{measured.name}", record.to_metadata(), {
         "html": Array(page, "1"),
         "psf_measured": Array(np.stack([c.measured for c in cmp.channels]), "1", pitch=(pitch, pitch)),
         "psf_simulated": Array(np.stack([c.simulated for c in cmp.channels]), "1", pitch=(pitch, pitch))})

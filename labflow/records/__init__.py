@@ -24,7 +24,7 @@ simulation         Simulation          intensity (pitch = ``pitch_m``)
 dataset            Dataset             inputs, targets
 litho_model        LithoModel          w.<parameter>
 report             Report              html, psf_measured, psf_simulated
-cross_evaluation   CrossEvaluation     psnr_db, height, target, html
+cross_evaluation   CrossEvaluation     psnr_db, height (pitch = ``pitch_m``), target, html
 handoff            Handoff             -
 run                Run                 -
 target             Target              intensity

@@ -61,7 +61,7 @@ class CrossEvaluation(RecordKind):
     psnr_db
         PSNR, dB, rows by columns.
     pitch_m
-        Design (writer) pitch (dy, dx), metres.
+        Design (writer) pitch (dy, dx), metres; also the pitch of ``height`` (checked equal on read).
     simulation_pitch_m
         Simulation pitch of the models, metres.
     wavelengths_m
@@ -73,6 +73,7 @@ class CrossEvaluation(RecordKind):
     """
 
     KIND: ClassVar[str] = "cross_evaluation"
+    GRIDS: ClassVar[Mapping[str, str]] = {"height": "pitch_m"}
 
     table: str
     rows: tuple[str, ...]

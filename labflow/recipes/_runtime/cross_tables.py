@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 from labflow.errors import InputError
 from labflow.recipes._runtime.runner import RunContext
+from labflow.records import CrossEvaluation, LithoModel, Target
 from labflow.store import Array
 from labflow.validate import FRACTION, POSITIVE
 
@@ -70,11 +71,12 @@ def put_model(ctx: RunContext, name: str, kind: str, m: Trained, truth: dict[str
         return m.training["record"]
     arrays = {f"w.{k}": Array(v.detach().cpu().numpy().astype(np.float32), "1")
               for k, v in m.model.state_dict().items()}
-    return ctx.put("litho_model", name[:128], {
-        "model": kind, "config": {"model": m.model.config, "training": m.training},
-        "input_pitch_m": [m.input_pitch] * 2, "output_pitch_m": [m.output_pitch] * 2,
-        "upsample_ratio": m.model.scale, "metrics": m.metrics,
-        "extra": {"trained_on": "synthetic true process", "truth": truth}}, arrays, parents=[])
+    record = LithoModel(
+        model=kind, config={"model": m.model.config, "training": m.training},
+        input_pitch_m=(m.input_pitch, m.input_pitch), output_pitch_m=(m.output_pitch, m.output_pitch),
+        upsample_ratio=m.model.scale, metrics=m.metrics,
+        extra={"trained_on": "synthetic true process", "truth": truth})
+    return ctx.put("litho_model", name[:128], record.to_metadata(), arrays, parents=[])
 
 
 def target_of(ctx: RunContext, ref: str, n: int) -> tuple[Any, str]:
@@ -90,8 +92,9 @@ def target_of(ctx: RunContext, ref: str, n: int) -> tuple[Any, str]:
             raise InputError(f"{rec.ref} has {image.ndim} axes; a hologram target is one 2-D image")
         return image.astype(np.float32), rec.id
     image = frame_target(n).numpy()
-    return image, ctx.put("target", f"frame-{n}", {"description": f"built-in frame target, {n}×{n} px"},
-                          {"intensity": Array(image, "1")}, parents=[])
+    target = Target(description=f"built-in frame target, {n}×{n} px")
+    return image, ctx.put("target", f"frame-{n}", target.to_metadata(), {"intensity": Array(image, "1")},
+                          parents=[])
 
 
 def put_table(ctx: RunContext, name: str, table: str, result: TableResult, setup: Setup, target: Any,
@@ -111,13 +114,14 @@ def put_table(ctx: RunContext, name: str, table: str, result: TableResult, setup
     title = title or f"Table {table[-2:].upper()}: PSNR (dB) of each design (column) under each model (row)"
     page = cross_table_page(title, t.rows, t.columns, t.psnr_db, notes, designs, seen)
     pitch = (setup.design_pitch, setup.design_pitch)
-    ctx.put("cross_evaluation", name[:128], {
-        "description": title, "table": table, "rows": t.rows, "columns": t.columns, "psnr_db": t.psnr_db,
-        "pitch_m": list(pitch), "simulation_pitch_m": setup.simulation_pitch,
-        "wavelengths_m": [setup.wavelength], "material": setup.material.name, "models": models,
-        "truth": truth, "settings": settings}, {
+    record = CrossEvaluation(
+        description=title, table=table, rows=tuple(t.rows), columns=tuple(t.columns),
+        psnr_db=tuple(tuple(row) for row in t.psnr_db), pitch_m=pitch,
+        simulation_pitch_m=setup.simulation_pitch, wavelengths_m=(setup.wavelength,),
+        material=setup.material.name, models=models, truth=truth, settings=settings)
+    ctx.put("cross_evaluation", name[:128], record.to_metadata(), {
         "psnr_db": Array(np.asarray(t.psnr_db, np.float64), "dB"),
-        "height": Array(np.stack([designs[c] for c in t.columns]), "m", pitch=pitch),
+        "height": record.grid_array("height", np.stack([designs[c] for c in t.columns]), "m"),
         "intensity_true": Array(np.stack([seen[c] for c in t.columns]), "1"),
         "target": Array(np.asarray(target, np.float32), "1"),
         "html": Array(np.frombuffer(page.encode("utf-8"), np.uint8), "1")}, parents=parents)

@@ -26,6 +26,7 @@ from labflow.memory import PeakMemory
 from labflow.outputs import OutputFile, output_error, place, stage
 from labflow.recipes._runtime.params import as_config, build_params
 from labflow.recipes._runtime.registry import load_recipe
+from labflow.records import Run
 from labflow.store import Array, Record, Store
 from labflow.store.record import ArrayInfo
 from labflow.store.store import now_utc
@@ -133,12 +134,12 @@ def run_recipe(store: Store, name: str, *layers: Mapping[str, Any],
         with PeakMemory() as memory:
             module.run(ctx, params)
         wall = time.perf_counter() - t0
-        meta = {"recipe": name, "config": as_config(params), "inputs": ctx.inputs,
-                "outputs": ctx.outputs, "labflow_version": __version__, "git_commit": git_commit(),
-                "host": socket.gethostname(), "started": started, "ended": now_utc(),
-                "wall_time_s": wall, "peak_memory_bytes": memory.peak_bytes,
-                "extra": {"pid": os.getpid(), "peak_memory_scope": memory.scope,
-                          "memory_at_start_bytes": memory.start_bytes}}
+        meta = Run(recipe=name, config=as_config(params), inputs=tuple(ctx.inputs),
+                   outputs=tuple(ctx.outputs), labflow_version=__version__, git_commit=git_commit(),
+                   host=socket.gethostname(), started=started, ended=now_utc(),
+                   wall_time_s=wall, peak_memory_bytes=memory.peak_bytes,
+                   extra={"pid": os.getpid(), "peak_memory_scope": memory.scope,
+                          "memory_at_start_bytes": memory.start_bytes}).to_metadata()
         staged.append(store.writer("run", name, meta, parents=ctx.inputs))
         foreseen = _foreseen_records(store, staged[:-1], ctx.outputs) if files else []
         for f in files:
