@@ -152,7 +152,7 @@ LAYERS: dict[str, set[str]] = {
     "server": {"server"},  # the store's one writer across machines
     "demo": {"demo"},  # the whole loop on synthesised data
     "cli": {"cli"},  # the thin command layer
-    "entry": {"console"},  # the console script
+    "entry": {"console", "__main__"},  # the console script, python -m labflow
 }
 """Each top-level package or module of labflow, by layer (``labflow`` itself: its ``__init__``)."""
 MAY_IMPORT: dict[str, set[str]] = {

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional
 
 import typer
 
@@ -39,11 +39,13 @@ def design_hologram(
     name: Annotated[str, typer.Option(help="Record name; default hologram-<target>.")] = "",
     resume: Annotated[str, typer.Option(help="Checkpoint record to continue, or 'latest'.")] = "",
     set_: SetOpt = None, store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False,
-    plan: PlanOpt = "", device_memory: DeviceMemoryOpt = "80GB") -> None:
+    plan: PlanOpt = "", device_memory: DeviceMemoryOpt = "80GB", ranks: RanksOpt = 1) -> None:
     """Design a far-field hologram DOE whose fabricated surface forms the target (supplement B.2).
 
     Example: labflow design hologram --target cat.png --litho litho_model:neural-r8 --steps 2000
-    (memory of a sharded run: labflow design hologram --plan 128640x85760 --device-memory 80GB)
+    (sharded over 4 local ranks: add --ranks 4; over a cluster: torchrun --nproc-per-node 4 -m labflow
+    design hologram ...; memory of a sharded run: labflow design hologram --plan 128640x85760
+    --device-memory 80GB)
     """
     if plan:
         return _print_plan("hologram", plan, device_memory, as_json)
@@ -53,25 +55,75 @@ def design_hologram(
         click_errors = sys.modules[typer.BadParameter.__module__]  # click's, or typer's copy of click
         raise click_errors.MissingParameter(param_hint="'--target'", param_type="option")
     from labflow.recipes._runtime.params import parse_overrides
-    from labflow.recipes._runtime.runner import run_recipe
     from labflow.units import parse_length
 
     params = {"target": target, "litho": litho, "method": method, "steps": steps, "name": name,
               "resume": resume, "design_pitch_m": parse_length(design_pitch, "--design-pitch"),
               "wavelength_m": parse_length(wavelength, "--wavelength")}
-    with progress_bar("design.hologram") as progress:
-        result = run_recipe(open_store(store), "design.hologram", params, parse_overrides(set_ or []),
-                            progress=progress)
+    run, outputs = _run_design("design.hologram", store, [params, parse_overrides(set_ or [])], ranks)
     from labflow.records import Design, Run
 
-    design = result.outputs[-1]
+    design = outputs[-1]
     metrics = dict(Design.from_record(design).metrics or {})
     if as_json:
-        print_json({"run": record_summary(result.run), "outputs": [record_summary(r) for r in result.outputs],
+        print_json({"run": record_summary(run), "outputs": [record_summary(r) for r in outputs],
                     "metrics": metrics})
         return
     typer.echo(f"{design.ref}  {design.short_id}  PSNR {metrics['psnr_db']:.2f} dB  "
-               f"loss {metrics['loss']:.4g}  ({Run.from_record(result.run).wall_time_s:.1f} s)")
+               f"loss {metrics['loss']:.4g}  ({Run.from_record(run).wall_time_s:.1f} s)")
+
+
+RanksOpt = Annotated[int, typer.Option(
+    "--ranks", help="Shard the design over P local ranks (processes; Gloo on CPUs, NCCL on GPUs), each "
+                    "holding a slab of rows; 1: one process. Under torchrun leave it out.")]
+
+
+def _design_rank(rank: int, world: int, request: Any) -> dict[str, Any]:
+    """One rank of ``--ranks P`` (a spawned or forked process): rank 0 shows the progress."""
+    from labflow.recipes._runtime.sharded import run_rank
+
+    if rank:
+        return run_rank(rank, world, request)
+    with progress_bar(request.recipe) as progress:
+        return run_rank(rank, world, request, progress)
+
+
+def _run_design(recipe: str, store: Path, layers: list[dict[str, Any]], ranks: int) -> tuple[Any, list[Any]]:
+    """Run a design recipe in one process, on ``ranks`` local ranks, or as this rank of a torchrun launch.
+
+    Returns the ``run`` record and its outputs; a torchrun rank other than 0 ends here (exit 0, or
+    its error's exit code without a line: rank 0 says it).
+    """
+    from labflow.errors import InputError, LabflowError
+    from labflow.recipes._runtime.sharded import ShardRequest, run_sharded, run_torchrun, torchrun_world
+
+    launched = torchrun_world()
+    if launched is None and ranks == 1:
+        from labflow.recipes._runtime.runner import run_recipe
+
+        with progress_bar(recipe) as progress:
+            result = run_recipe(open_store(store), recipe, *layers, progress=progress)
+        return result.run, result.outputs
+    request = ShardRequest(str(store), recipe, tuple(layers))
+    if launched is None:
+        ids = run_sharded(request, ranks, rank_fn=_design_rank)
+    else:
+        rank, world = launched
+        if ranks not in (1, world):
+            raise InputError(f"--ranks {ranks} under a torchrun launch of {world} processes; leave --ranks "
+                             "out: torchrun starts the ranks")
+        try:
+            if rank:
+                run_torchrun(request)
+                raise typer.Exit(0)
+            with progress_bar(recipe) as progress:
+                ids = run_torchrun(request, progress)
+        except LabflowError as e:
+            if rank:
+                raise typer.Exit(e.exit_code) from None
+            raise
+    s = open_store(store)
+    return s.get(ids["run"]), [s.get(i) for i in ids["outputs"]]
 
 
 def _cross_table(recipe_file: Path, recipe: str, key: str, set_: list[str] | None, store: Path,
@@ -168,17 +220,17 @@ def design_imaging(
     name: Annotated[str, typer.Option(help="Record name.")] = "imaging-lens",
     resume: Annotated[str, typer.Option(help="Checkpoint record to continue, or 'latest'.")] = "",
     set_: SetOpt = None, store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False,
-    plan: PlanOpt = "", device_memory: DeviceMemoryOpt = "80GB") -> None:
+    plan: PlanOpt = "", device_memory: DeviceMemoryOpt = "80GB", ranks: RanksOpt = 1) -> None:
     """Design a broadband imaging DOE lens through a litho model (supplement B.3), with its report.
 
     Example: labflow design imaging --focal-length 50mm --aperture 2mm --litho litho_model:neural-r8
+    (sharded: --ranks P, or torchrun --nproc-per-node P -m labflow design imaging ...)
     (then: labflow report write report:imaging-lens.report@latest -o lens.html;
     memory of a sharded run of 3 channels: labflow design imaging --plan 8000x8000 --device-memory 80GB)
     """
     if plan:
         return _print_plan("imaging", plan, device_memory, as_json)
     from labflow.recipes._runtime.params import parse_overrides
-    from labflow.recipes._runtime.runner import run_recipe
     from labflow.units import parse_length
 
     params = {"focal_length_m": parse_length(focal_length, "--focal-length"),
@@ -186,16 +238,14 @@ def design_imaging(
               "design_pitch_m": parse_length(design_pitch, "--design-pitch"),
               "sensor_pitch_m": parse_length(sensor_pitch, "--sensor-pitch"), "steps": steps, "name": name,
               "resume": resume}
-    with progress_bar("design.imaging") as progress:
-        result = run_recipe(open_store(store), "design.imaging", params, parse_overrides(set_ or []),
-                            progress=progress)
+    run, outputs = _run_design("design.imaging", store, [params, parse_overrides(set_ or [])], ranks)
     from labflow.records import Design, Run
 
-    design = next(r for r in result.outputs if r.kind == "design")
+    design = next(r for r in outputs if r.kind == "design")
     m = dict(Design.from_record(design).metrics or {})
     if as_json:
-        print_json({"run": record_summary(result.run), "outputs": [record_summary(r) for r in result.outputs],
+        print_json({"run": record_summary(run), "outputs": [record_summary(r) for r in outputs],
                     "metrics": m})
         return
     typer.echo(f"{design.ref}  {design.short_id}  L_total {m['loss']['total']:.4g}  L_cst {m['cst']:.3g}  "
-               f"worst peak {m['worst_peak']:.3g}  ({Run.from_record(result.run).wall_time_s:.1f} s)")
+               f"worst peak {m['worst_peak']:.3g}  ({Run.from_record(run).wall_time_s:.1f} s)")

@@ -114,6 +114,7 @@ def design_hologram(
     checkpoint_every: int = 0,
     on_checkpoint: Callable[[Checkpoint], None] | None = None,
     progress: Callable[[int, float, float], None] | None = None,
+    objective: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]] | None = None,
 ) -> HologramDesign:
     """Adam on the design heights to minimise B.2's loss of the fabricated hologram.
 
@@ -142,6 +143,10 @@ def design_hologram(
         Receives each :class:`Checkpoint`.
     progress : callable, optional
         ``progress(step, loss, psnr_db)`` after every step.
+    objective : callable, optional
+        ``objective(heights) -> (loss, psnr_db)`` in place of B.2 through ``forward`` on the whole
+        heights: a sharded design's (:meth:`labflow.distributed.design.ShardedHologram.objective`),
+        whose heights (``start``) are this rank's rows.
 
     Returns
     -------
@@ -158,8 +163,10 @@ def design_hologram(
         raise InputError(f"design_hologram: steps ({steps}) and checkpoint_every ({checkpoint_every}) "
                          f"must be >= 0, max_height ({max_height} m) and lr ({lr}) > 0")
 
-    def evaluate(heights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def whole(heights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return _objective(forward.intensity(heights, (target.shape[-2], target.shape[-1])), target, beta, eps)
+
+    evaluate = objective or whole
 
     heights, losses, psnrs = adam_heights(
         evaluate, start, steps=steps, lr=lr, max_height=max_height, checkpoint_every=checkpoint_every,

@@ -225,6 +225,25 @@ class ImagingForward:
         """C, the number of spectral channels."""
         return len(self.spectrum.names)
 
+    @property
+    def sensor_rows(self) -> tuple[int, int]:
+        """Simulation rows (and columns) ``[a, b)`` that reach the sensor window."""
+        return self._rows
+
+    @property
+    def sensor_weights(self) -> torch.Tensor:
+        """``(m, b − a)`` fraction of each simulation pixel of :attr:`sensor_rows` in each sensor pixel."""
+        return self._s
+
+    @property
+    def aperture_pixels(self) -> torch.Tensor:
+        """Simulation pixels inside the aperture (a 0-d integer tensor): the PSF's normalisation."""
+        return self.mask.sum()
+
+    def aperture_rows(self, rows: slice) -> torch.Tensor:
+        """The aperture mask's simulation rows ``rows`` (bool, ``(rows, nx)``)."""
+        return self.mask[rows]
+
     def psf(self, heights: torch.Tensor) -> torch.Tensor:
         """The PSF stack on the sensor: fraction of the aperture's power in each sensor pixel.
 
@@ -352,6 +371,7 @@ def design_imaging(
     checkpoint_every: int = 0,
     on_checkpoint: Callable[[Checkpoint], None] | None = None,
     progress: Callable[[int, float], None] | None = None,
+    loss: Callable[[torch.Tensor], BroadbandLoss] | None = None,
 ) -> ImagingDesign:
     """Adam on the design heights to minimise B.3's ``L_total`` of the fabricated lens's PSF stack.
 
@@ -367,6 +387,10 @@ def design_imaging(
         As :func:`labflow.design.adam.adam_heights` (``progress(step, loss)``).
     eps : float
         B.3's ε.
+    loss : callable, optional
+        ``loss(heights) -> BroadbandLoss`` in place of ``forward.loss(heights, target, eps)``: a sharded
+        design's (:meth:`labflow.distributed.design.ShardedImaging.loss`), whose heights are this
+        rank's rows.
 
     Returns
     -------
@@ -383,14 +407,15 @@ def design_imaging(
             or not bool((target > 0).any()):
         raise InputError(f"the target PSF must be a finite, non-negative (channels, m, m) = {want} stack "
                          f"with some energy; got shape {tuple(target.shape)}")
+    terms = loss or (lambda h: forward.loss(h, target, eps))
     heights, losses, _ = adam_heights(
-        lambda h: forward.loss(h, target, eps).total, start, steps=steps, lr=lr, max_height=max_height,
+        lambda h: terms(h).total, start, steps=steps, lr=lr, max_height=max_height,
         checkpoint_every=checkpoint_every, on_checkpoint=on_checkpoint,
         progress=None if progress is None else lambda step, loss, _: progress(step, loss))
     with torch.no_grad():
         if forward.forward.levels is not None:
             heights = quantise(heights, forward.forward.levels)
-        final = forward.loss(heights, target, eps).as_floats()
+        final = terms(heights).as_floats()
     return ImagingDesign(heights, losses, final)
 
 
@@ -474,9 +499,14 @@ def fresnel_label(wavelength: float) -> str:
 
 
 def evaluate_designs(forward: ImagingForward, designs: dict[str, torch.Tensor], target: torch.Tensor,
-                     sensor_pitch: float, ee_radius: float,
-                     eps: float = EPS) -> tuple[dict[str, torch.Tensor], dict[str, dict[str, Any]]]:
+                     sensor_pitch: float, ee_radius: float, eps: float = EPS,
+                     psf_of: Callable[[torch.Tensor], torch.Tensor] | None = None,
+                     ) -> tuple[dict[str, torch.Tensor], dict[str, dict[str, Any]]]:
     """Each design's PSF stack under ``forward`` (the best fabrication estimate) and its metrics.
+
+    ``psf_of(heights)``, where given, makes each PSF stack instead of :meth:`ImagingForward.psf` (a
+    sharded design's :meth:`~labflow.distributed.design.ShardedImaging.psf`; ``designs`` then hold
+    this rank's rows).
 
     Returns
     -------
@@ -487,7 +517,13 @@ def evaluate_designs(forward: ImagingForward, designs: dict[str, torch.Tensor], 
     """
     names = forward.spectrum.names
     with torch.no_grad():
-        psfs = {label: forward.psf(h) for label, h in designs.items()}
-        metrics = {label: psf_metrics(psf, names, sensor_pitch, ee_radius, eps) | {
-            "loss": forward.loss(designs[label], target, eps).as_floats()} for label, psf in psfs.items()}
+        if psf_of is None:
+            psfs = {label: forward.psf(h) for label, h in designs.items()}
+            losses = {label: forward.loss(designs[label], target, eps).as_floats() for label in psfs}
+        else:
+            psfs = {label: psf_of(h) for label, h in designs.items()}
+            losses = {label: broadband_loss(psf, target.to(psf.device, psf.dtype), eps=eps).as_floats()
+                      for label, psf in psfs.items()}
+        metrics = {label: psf_metrics(psf, names, sensor_pitch, ee_radius, eps) | {"loss": losses[label]}
+                   for label, psf in psfs.items()}
     return psfs, metrics

@@ -27,7 +27,15 @@ from labflow.errors import LabflowError
 
 
 class RanksFailed(LabflowError):
-    """A rank of a sharded run failed or died, so every rank stopped."""
+    """A rank of a sharded run failed or died, so every rank stopped.
+
+    ``user_error``: ``(message, exit code)`` of the first rank (lowest number) that stopped at a
+    :class:`LabflowError` (the user's mistake, which every rank may meet alike), else ``None``.
+    """
+
+    def __init__(self, message: str, user_error: tuple[str, int] | None = None) -> None:
+        super().__init__(message)
+        self.user_error = user_error
 
 
 def one_line(error: BaseException, limit: int = 300) -> str:
@@ -61,7 +69,7 @@ def join_torchrun_group(timeout_s: float = 300.0) -> tuple[int, int]:
 
 
 def _rank_main(rank: int, world: int, fn: Callable[..., Any], args: tuple, init_method: str, backend: str,
-               timeout_s: float, threads: int, results: Any) -> None:
+               timeout_s: float, threads: int, results: Any, quiet: bool = False) -> None:
     torch.set_num_threads(threads)
     try:
         join_group(rank, world, init_method, backend, timeout_s)
@@ -69,8 +77,10 @@ def _rank_main(rank: int, world: int, fn: Callable[..., Any], args: tuple, init_
         results.put((rank, True, value))
     except BaseException as exc:  # every failure of a rank, a peer's death included, is one line
         line = one_line(exc)
-        print(f"labflow: rank {rank} of {world} stopped: {line}", file=sys.stderr, flush=True)
-        results.put((rank, False, line))
+        if not quiet:
+            print(f"labflow: rank {rank} of {world} stopped: {line}", file=sys.stderr, flush=True)
+        user = (str(exc), exc.exit_code) if isinstance(exc, LabflowError) else None
+        results.put((rank, False, (line, user)))
         results.close()
         results.join_thread()
         os._exit(2)  # no teardown: a group whose peer died may hang in its destructor
@@ -79,7 +89,8 @@ def _rank_main(rank: int, world: int, fn: Callable[..., Any], args: tuple, init_
 
 
 def run_ranks(fn: Callable[..., Any], world: int, *args: Any, backend: str | None = None,
-              timeout_s: float = 60.0, threads: int = 1, start_method: str = "spawn") -> list[Any]:
+              timeout_s: float = 60.0, threads: int = 1, start_method: str = "spawn",
+              quiet: bool = False) -> list[Any]:
     """Run ``fn(rank, world, *args)`` on ``world`` spawned ranks of one process group; return their results.
 
     Parameters
@@ -100,6 +111,8 @@ def run_ranks(fn: Callable[..., Any], world: int, *args: Any, backend: str | Non
     start_method : {"spawn", "fork", "forkserver"}
         How the ranks start: ``"spawn"`` (a fresh interpreter, required for CUDA) or, on CPUs,
         ``"fork"`` (a copy of this process: no second import of torch, seconds faster).
+    quiet : bool
+        Leave out the line each failed rank prints on stderr (the caller shows the one it raises).
 
     Raises
     ------
@@ -112,16 +125,23 @@ def run_ranks(fn: Callable[..., Any], world: int, *args: Any, backend: str | Non
     with tempfile.TemporaryDirectory(prefix="labflow-ranks-") as tmp:
         init_method = Path(tmp, "rendezvous").as_uri()
         procs = [ctx.Process(target=_rank_main, args=(r, world, fn, args, init_method, backend, timeout_s,
-                                                     threads, results), daemon=True) for r in range(world)]
+                                                     threads, results, quiet), daemon=True)
+                 for r in range(world)]
         for p in procs:
             p.start()
         values: dict[int, Any] = {}
         failures: dict[int, str] = {}
+        users: dict[int, tuple[str, int]] = {}
         deadline: float | None = None
         while any(p.is_alive() for p in procs) or not results.empty():
             try:
                 rank, ok, value = results.get(timeout=0.05)
-                (values if ok else failures)[rank] = value
+                if ok:
+                    values[rank] = value
+                else:
+                    failures[rank], user = value
+                    if user is not None:
+                        users[rank] = user
             except queue.Empty:
                 pass
             for r, p in enumerate(procs):
@@ -146,7 +166,8 @@ def run_ranks(fn: Callable[..., Any], world: int, *args: Any, backend: str | Non
         others = sorted(set(failures) - {first})
         raise RanksFailed(f"rank {first} of {world} {_phrase(failures[first])}; "
                           f"{len(others)} other rank(s) stopped with it"
-                          + (f" (rank {others[0]}: {failures[others[0]]})" if others else ""))
+                          + (f" (rank {others[0]}: {failures[others[0]]})" if others else ""),
+                          users[min(users)] if users else None)
     return [values[r] for r in range(world)]
 
 

@@ -11,6 +11,7 @@ from labflow.choices import HologramMethod
 from labflow.errors import InputError, NotFoundError
 from labflow.recipes._runtime.checkpoints import checkpoint_name, load_checkpoint, save_checkpoint
 from labflow.recipes._runtime.inputs import litho_stage, resolve_material, writer_levels
+from labflow.recipes._runtime.params import require_memory
 from labflow.recipes._runtime.runner import RunContext
 from labflow.records import Design, HologramSettings
 from labflow.store import Array, Record
@@ -166,17 +167,88 @@ def metadata(p: Params, tgt: Target, stage: LithoStage, material: Material, leve
                   polarity="depth", extra=settings.to_extra()).to_metadata()
 
 
-def design_arrays(heights: torch.Tensor, intensity: torch.Tensor, losses: list[float], psnrs: list[float],
-                  pitch: tuple[float, float]) -> dict[str, Array]:
-    """The design record's arrays: heights (m), far-field intensity, and the loss and PSNR history if any."""
+def design_arrays(heights: torch.Tensor | None, intensity: torch.Tensor, losses: list[float],
+                  psnrs: list[float], pitch: tuple[float, float]) -> dict[str, Array]:
+    """The design record's arrays: heights (m), far-field intensity, and the loss and PSNR history if any.
+
+    ``heights`` ``None``: all but the heights (a sharded design writes them slab by slab).
+    """
     import numpy as np
 
-    arrays = {"height": Array(heights.detach().cpu().numpy().astype(np.float32), "m", pitch=pitch),
-              "intensity": Array(intensity.detach().cpu().numpy().astype(np.float32), "1")}
+    arrays = {} if heights is None else {
+        "height": Array(heights.detach().cpu().numpy().astype(np.float32), "m", pitch=pitch)}
+    arrays["intensity"] = Array(intensity.detach().cpu().numpy().astype(np.float32), "1")
     if losses:
         arrays |= {"loss": Array(np.asarray(losses, np.float64), "1"),
                    "psnr_db": Array(np.asarray(psnrs, np.float64), "dB")}
     return arrays
+
+
+def resume_config(ctx: RunContext, p: Params, tgt: Target) -> dict[str, Any]:
+    """The settings a checkpoint of this design is made and resumed under."""
+    from labflow.recipes._runtime.params import as_config
+
+    return {k: v for k, v in as_config(p).items() if k not in RESUME_FREE} | {
+        "target_sha256": tgt.sha256, "litho": ctx.store.resolve(p.litho) if p.litho else "conventional"}
+
+
+def _design_on_ranks(ctx: RunContext, p: Params, tgt: Target, target: torch.Tensor, base: str,
+                     forward: DesignForward, shape: tuple[int, int], meta: dict[str, Any], max_height: float,
+                     device: torch.device) -> None:
+    """The Adam design on the ranks of ``ctx.shard``, each holding its rows of the design heights.
+
+    The loop is the one driver's (:func:`labflow.design.driver.optimise`) with the sharded objective
+    (:class:`labflow.distributed.design.ShardedHologram`); checkpoints are per-rank shards and the
+    design record's heights are written slab by slab (:mod:`labflow.recipes._runtime.sharded`). The
+    starting heights are made on the whole design grid and cut to this rank's rows (the design grid
+    is ratio² times smaller than the field each rank holds a slab of).
+    """
+    from functools import partial
+
+    from labflow.design.driver import optimise, progress_reporter
+    from labflow.design.hologram import design_hologram, gs_heights, random_heights
+    from labflow.distributed.design import ShardedHologram
+    from labflow.optics.grid import Grid
+    from labflow.recipes._runtime.sharded import (
+        put_rows,
+        require_rank_memory,
+        save_checkpoint_rows,
+        sharded_config,
+    )
+
+    shard = ctx.shard
+    if p.method != "adam":
+        raise InputError(f"design.hologram: method {p.method!r} runs in one process; leave out --ranks")
+    layout = shard.layout(Grid.centered(shape, p.design_pitch_m))
+    require_rank_memory(f"design.hologram of a {shape[0]} x {shape[1]} px design at ratio {forward.ratio}",
+                        "hologram", forward.simulation_grid(shape).shape, shard)
+    sharded = ShardedHologram(forward, layout, target, p.beta, p.eps)
+    pitch = (p.design_pitch_m, p.design_pitch_m)
+    config = sharded_config(resume_config(ctx, p, tgt), shard)
+    resume = load_checkpoint(ctx, p.resume, base, p.steps, config, layout.rows) if p.resume else None
+    if ctx.lead:
+        tgt.store(ctx)
+
+    def fresh() -> torch.Tensor:
+        whole = (gs_heights(target, shape, p.wavelength_m, forward.material, max_height, p.gs_iterations,
+                            p.seed) if p.init == "gs" else random_heights(shape, max_height, p.seed))
+        return whole[layout.rows].to(device)
+
+    result = optimise(
+        partial(design_hologram, forward, target, steps=p.steps, lr=p.lr, beta=p.beta, eps=p.eps,
+                max_height=max_height, objective=sharded.objective), fresh, resume,
+        who="design.hologram", device=device, checkpoint_every=p.checkpoint_every,
+        save=lambda ckpt: save_checkpoint_rows(ctx, base, meta, p.steps, config, ckpt, pitch, layout),
+        kept_as=f"design:{checkpoint_name(base)}", progress=progress_reporter(
+            ctx.progress, p.steps, lambda step, loss, db: f"step {step}/{p.steps}: loss {loss:.4g}, "
+                                                          f"PSNR {db:.2f} dB"))
+    if not math.isfinite(result.final_psnr_db):
+        raise InputError(f"design.hologram: the final design has PSNR {result.final_psnr_db}; it is not "
+                         "stored")
+    meta["metrics"] = {"psnr_db": result.final_psnr_db, "loss": result.final_loss,
+                       "steps": len(result.losses)}
+    arrays = design_arrays(None, sharded.intensity(result.heights)[0], result.losses, result.psnr_db, pitch)
+    put_rows(ctx, "design", base, meta, arrays, {"height": (result.heights, "m", pitch)}, layout)
 
 
 def run(ctx: RunContext, p: Params) -> None:
@@ -191,7 +263,6 @@ def run(ctx: RunContext, p: Params) -> None:
     from labflow.design.forward import DesignForward, quantise
     from labflow.design.hologram import check_far_field, design_hologram, gs_heights, random_heights, score
     from labflow.optics.thin_element import wave_height
-    from labflow.recipes._runtime.params import as_config, require_memory
 
     device = choose_device(p.device, "design.hologram")
     tgt = read_target(ctx, p.target)
@@ -204,11 +275,13 @@ def run(ctx: RunContext, p: Params) -> None:
                             simulation_pitch=p.simulation_pitch_m or None, polarity=p.optic,
                             propagation=p.propagation, tile=p.tile_px)
     shape = (p.design_px, p.design_px) if p.design_px else (target.shape[0], target.shape[1])
+    check_far_field(forward, shape, target, tgt.name)
+    meta = metadata(p, tgt, stage, material, len(levels), max_height, forward)
+    if ctx.shard is not None:
+        return _design_on_ranks(ctx, p, tgt, target, base, forward, shape, meta, max_height, device)
     require_memory(f"design.hologram of a {shape[0]} x {shape[1]} px design at ratio {forward.ratio}",
                    hologram_bytes(max(shape), forward.ratio), "lower design_px or use a smaller target")
-    check_far_field(forward, shape, target, tgt.name)
     pitch = (p.design_pitch_m, p.design_pitch_m)
-    meta = metadata(p, tgt, stage, material, len(levels), max_height, forward)
 
     def gs_start() -> torch.Tensor:
         heights = gs_heights(target, shape, p.wavelength_m, material, max_height, p.gs_iterations, p.seed)
@@ -219,8 +292,7 @@ def run(ctx: RunContext, p: Params) -> None:
         heights, losses, psnrs = quantise(gs_start(), levels.float()), [], []
         intensity, final_loss, final_psnr = score(forward, heights, target, p.beta, p.eps)
     else:
-        config = {k: v for k, v in as_config(p).items() if k not in RESUME_FREE} | {
-            "target_sha256": tgt.sha256, "litho": ctx.store.resolve(p.litho) if p.litho else "conventional"}
+        config = resume_config(ctx, p, tgt)
         resume = load_checkpoint(ctx, p.resume, base, p.steps, config) if p.resume else None
         tgt.store(ctx)
         fresh = gs_start if p.init == "gs" else lambda: random_heights(shape, max_height, p.seed).to(device)

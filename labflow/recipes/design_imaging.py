@@ -11,7 +11,8 @@ from its last good step (the conventional design, run after it, is made again in
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from labflow.design import lens_zones
@@ -20,6 +21,7 @@ from labflow.recipes._runtime.checkpoints import load_checkpoint, save_checkpoin
 from labflow.recipes._runtime.inputs import litho_stage, resolve_material, writer_levels
 from labflow.recipes._runtime.params import as_config
 from labflow.recipes._runtime.runner import RunContext
+from labflow.recipes._runtime.sharded import save_checkpoint_rows, sharded_config
 from labflow.records import Design, ImagingSettings
 from labflow.store import Array
 from labflow.validate import POSITIVE, Range
@@ -27,8 +29,11 @@ from labflow.validate import POSITIVE, Range
 if TYPE_CHECKING:
     import torch
 
+    from labflow.design.adam import Checkpoint
     from labflow.design.forward import LithoStage
     from labflow.design.imaging import ImagingDesign, ImagingForward, Spectrum
+    from labflow.distributed.design import ShardedImaging
+    from labflow.distributed.layout import SlabLayout
     from labflow.optics.materials import Material
 
 RESUME_FREE = ("steps", "resume", "checkpoint_every", "name", "device", "report")
@@ -139,23 +144,37 @@ def metadata(p: Params, spectrum: Spectrum, stage: LithoStage, material: Materia
 
 def store_designs(ctx: RunContext, base: str, meta: dict[str, Any], designs: dict[str, ImagingDesign],
                   psfs: dict[str, torch.Tensor], evaluated: dict[str, Any], pitch: tuple[float, float],
-                  parents: list[str]) -> dict[str, str]:
+                  parents: list[str], layout: SlabLayout | None = None) -> dict[str, str]:
     """The design records: the last of ``designs`` (with its PSF stack) as ``base``, and a conventional
-    one (``conventional (nearest upsample)``) as ``<base>.conventional``; their ids by label."""
+    one (``conventional (nearest upsample)``) as ``<base>.conventional``; their ids by label.
+
+    With ``layout`` (a sharded design: ``designs`` hold this rank's rows) every rank calls this and
+    the heights are written slab by slab (:func:`~labflow.recipes._runtime.sharded.put_rows`); the
+    ids are rank 0's (empty elsewhere).
+    """
     import numpy as np
 
+    from labflow.recipes._runtime.sharded import put_rows
+
     def arrays(label: str, psf: bool) -> dict[str, Array]:
-        return {"height": Array(designs[label].heights.cpu().numpy().astype(np.float32), "m", pitch=pitch),
+        return {**({} if layout else {"height": Array(designs[label].heights.cpu().numpy().astype(np.float32),
+                                                      "m", pitch=pitch)}),
                 **({"intensity": Array(psfs[label].cpu().numpy().astype(np.float32), "1")} if psf else {}),
                 "loss": Array(np.asarray(designs[label].losses, np.float64), "1")}
 
+    def put(name: str, metadata: dict[str, Any], label: str, psf: bool) -> str | None:
+        if layout is None:
+            return ctx.put("design", name, metadata, arrays(label, psf), parents)
+        return put_rows(ctx, "design", name, metadata, arrays(label, psf),
+                        {"height": (designs[label].heights, "m", pitch)}, layout, parents)
+
     mine, conventional = list(designs)[-1], "conventional (nearest upsample)"
-    ids = {mine: ctx.put("design", base, meta, arrays(mine, True), parents)}
+    ids = {mine: put(base, meta, mine, True)}
     if conventional in designs:
-        ids[conventional] = ctx.put("design", f"{base}.conventional", meta | {
+        ids[conventional] = put(f"{base}.conventional", meta | {
             "description": f"conventional (nearest-upsample) design of {base}",
-            "metrics": evaluated[conventional]}, arrays(conventional, False), parents)
-    return ids
+            "metrics": evaluated[conventional]}, conventional, False)
+    return {label: rid for label, rid in ids.items() if rid is not None}
 
 
 def store_report(ctx: RunContext, base: str, spectrum: Spectrum, p: Params, psfs: dict[str, torch.Tensor],
@@ -182,10 +201,83 @@ def store_report(ctx: RunContext, base: str, spectrum: Spectrum, p: Params, psfs
         {"html": Array(np.frombuffer(page.html().encode("utf-8"), np.uint8), "1")}, [*parents, design_id])
 
 
+@dataclass(frozen=True)
+class OnRanks:
+    """Where the design runs: one process (``layout`` ``None``), or the ranks of ``ctx.shard``, each
+    holding the rows ``layout.rows`` of the design, with the sharded PSF of each forward model."""
+
+    layout: SlabLayout | None = None
+    sharded: dict[ImagingForward, ShardedImaging] = field(default_factory=dict)
+
+    @property
+    def rows(self) -> slice:
+        """This rank's rows of the design grid (all of them in one process)."""
+        return self.layout.rows if self.layout else slice(None)
+
+    @property
+    def shard_rows(self) -> slice | None:
+        """The rows a resume reads back: ``None`` (all) in one process."""
+        return self.layout.rows if self.layout else None
+
+    def config(self, config: dict[str, Any], ctx: RunContext) -> dict[str, Any]:
+        """A checkpoint's settings, with the number of ranks of a sharded design."""
+        return sharded_config(config, ctx.shard)
+
+    def through(self, design: Callable[..., ImagingDesign], forward: ImagingForward, target: torch.Tensor,
+                eps: float) -> Callable[..., ImagingDesign]:
+        """``design`` bound to ``forward`` and ``target`` (and to the sharded loss on several ranks)."""
+        from functools import partial
+
+        if forward not in self.sharded:
+            return partial(design, forward, target)
+        return partial(design, forward, target, loss=lambda h: self.sharded[forward].loss(h, target, eps))
+
+    def saver(self, ctx: RunContext, base: str, meta: dict[str, Any], steps: int, config: dict[str, Any],
+              pitch: tuple[float, float]) -> Callable[[Checkpoint], None]:
+        """How a checkpoint is stored: whole, or each rank's rows through rank 0."""
+        def save(ckpt: Checkpoint) -> None:
+            if self.layout is None:
+                save_checkpoint(ctx, base, meta, steps, config, ckpt, pitch)
+            else:
+                save_checkpoint_rows(ctx, base, meta, steps, config, ckpt, pitch, self.layout)
+        return save
+
+    def evaluate(self, aware: ImagingForward, designs: dict[str, torch.Tensor], target: torch.Tensor,
+                 sensor_pitch: float, ee_radius: float, eps: float) -> tuple[dict[str, torch.Tensor], dict]:
+        """:func:`labflow.design.imaging.evaluate_designs`, with the sharded PSF on several ranks."""
+        from labflow.design.imaging import evaluate_designs
+
+        return evaluate_designs(aware, designs, target, sensor_pitch, ee_radius, eps,
+                                psf_of=self.sharded[aware].psf if self.layout else None)
+
+
+def _on_ranks(ctx: RunContext, p: Params, aware: ImagingForward,
+              conventional: ImagingForward | None) -> OnRanks:
+    """:class:`OnRanks` of this run; refuses, in one line, more ranks than the design has rows and ranks
+    that together would not fit this machine's memory."""
+    if ctx.shard is None:
+        return OnRanks()
+    from labflow.distributed.design import ShardedImaging
+    from labflow.optics.grid import Grid
+    from labflow.recipes._runtime.sharded import require_rank_memory
+
+    layout = ctx.shard.layout(Grid.centered(aware.design_shape, p.design_pitch_m))
+    require_rank_memory(f"design.imaging of a {aware.design_shape[0]} px lens", "imaging", aware.grid.shape,
+                        ctx.shard, len(aware.spectrum.wavelengths))
+    return OnRanks(layout, {f: ShardedImaging(f, layout) for f in (aware, conventional) if f is not None})
+
+
+def resume_config(ctx: RunContext, p: Params) -> dict[str, Any]:
+    """The settings a checkpoint of this design is made and resumed under, as a checkpoint reads them back."""
+    import json
+
+    return json.loads(json.dumps({k: v for k, v in as_config(p).items() if k not in RESUME_FREE} | {
+        "litho": ctx.store.resolve(p.litho) if p.litho else "conventional"}))
+
+
 def run(ctx: RunContext, p: Params) -> None:
     """Design a broadband imaging DOE lens through a litho model; compare it with Fresnel and conventional."""
     refuse_aliasing_zones(p)
-    import json
     import math
     from functools import partial
 
@@ -209,36 +301,37 @@ def run(ctx: RunContext, p: Params) -> None:
     target = im.target_psf(aware.channels, p.sensor_px, p.target_sigma_px).to(device)
     ee_radius = p.ee_radius_m or im.airy_radius(spectrum, lens)
     pitch = (p.design_pitch_m, p.design_pitch_m)
-    fresnel = aware.fresnel_heights(p.fresnel_wavelength_m, max_height).to(device)
-    config = json.loads(json.dumps({k: v for k, v in as_config(p).items() if k not in RESUME_FREE} | {
-        "litho": ctx.store.resolve(p.litho) if p.litho else "conventional"}))  # as a checkpoint reads it back
+    ranks = _on_ranks(ctx, p, aware, conventional)  # several: each rank holds its rows of the design
+    fresnel = aware.fresnel_heights(p.fresnel_wavelength_m, max_height)[ranks.rows].to(device)
+    config = ranks.config(resume_config(ctx, p), ctx)
     meta = metadata(p, spectrum, stage, material, len(levels), max_height, aware)
     base = p.name[:117]
     start = (lambda: fresnel) if p.init == "fresnel" else (
-        lambda: random_heights(aware.design_shape, max_height, p.seed).to(device))
-    resume = load_checkpoint(ctx, p.resume, base, p.steps, config) if p.resume else None
+        lambda: random_heights(aware.design_shape, max_height, p.seed)[ranks.rows].to(device))
+    resume = load_checkpoint(ctx, p.resume, base, p.steps, config, ranks.shard_rows) if p.resume else None
     share = 0.5 if p.litho else 1.0
     design = partial(im.design_imaging, steps=p.steps, lr=p.lr, max_height=max_height, eps=p.eps)
-    result = optimise(partial(design, aware, target), start, resume, who="design.imaging", device=device,
-                      checkpoint_every=p.checkpoint_every, kept_as=f"design:{base}.checkpoint",
-                      save=lambda ckpt: save_checkpoint(ctx, base, meta, p.steps, config, ckpt, pitch),
+    result = optimise(ranks.through(design, aware, target, p.eps), start, resume, who="design.imaging",
+                      device=device, checkpoint_every=p.checkpoint_every, kept_as=f"design:{base}.checkpoint",
+                      save=ranks.saver(ctx, base, meta, p.steps, config, pitch),
                       progress=progress_reporter(ctx.progress, p.steps, lambda step, loss, _: (
                           f"fabrication-aware step {step}/{p.steps}: L_total {loss:.4g}"), share))
     designs = {im.fresnel_label(p.fresnel_wavelength_m): fresnel}
     found = {"fabrication-aware" if p.litho else "optimised (conventional grid)": result}
     if conventional is not None:
         found = {"conventional (nearest upsample)": optimise(
-            partial(design, conventional, target), start, None, who="design.imaging", device=device,
+            ranks.through(design, conventional, target, p.eps), start, None, who="design.imaging",
+            device=device,
             what="the conventional design's loss", advice="lower lr", progress=progress_reporter(
                 ctx.progress, p.steps, lambda step, loss, _: f"conventional step {step}/{p.steps}: "
                                                              f"L_total {loss:.4g}", share, share))} | found
     designs |= {label: d.heights for label, d in found.items()}
-    psfs, evaluated = im.evaluate_designs(aware, designs, target, p.sensor_pitch_m, ee_radius, p.eps)
+    psfs, evaluated = ranks.evaluate(aware, designs, target, p.sensor_pitch_m, ee_radius, p.eps)
     if not all(math.isfinite(m["loss"]["total"]) for m in evaluated.values()):
         raise InputError("design.imaging: a design's final loss is not finite; nothing is stored")
     meta["metrics"] = evaluated[list(designs)[-1]] | {"steps": len(result.losses), "ee_radius_m": ee_radius}
     parents = list(ctx.inputs)
-    ids = store_designs(ctx, base, meta, found, psfs, evaluated, pitch, parents)
-    if p.report:
+    ids = store_designs(ctx, base, meta, found, psfs, evaluated, pitch, parents, ranks.layout)
+    if p.report and ctx.lead:
         store_report(ctx, base, spectrum, p, psfs, evaluated, ee_radius, meta["extra"], found, notes, ids,
                      parents)

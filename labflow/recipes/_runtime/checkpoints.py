@@ -45,13 +45,17 @@ def save_checkpoint(ctx: RunContext, base: str, meta: dict[str, Any], steps: int
 
 
 def load_checkpoint(ctx: RunContext, resume: str, base: str, steps: int,
-                    config: dict[str, Any]) -> Checkpoint:
+                    config: dict[str, Any], rows: slice | None = None) -> Checkpoint:
     """The checkpoint ``resume`` names (``"latest"``: the newest of ``base``), checked against ``config``.
+
+    ``rows``: only these rows of the heights and moments (a rank's shard of a sharded design, whose
+    ``config`` holds its number of ranks); default all.
 
     Raises
     ------
     InputError
-        If the record is a finished design, was made with other settings, or is past ``steps``.
+        If the record is a finished design, was made with other settings or another number of ranks,
+        or is past ``steps``.
     """
     import torch
 
@@ -62,6 +66,10 @@ def load_checkpoint(ctx: RunContext, resume: str, base: str, steps: int,
     if not saved:
         raise InputError(f"{rec.ref} is a finished design, not a checkpoint; resume from a '.checkpoint' "
                          f"record")
+    made, now = saved.config.get("ranks", 1), config.get("ranks", 1)
+    if made != now:
+        raise InputError(f"{rec.ref} holds the shards of {made} rank(s); this run has {now}: resume it with "
+                         f"--ranks {made} (the same number of ranks); nothing was changed")
     differ = sorted(k for k in set(saved.config) | set(config) if saved.config.get(k) != config.get(k))
     if differ:
         raise InputError(f"{rec.ref} was made with other settings ({', '.join(differ)}: "
@@ -70,7 +78,12 @@ def load_checkpoint(ctx: RunContext, resume: str, base: str, steps: int,
                          + "); resume with the same parameters")
     if saved.step > steps:
         raise InputError(f"{rec.ref} is at step {saved.step}, beyond steps = {steps}")
-    read = lambda name: torch.as_tensor(rec.read(name))  # noqa: E731
+
+    def read(name: str) -> torch.Tensor:
+        if rows is None or name in ("loss", "psnr_db"):
+            return torch.as_tensor(rec.read(name))
+        return torch.as_tensor(rec.region(name, (rows, slice(None))))
+
     psnr = read("psnr_db").tolist() if "psnr_db" in rec.arrays else []
     return Checkpoint(saved.step, read("height").float(), read("adam_exp_avg"), read("adam_exp_avg_sq"),
                       read("loss").tolist(), psnr)

@@ -37,7 +37,9 @@ class RunContext:
     """What a recipe gets: the store, and a note of every record it reads or writes.
 
     With ``staged`` a list (as :func:`run_recipe` makes it), :meth:`put` stages each record there
-    for the runner to commit with the run; with ``None`` it stores it at once.
+    for the runner to commit with the run; with ``None`` it stores it at once. ``shard``: this
+    rank's :class:`~labflow.recipes._runtime.sharded.Shard` of a recipe run on several ranks
+    (``None`` in one process); only rank 0's context writes.
     """
 
     store: Store
@@ -45,6 +47,12 @@ class RunContext:
     inputs: list[str] = field(default_factory=list)
     outputs: list[str] = field(default_factory=list)
     staged: list[RecordWriter] | None = None
+    shard: Any = None
+
+    @property
+    def lead(self) -> bool:
+        """Whether this context writes records: one process, or rank 0 of a sharded run."""
+        return self.shard is None or self.shard.rank == 0
 
     def input(self, ref: str, kind: str | None = None) -> Record:
         """Read an input record (refusing another kind) and note it as an input of the run."""
@@ -65,6 +73,9 @@ class RunContext:
         are written (an error tallied over the tiles); the record is checked against its schema
         with them.
         """
+        if not self.lead:
+            raise RuntimeError(f"rank {self.shard.rank} tried to write {kind}:{name}; only rank 0 writes "
+                               "records")
         parents = list(self.inputs) if parents is None else list(parents)
         if self.staged is None:
             with self.store.writer(kind, name, metadata, parents) as w:
@@ -108,7 +119,7 @@ def git_commit() -> str | None:
 
 def run_recipe(store: Store, name: str, *layers: Mapping[str, Any],
                progress: Callable[[str, float], None] | None = None,
-               files: Sequence[OutputFile] = ()) -> RunResult:
+               files: Sequence[OutputFile] = (), shard: Any = None) -> RunResult:
     """Run recipe ``name`` with parameters from ``layers`` (later ones win) and record the run.
 
     The parameters are checked in full before any work starts. The run record's
@@ -121,24 +132,29 @@ def run_recipe(store: Store, name: str, *layers: Mapping[str, Any],
     :class:`~labflow.errors.InputError`), a commit that fails removes the staged files, and after
     the commit each is renamed into place (rewritten first where a record's version, in its
     ``ref``, came out other than foreseen: another writer committed the same name meanwhile).
+
+    ``shard``: rank 0's :class:`~labflow.recipes._runtime.sharded.Shard` where the recipe runs on
+    several ranks (:mod:`labflow.recipes._runtime.sharded`); the run record then states the ranks.
     """
     module = load_recipe(name)
     params = build_params(name, module.Params, *layers)
     store._require_writable(f"run recipe {name}")
     staged: list[RecordWriter] = []
     pending: list[Path] = []
-    ctx = RunContext(store, progress or (lambda message, fraction: None), staged=staged)
+    ctx = RunContext(store, progress or (lambda message, fraction: None), staged=staged, shard=shard)
     started, t0 = now_utc(), time.perf_counter()
     try:
         with PeakMemory() as memory:
             module.run(ctx, params)
         wall = time.perf_counter() - t0
+        extra: dict[str, Any] = {"pid": os.getpid(), "peak_memory_scope": memory.scope,
+                                 "memory_at_start_bytes": memory.start_bytes}
+        if shard is not None:  # the peak is then rank 0's alone
+            extra["ranks"] = shard.world
         meta = {"recipe": name, "config": as_config(params), "inputs": ctx.inputs,
                 "outputs": ctx.outputs, "labflow_version": __version__, "git_commit": git_commit(),
                 "host": socket.gethostname(), "started": started, "ended": now_utc(),
-                "wall_time_s": wall, "peak_memory_bytes": memory.peak_bytes,
-                "extra": {"pid": os.getpid(), "peak_memory_scope": memory.scope,
-                          "memory_at_start_bytes": memory.start_bytes}}
+                "wall_time_s": wall, "peak_memory_bytes": memory.peak_bytes, "extra": extra}
         staged.append(store.writer("run", name, meta, parents=ctx.inputs))
         foreseen = _foreseen_records(store, staged[:-1], ctx.outputs) if files else []
         for f in files:
