@@ -15,6 +15,7 @@ optimisation through the nearest-upsample model instead of the litho model. Leng
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -210,15 +211,30 @@ class ImagingForward:
         used = torch.nonzero(s.sum(dim=0) > 0)[:, 0]
         self._rows = (int(used[0]), int(used[-1]) + 1)
         self._s = s[:, self._rows[0]:self._rows[1]]
-        # float32 is ample for a stop (1e-7 relative) and halves the full-grid temporary
-        y = torch.as_tensor(self.grid.y, dtype=torch.float32)[:, None]
-        x = torch.as_tensor(self.grid.x, dtype=torch.float32)[None, :]
-        half = lens.aperture / 2
-        inside = ((y**2 + x**2 <= half**2) if lens.shape == "circular"
-                  else (y.abs() <= half) & (x.abs() <= half))
-        self.mask = inside  # bool: 1 byte per simulation pixel
-        if not bool(inside.any()):
+        if not bool(self.aperture_pixels > 0):
             raise InputError(f"the {lens.aperture:.4g} m aperture holds no simulation pixel")
+
+    def aperture_rows(self, rows: slice) -> torch.Tensor:
+        """The aperture mask's simulation rows ``rows``: bool ``(rows, nx)``, 1 byte per pixel."""
+        # float32 is ample for a stop (1e-7 relative) and halves the full-grid temporary
+        y = torch.as_tensor(self.grid.y[rows], dtype=torch.float32)[:, None]
+        x = torch.as_tensor(self.grid.x, dtype=torch.float32)[None, :]
+        half = self.lens.aperture / 2
+        return ((y**2 + x**2 <= half**2) if self.lens.shape == "circular"
+                else (y.abs() <= half) & (x.abs() <= half))
+
+    @functools.cached_property
+    def mask(self) -> torch.Tensor:
+        """The whole aperture mask (:meth:`aperture_rows` of every row), made when first asked for."""
+        return self.aperture_rows(slice(None))
+
+    @functools.cached_property
+    def aperture_pixels(self) -> torch.Tensor:
+        """Simulation pixels inside the aperture (a 0-d int64 tensor), counted in bands of rows so
+        that no whole mask is made: the PSF's normalisation."""
+        n = self.grid.shape[0]
+        return sum((self.aperture_rows(slice(r, r + 1024)).sum() for r in range(0, n, 1024)),
+                   torch.zeros((), dtype=torch.int64))
 
     @property
     def channels(self) -> int:
@@ -234,15 +250,6 @@ class ImagingForward:
     def sensor_weights(self) -> torch.Tensor:
         """``(m, b − a)`` fraction of each simulation pixel of :attr:`sensor_rows` in each sensor pixel."""
         return self._s
-
-    @property
-    def aperture_pixels(self) -> torch.Tensor:
-        """Simulation pixels inside the aperture (a 0-d integer tensor): the PSF's normalisation."""
-        return self.mask.sum()
-
-    def aperture_rows(self, rows: slice) -> torch.Tensor:
-        """The aperture mask's simulation rows ``rows`` (bool, ``(rows, nx)``)."""
-        return self.mask[rows]
 
     def psf(self, heights: torch.Tensor) -> torch.Tensor:
         """The PSF stack on the sensor: fraction of the aperture's power in each sensor pixel.

@@ -49,11 +49,12 @@ def require_memory(what: str, need: float, hint: str = "choose a coarser pitch o
                          f"available; {hint}")
 
 
-def check_memory(recipe: str, params: Any) -> None:
-    """Refuse parameters whose ``memory_bytes()`` estimate exceeds the memory available."""
+def check_memory(recipe: str, params: Any, share: float = 1.0) -> None:
+    """Refuse parameters whose ``memory_bytes()`` estimate (times ``share``, this machine's part of a
+    run sharded over several) exceeds the memory available."""
     estimate = getattr(params, "memory_bytes", None)
     if estimate is not None:
-        require_memory(f"recipe '{recipe}' with these parameters", estimate())
+        require_memory(f"recipe '{recipe}' with these parameters", estimate() * share)
 
 
 def _size(nbytes: float) -> str:
@@ -63,7 +64,7 @@ def _size(nbytes: float) -> str:
     return f"{nbytes:.0f} bytes"
 
 
-def build_params(recipe: str, cls: type[P], *layers: Mapping[str, Any]) -> P:
+def build_params(recipe: str, cls: type[P], *layers: Mapping[str, Any], share: float = 1.0) -> P:
     """Fill ``cls`` from mappings applied in order (later ones win), refusing unknown keys.
 
     Parameters
@@ -74,10 +75,12 @@ def build_params(recipe: str, cls: type[P], *layers: Mapping[str, Any]) -> P:
         A dataclass whose fields are the recipe's parameters (with defaults where optional).
     layers
         Mappings of parameter values: the recipe file's table, then command-line overrides.
+    share
+        The part of the run's memory this machine holds (its ranks of a sharded run: local / all).
     """
     params = fill(f"recipe '{recipe}'", cls, *layers,
                   ask="; add them under [params] in the recipe file or with --set KEY=VALUE")
-    check_memory(recipe, params)
+    check_memory(recipe, params, share)
     return params
 
 

@@ -137,7 +137,7 @@ def run_recipe(store: Store, name: str, *layers: Mapping[str, Any],
     several ranks (:mod:`labflow.recipes._runtime.sharded`); the run record then states the ranks.
     """
     module = load_recipe(name)
-    params = build_params(name, module.Params, *layers)
+    params = build_params(name, module.Params, *layers, share=shard.share if shard is not None else 1.0)
     store._require_writable(f"run recipe {name}")
     staged: list[RecordWriter] = []
     pending: list[Path] = []

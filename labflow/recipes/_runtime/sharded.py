@@ -80,6 +80,11 @@ class Shard:
         return SlabLayout.balanced(grid, self.world, self.rank, self.group)
 
     @property
+    def share(self) -> float:
+        """The part of the run's memory this machine holds: its ranks over all ranks."""
+        return (self.local or self.world) / self.world
+
+    @property
     def lead(self) -> bool:
         """Rank 0: the one that writes records."""
         return self.rank == 0
@@ -237,7 +242,7 @@ def run_rank(rank: int, world: int, request: ShardRequest,
     """
     shard = Shard(rank, world, request.local or world)
     module = load_recipe(request.recipe)
-    params = build_params(request.recipe, module.Params, *request.layers)
+    params = build_params(request.recipe, module.Params, *request.layers, share=shard.share)
     store = check_ranks(shard, request.store, request.recipe, params)
     if shard.lead:
         result = run_recipe(store, request.recipe, *request.layers, progress=progress, shard=shard)
