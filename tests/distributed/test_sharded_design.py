@@ -10,11 +10,14 @@ the midpoint between two levels may snap to the other one: they are compared to 
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 import sharded_design_ranks as ranks
 from typer.testing import CliRunner
 
+from labflow import __version__
 from labflow.cli import app
 from labflow.errors import LabflowError
 from labflow.litho.registry import build_model
@@ -151,3 +154,74 @@ def test_the_cli_runs_ranks_and_refuses_more_ranks_than_rows_in_one_line(lab, tm
     assert out.stderr.strip() == ("labflow: error: 3 ranks for a grid of 2 rows: every rank needs at least "
                                   "one row of the field; use at most 2 ranks")
     assert [r.id for r in store.log()] == before  # not even the target file's record
+
+
+def test_a_rank_with_another_labflow_version_is_refused_in_one_line_with_nothing_stored(lab):
+    store = lab["store"]
+    params = {"target": lab["target"], "litho": lab["litho"], **HOLOGRAM}
+    before = [r.id for r in store.log()]
+    with pytest.raises(LabflowError) as refused:
+        sharded(lab, "design.hologram", params, 2, ranks.other_version_on_rank_1)
+    message = str(refused.value)
+    assert message.startswith("rank 1 of 2 was started with other settings than rank 0"), message
+    assert f"labflow 0.0.1 vs {__version__}" in message and message.endswith("nothing was stored")
+    assert "\n" not in message
+    assert refused.value.exit_code == 2
+    assert [r.id for r in store.log()] == before
+
+
+@pytest.mark.parametrize("victim", [0, 1])
+def test_a_killed_rank_ends_the_other_within_seconds_in_one_line_with_nothing_stored(lab, victim, tmp_path,
+                                                                                    monkeypatch):
+    """Rank 0 (the writer) or rank 1 is killed mid-design: the survivor's next exchange fails when the
+    connection closes, so every rank has ended well within the 60 s group timeout of the kill (10 s
+    allows for a loaded machine)."""
+    store = lab["store"]
+    params = {"target": lab["target"], "litho": lab["litho"], **HOLOGRAM}
+    before = [r.id for r in store.log()]
+    monkeypatch.setenv(ranks.KILLED_AT, str(tmp_path / "killed_at"))
+    rank_fn = (ranks.killed_in_step_2_on_rank_0, ranks.killed_in_step_2_on_rank_1)[victim]
+    with pytest.raises(LabflowError) as failed:
+        sharded(lab, "design.hologram", params, 2, rank_fn)
+    after_kill = time.time() - float((tmp_path / "killed_at").read_text())
+    message = str(failed.value)
+    assert message.startswith(f"rank {victim} of 2 died (exit code -9); 1 other rank(s) stopped with it "
+                              f"(rank {1 - victim}: ") and "\n" not in message, message
+    assert failed.value.exit_code == 2 and 0 < after_kill < 10, (after_kill, message)
+    assert [r.id for r in store.log()] == before
+    assert not list(store.tmp_dir.glob("*.part"))
+
+
+def test_resume_with_another_number_of_ranks_or_another_grid_is_one_line_exit_2_nothing_changed(lab):
+    store = lab["store"]
+    cli = ["design", "hologram", "--target", lab["target"], "--litho", lab["litho"], "--name", "part",
+           "--store", str(store.root), "--set", "design_px=7", "--set", "checkpoint_every=2"]
+    made = CliRunner().invoke(app, [*cli, "--steps", "2", "--ranks", "2"])
+    assert made.exit_code == 0, made.output
+    checkpoint = store.get("design:part.checkpoint@latest")
+    before = [r.id for r in store.log()]
+    resume = [*cli, "--steps", "4", "--resume", "latest"]
+    refusals = {
+        ("--ranks", "3"): f"labflow: error: {checkpoint.ref} holds the shards of 2 rank(s); this run has 3: "
+                          "resume it with --ranks 2 (the same number of ranks); nothing was changed",
+        ("--ranks", "2", "--set", "design_px=9"): f"labflow: error: {checkpoint.ref} was made with other "
+                                                  "settings (design_px: design_px 7 vs now 9); resume with "
+                                                  "the same parameters",
+    }
+    for extra, says in refusals.items():
+        out = CliRunner().invoke(app, [*resume, *extra])
+        assert out.exit_code == 2 and out.stderr.strip() == says, out.output
+    assert [r.id for r in store.log()] == before
+
+
+def test_more_ranks_than_a_lens_has_rows_is_refused_in_one_line(lab):
+    """A 4 µm lens at the 2 µm design pitch has 2 rows of design pixels: 3 ranks cannot share them."""
+    store = lab["store"]
+    before = [r.id for r in store.log()]
+    out = CliRunner().invoke(app, ["design", "imaging", "--aperture", "4um", "--focal-length", "0.5mm",
+                                   "--litho", lab["litho"], "--store", str(store.root), "--ranks", "3",
+                                   "--sensor-pitch", "1um", "--set", "sensor_px=3", "--set", "report=false"])
+    assert out.exit_code == 2, out.output
+    assert out.stderr.strip() == ("labflow: error: 3 ranks for a grid of 2 rows: every rank needs at least "
+                                  "one row of the field; use at most 2 ranks")
+    assert [r.id for r in store.log()] == before
