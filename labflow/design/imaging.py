@@ -15,6 +15,7 @@ optimisation through the nearest-upsample model instead of the litho model. Leng
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -210,20 +211,45 @@ class ImagingForward:
         used = torch.nonzero(s.sum(dim=0) > 0)[:, 0]
         self._rows = (int(used[0]), int(used[-1]) + 1)
         self._s = s[:, self._rows[0]:self._rows[1]]
-        # float32 is ample for a stop (1e-7 relative) and halves the full-grid temporary
-        y = torch.as_tensor(self.grid.y, dtype=torch.float32)[:, None]
-        x = torch.as_tensor(self.grid.x, dtype=torch.float32)[None, :]
-        half = lens.aperture / 2
-        inside = ((y**2 + x**2 <= half**2) if lens.shape == "circular"
-                  else (y.abs() <= half) & (x.abs() <= half))
-        self.mask = inside  # bool: 1 byte per simulation pixel
-        if not bool(inside.any()):
+        if not bool(self.aperture_pixels > 0):
             raise InputError(f"the {lens.aperture:.4g} m aperture holds no simulation pixel")
+
+    def aperture_rows(self, rows: slice) -> torch.Tensor:
+        """The aperture mask's simulation rows ``rows``: bool ``(rows, nx)``, 1 byte per pixel."""
+        # float32 is ample for a stop (1e-7 relative) and halves the full-grid temporary
+        y = torch.as_tensor(self.grid.y[rows], dtype=torch.float32)[:, None]
+        x = torch.as_tensor(self.grid.x, dtype=torch.float32)[None, :]
+        half = self.lens.aperture / 2
+        return ((y**2 + x**2 <= half**2) if self.lens.shape == "circular"
+                else (y.abs() <= half) & (x.abs() <= half))
+
+    @functools.cached_property
+    def mask(self) -> torch.Tensor:
+        """The whole aperture mask (:meth:`aperture_rows` of every row), made when first asked for."""
+        return self.aperture_rows(slice(None))
+
+    @functools.cached_property
+    def aperture_pixels(self) -> torch.Tensor:
+        """Simulation pixels inside the aperture (a 0-d int64 tensor), counted in bands of rows so
+        that no whole mask is made: the PSF's normalisation."""
+        n = self.grid.shape[0]
+        return sum((self.aperture_rows(slice(r, r + 1024)).sum() for r in range(0, n, 1024)),
+                   torch.zeros((), dtype=torch.int64))
 
     @property
     def channels(self) -> int:
         """C, the number of spectral channels."""
         return len(self.spectrum.names)
+
+    @property
+    def sensor_rows(self) -> tuple[int, int]:
+        """Simulation rows (and columns) ``[a, b)`` that reach the sensor window."""
+        return self._rows
+
+    @property
+    def sensor_weights(self) -> torch.Tensor:
+        """``(m, b − a)`` fraction of each simulation pixel of :attr:`sensor_rows` in each sensor pixel."""
+        return self._s
 
     def psf(self, heights: torch.Tensor) -> torch.Tensor:
         """The PSF stack on the sensor: fraction of the aperture's power in each sensor pixel.
@@ -352,6 +378,7 @@ def design_imaging(
     checkpoint_every: int = 0,
     on_checkpoint: Callable[[Checkpoint], None] | None = None,
     progress: Callable[[int, float], None] | None = None,
+    loss: Callable[[torch.Tensor], BroadbandLoss] | None = None,
 ) -> ImagingDesign:
     """Adam on the design heights to minimise B.3's ``L_total`` of the fabricated lens's PSF stack.
 
@@ -367,6 +394,10 @@ def design_imaging(
         As :func:`labflow.design.adam.adam_heights` (``progress(step, loss)``).
     eps : float
         B.3's ε.
+    loss : callable, optional
+        ``loss(heights) -> BroadbandLoss`` in place of ``forward.loss(heights, target, eps)``: a sharded
+        design's (:meth:`labflow.distributed.design.ShardedImaging.loss`), whose heights are this
+        rank's rows.
 
     Returns
     -------
@@ -383,14 +414,15 @@ def design_imaging(
             or not bool((target > 0).any()):
         raise InputError(f"the target PSF must be a finite, non-negative (channels, m, m) = {want} stack "
                          f"with some energy; got shape {tuple(target.shape)}")
+    terms = loss or (lambda h: forward.loss(h, target, eps))
     heights, losses, _ = adam_heights(
-        lambda h: forward.loss(h, target, eps).total, start, steps=steps, lr=lr, max_height=max_height,
+        lambda h: terms(h).total, start, steps=steps, lr=lr, max_height=max_height,
         checkpoint_every=checkpoint_every, on_checkpoint=on_checkpoint,
         progress=None if progress is None else lambda step, loss, _: progress(step, loss))
     with torch.no_grad():
         if forward.forward.levels is not None:
             heights = quantise(heights, forward.forward.levels)
-        final = forward.loss(heights, target, eps).as_floats()
+        final = terms(heights).as_floats()
     return ImagingDesign(heights, losses, final)
 
 
@@ -474,9 +506,14 @@ def fresnel_label(wavelength: float) -> str:
 
 
 def evaluate_designs(forward: ImagingForward, designs: dict[str, torch.Tensor], target: torch.Tensor,
-                     sensor_pitch: float, ee_radius: float,
-                     eps: float = EPS) -> tuple[dict[str, torch.Tensor], dict[str, dict[str, Any]]]:
+                     sensor_pitch: float, ee_radius: float, eps: float = EPS,
+                     psf_of: Callable[[torch.Tensor], torch.Tensor] | None = None,
+                     ) -> tuple[dict[str, torch.Tensor], dict[str, dict[str, Any]]]:
     """Each design's PSF stack under ``forward`` (the best fabrication estimate) and its metrics.
+
+    ``psf_of(heights)``, where given, makes each PSF stack instead of :meth:`ImagingForward.psf` (a
+    sharded design's :meth:`~labflow.distributed.design.ShardedImaging.psf`; ``designs`` then hold
+    this rank's rows).
 
     Returns
     -------
@@ -487,7 +524,13 @@ def evaluate_designs(forward: ImagingForward, designs: dict[str, torch.Tensor], 
     """
     names = forward.spectrum.names
     with torch.no_grad():
-        psfs = {label: forward.psf(h) for label, h in designs.items()}
-        metrics = {label: psf_metrics(psf, names, sensor_pitch, ee_radius, eps) | {
-            "loss": forward.loss(designs[label], target, eps).as_floats()} for label, psf in psfs.items()}
+        if psf_of is None:
+            psfs = {label: forward.psf(h) for label, h in designs.items()}
+            losses = {label: forward.loss(designs[label], target, eps).as_floats() for label in psfs}
+        else:
+            psfs = {label: psf_of(h) for label, h in designs.items()}
+            losses = {label: broadband_loss(psf, target.to(psf.device, psf.dtype), eps=eps).as_floats()
+                      for label, psf in psfs.items()}
+        metrics = {label: psf_metrics(psf, names, sensor_pitch, ee_radius, eps) | {"loss": losses[label]}
+                   for label, psf in psfs.items()}
     return psfs, metrics
