@@ -386,7 +386,7 @@ MATHS_METHODS = {"mean", "sum", "std", "var", "median", "cumsum", "cumprod", "pr
 ARITHMETIC = (ast.Add, ast.Sub, ast.Mult, ast.Div, ast.FloorDiv, ast.Mod, ast.Pow, ast.MatMult)
 ARITHMETIC_NOT_YET_MOVED = {
     "afm_ingest": 3, "afm_level": 1, "afm_register": 2, "capture_ingest": 1, "dataset_build": 2,
-    "design_lens": 1, "design_table_s2": 5, "handoff_export": 1, "layout_step_wedge": 8, "litho_train": 11,
+    "litho_train": 11,
 }
 """Recipe modules with arithmetic on computed values still in them (findings each may keep, never more):
 a count that falls is lowered here, a module that reaches none leaves the table."""

@@ -58,6 +58,15 @@ def blur_bytes(side_px: int, sigma_px: float, batch: int) -> int:
     return 16 * max(batch, 1) * padded * padded
 
 
+def physical_fit_bytes(layout_px: int, design_pitch: float, simulation_pitch: float, sigma: float,
+                       n_layouts: int) -> int:
+    """:func:`blur_bytes` of the physical litho model fitted to ``n_layouts`` layouts of ``layout_px``²
+    writer pixels at ``design_pitch``, blurred on the simulation grid at ``simulation_pitch`` by a
+    Gaussian of standard deviation ``sigma`` (all metres), bytes."""
+    side = int(layout_px * (design_pitch / simulation_pitch))
+    return blur_bytes(side, sigma / simulation_pitch, n_layouts)
+
+
 def hologram_pitch_bytes(design_px: int, design_pitch: float, simulation_pitch: float) -> int:
     """:func:`hologram_bytes` of a design at ``design_pitch`` simulated at ``simulation_pitch`` metres
     (0: on the design grid itself)."""

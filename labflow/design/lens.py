@@ -29,6 +29,27 @@ def lens_side(pitch: float, diameter: float, window: float = 0.0) -> int:
     return math.ceil(max(window, diameter) / pitch * (1 - 1e-9))  # 200 µm / 1 µm is 200.00000000000003
 
 
+TILE_PLANES = 7
+"""float64 planes of one tile that :meth:`FresnelLensSpec.window_of` holds at its peak: the unwrapped
+phase, the squared radius, the wrapped phase, the zeros outside the aperture, the masked phase and the
+height, and one temporary."""
+
+
+def tile_memory_bytes(pitch: float, diameter: float, window: float, tile: int) -> int:
+    """Peak memory of :meth:`FresnelLensSpec.tiles` in tiles of ``tile`` samples, bytes: ``TILE_PLANES``
+    float64 planes of one tile, whose side is ``tile`` or the lens's :func:`lens_side` if smaller.
+
+    Parameters
+    ----------
+    pitch, diameter, window : float
+        Those of :class:`FresnelLensSpec`, metres.
+    tile : int
+        Tile side, samples.
+    """
+    side = min(tile, lens_side(pitch, diameter, window))
+    return TILE_PLANES * 8 * side * side
+
+
 @dataclass(frozen=True)
 class FresnelLens:
     """A Fresnel lens design: its ``grid`` (footprint centred on the axis), ``height`` (m, float64, 0

@@ -107,6 +107,19 @@ class Setup:
         """Litho-input pitch ``r · simulation_pitch``, metres."""
         return self.r * self.simulation_pitch
 
+    def output_pitch(self, r: int | None = None) -> float:
+        """Output pitch of a litho model that upsamples :attr:`input_pitch` ``r`` times (default the
+        set-up's ``r``, whose output is the simulation grid), metres."""
+        return self.input_pitch / (self.r if r is None else r)
+
+    def fits(self, input_pitch: Sequence[float], output_pitch: Sequence[float], r: int | None = None) -> bool:
+        """Whether a litho model stored for ``input_pitch`` → ``output_pitch`` (metres, one per axis)
+        maps this set-up's litho input at ratio ``r`` (default the set-up's): every axis within 1e-9
+        (relative) of :attr:`input_pitch` and of :meth:`output_pitch`."""
+        pairs = [(got, self.input_pitch) for got in input_pitch] + [(got, self.output_pitch(r))
+                                                                     for got in output_pitch]
+        return len(pairs) == 4 and all(math.isclose(got, want, rel_tol=1e-9) for got, want in pairs)
+
     @property
     def height_range(self) -> float:
         """``max_height``, or one 2π height at the wavelength, metres."""
@@ -119,7 +132,7 @@ class Setup:
 
     def stage(self, model: LithoModel, name: str) -> LithoStage:
         """``model`` on this set-up's grids (litho input → its own output pitch)."""
-        return LithoStage(model, self.input_pitch, self.input_pitch / model.scale, name)
+        return LithoStage(model, self.input_pitch, self.output_pitch(model.scale), name)
 
     def forward(self, stage: LithoStage, r: int | None = None) -> DesignForward:
         """The forward model of a design through ``stage``; ``r`` (default the set-up's) is checked."""
@@ -127,7 +140,7 @@ class Setup:
         if isinstance(stage.model, Conventional):  # the design grid is the simulation grid
             r, simulation = 1, self.design_pitch
         else:
-            simulation = self.input_pitch / r
+            simulation = self.output_pitch(r)
         return DesignForward(stage, self.design_pitch, self.material, self.wavelength, self.distance,
                              levels=self.level_table, simulation_pitch=simulation, r=r, tile=self.tile)
 

@@ -2,8 +2,8 @@
 
 The names both the writer (:mod:`labflow.handoff.package`) and the reader
 (:mod:`labflow.handoff.verify`) use live here, below both: ``MANIFEST``, ``PREVIEW``, the
-:class:`LayoutSource` a package is exported from and checked against, :func:`sha256_file` and the
-preview's sampling (:func:`preview_of`).
+:class:`LayoutSource` a package is exported from and checked against, :func:`sha256_file`,
+:func:`manifest_sha256` and the preview's sampling (:func:`preview_of`).
 
 The manifest is read as hostile input: every field typed and bounded, or refused.
 
@@ -89,6 +89,12 @@ def sha256_file(path: Path) -> str:
         while chunk := f.read(1 << 22):
             h.update(chunk)
     return h.hexdigest()
+
+
+def manifest_sha256(package: Path) -> str:
+    """sha256 (hex) of the bytes of the ``manifest.json`` in the package folder ``package``, as a
+    ``handoff`` record states it."""
+    return sha256_file(package / MANIFEST)
 
 
 def preview_of(gray: np.ndarray, levels: int) -> np.ndarray:

@@ -83,6 +83,25 @@ def _draw_cross(image: np.ndarray, cy: int, cx: int, size: int, width: int, gray
     image[cy - w : cy + w + 1, cx - arm : cx + arm + 1] = gray
 
 
+def wedge_shape(shape: tuple[int, int], patch: int, gap: int, margin: int | None = None) -> tuple[int, int]:
+    """Size of the :func:`step_wedge` image, (rows, columns) in layout pixels.
+
+    Along each axis ``n`` patches of side ``patch`` with ``n - 1`` gaps of ``gap`` between them,
+    inside a margin of ``margin`` (default ``2 * gap``) each side: ``2 margin + n (patch + gap) - gap``.
+    """
+    margin = 2 * gap if margin is None else margin
+    rows, cols = shape
+    return 2 * margin + rows * (patch + gap) - gap, 2 * margin + cols * (patch + gap) - gap
+
+
+def wedge_memory_bytes(shape: tuple[int, int], patch: int, gap: int) -> int:
+    """Peak memory of drawing and storing a :func:`step_wedge` (default margin), bytes: its uint16 image
+    twice, as drawn and as stored (4 B per pixel of :func:`wedge_shape`), and ~256 B of patch table per
+    patch."""
+    height, width = wedge_shape(shape, patch, gap)
+    return 4 * height * width + 256 * shape[0] * shape[1]
+
+
 def step_wedge(
     shape: tuple[int, int] = (7, 7),
     patch: int = 64,
@@ -139,7 +158,7 @@ def step_wedge(
             f"got {grays.size} values in {grays.min()}..{grays.max()}"
         )
     pitch = patch + gap
-    height, width = 2 * margin + rows * pitch - gap, 2 * margin + cols * pitch - gap
+    height, width = wedge_shape(shape, patch, gap, margin)
     image = np.zeros((height, width), np.uint16)
     patches = []
     for i, gray in enumerate(grays.astype(int)):

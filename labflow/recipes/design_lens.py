@@ -36,10 +36,9 @@ class Params:
         ``TILE_PX`` x ``TILE_PX`` samples), whatever the lens's size. The store's read-back of the
         arrays for their digest at commit (bands of ``labflow.store.writer.BAND_BYTES``, ~200 MB at
         peak with the 64 MiB default) comes on top, also independent of the size."""
-        from labflow.design.lens import lens_side
+        from labflow.design.lens import tile_memory_bytes
 
-        n = min(TILE_PX, lens_side(self.pitch_m, self.diameter_m, self.window_m))
-        return 56 * n * n
+        return tile_memory_bytes(self.pitch_m, self.diameter_m, self.window_m, TILE_PX)
 
 
 def run(ctx: RunContext, p: Params) -> None:

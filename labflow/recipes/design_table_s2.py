@@ -43,19 +43,17 @@ class Params(TableParams):
 
     def memory_bytes(self) -> int:
         """Peak memory estimate, bytes: the tables' (:meth:`TableParams.memory_bytes`), or the
-        physical model's blur of its layouts (:func:`labflow.design.footprint.blur_bytes`) if larger."""
-        from labflow.design.footprint import blur_bytes
+        physical model's blur of its layouts (:func:`labflow.design.footprint.physical_fit_bytes`) if
+        larger."""
+        from labflow.design.footprint import physical_fit_bytes
 
-        ratio = self.design_pitch_m / self.simulation_pitch_m
-        return max(super().memory_bytes(), blur_bytes(int(self.layout_px * ratio),
-                                                      self.sigma_m / self.simulation_pitch_m,
-                                                      self.physical_layouts))
+        return max(super().memory_bytes(), physical_fit_bytes(self.layout_px, self.design_pitch_m,
+                                                              self.simulation_pitch_m, self.sigma_m,
+                                                              self.physical_layouts))
 
 
 def trained_model(ctx: RunContext, ref: str, setup: Setup, r: int, kind: str) -> Trained:
     """A ``litho_model`` record's model, refused unless it maps this set-up's input pitch at ratio ``r``."""
-    import math
-
     import torch
 
     from labflow.design.tables import Trained
@@ -64,9 +62,8 @@ def trained_model(ctx: RunContext, ref: str, setup: Setup, r: int, kind: str) ->
     rec = ctx.input(ref, "litho_model")
     stored = LithoModel.from_record(rec)
     pin, pout = stored.input_pitch_m, stored.output_pitch_m
-    want = (setup.input_pitch, setup.input_pitch / r)
-    same = [math.isclose(a, b, rel_tol=1e-9) for a, b in zip((*pin, *pout), (want[0],) * 2 + (want[1],) * 2)]
-    if stored.model != kind or not all(same):
+    want = (setup.input_pitch, setup.output_pitch(r))
+    if stored.model != kind or not setup.fits(pin, pout, r):
         raise InputError(f"{rec.ref} is a {stored.model} model for {pin[0]:.4g} m → {pout[0]:.4g} m "
                          f"(r = {stored.upsample_ratio}); this table needs a {kind} model for "
                          f"{want[0]:.4g} m → {want[1]:.4g} m (r = {r}): train one for these pitches or leave "

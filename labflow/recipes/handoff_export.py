@@ -133,7 +133,8 @@ def plan(store: Store, params: dict[str, Any]):
 
 def run(ctx: RunContext, p: Params) -> None:
     """Write a layout as a handoff package (files, manifest.json, preview.png), verified by read-back."""
-    from labflow.handoff.package import MANIFEST, export_package, sha256_file
+    from labflow.handoff.manifest import manifest_sha256
+    from labflow.handoff.package import export_package
 
     rec = ctx.input(p.layout, "layout")
     out = Path(p.out).resolve()
@@ -144,7 +145,7 @@ def run(ctx: RunContext, p: Params) -> None:
     ver = manifest["verification"]
     handoff = Handoff(
         package=str(out), zip=str(out.with_name(out.name + ".zip")) if p.zip else None,
-        layout_sha256=rec.arrays["gray"].sha256, manifest_sha256=sha256_file(out / MANIFEST),
+        layout_sha256=rec.arrays["gray"].sha256, manifest_sha256=manifest_sha256(out),
         files=tuple(PackageFile(f["path"], f["format"], f["bytes"], f["sha256"]) for f in manifest["files"]
                     if f["format"] != "preview"),
         verification=Verification(ver["ok"], ver["verdict"]),

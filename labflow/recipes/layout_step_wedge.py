@@ -27,11 +27,12 @@ class Params:
     cols: int = 7
 
     def memory_bytes(self) -> int:
-        """Peak memory estimate, bytes: the uint16 image (with its margin of twice the gap) twice,
-        as drawn and as stored, and ~256 B of patch table per patch."""
-        pitch = self.patch_px + self.gap_px
-        height, width = 4 * self.gap_px + self.rows * pitch, 4 * self.gap_px + self.cols * pitch
-        return 4 * height * width + 256 * self.rows * self.cols
+        """Peak memory estimate, bytes (:func:`labflow.litho.step_wedge.wedge_memory_bytes`): the uint16
+        image (with its margin of twice the gap) twice, as drawn and as stored, and ~256 B of patch
+        table per patch."""
+        from labflow.litho.step_wedge import wedge_memory_bytes
+
+        return wedge_memory_bytes((self.rows, self.cols), self.patch_px, self.gap_px)
 
 
 def run(ctx: RunContext, p: Params) -> None:

@@ -58,3 +58,19 @@ def test_the_relief_transmits_the_ideal_lens_and_focuses_at_f(lens):
     peak = np.unravel_index(int(focus.argmax()), focus.shape)
     assert abs(peak[0] - 99.5) <= 0.5 and abs(peak[1] - 99.5) <= 0.5  # on the axis: pixels 99/100
     assert float(focus.max()) > 4 * float(short.max())
+
+
+def test_tile_memory_is_seven_float64_planes_of_one_tile_at_most():
+    """The tiled design holds TILE_PLANES float64 planes of one tile: of the whole lens when it is smaller
+    than a tile, of one tile whatever the lens's size otherwise, and never less than the height and phase
+    planes of the largest tile it yields."""
+    from labflow.design.lens import FresnelLensSpec, tile_memory_bytes
+
+    assert tile_memory_bytes(1e-6, 200e-6, 0.0, 1024) == 7 * 8 * 200 * 200  # 200 samples across
+    assert tile_memory_bytes(1e-6, 200e-6, 300e-6, 1024) == 7 * 8 * 300 * 300  # the window is wider
+    one_tile = 7 * 8 * 1024**2
+    assert tile_memory_bytes(1e-7, 0.1, 0.0, 1024) == tile_memory_bytes(1e-7, 1.0, 0.0, 1024) == one_tile
+    spec = FresnelLensSpec(PITCH, 150e-6, LAM, F, ORMOCOMP)
+    yielded = max(h.numel() * h.element_size() + phi.numel() * phi.element_size()
+                  for _, h, phi in spec.tiles(64))
+    assert yielded == 2 * 8 * 64 * 64 <= tile_memory_bytes(PITCH, 150e-6, 0.0, 64)

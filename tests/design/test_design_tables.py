@@ -161,3 +161,28 @@ def test_report_page_marks_each_columns_best():
     page = cross_table_page("T", ["a", "b"], ["x", "y"], [[1.0, 5.0], [2.0, 3.0]], ["note <1>"])
     assert "<td>1.0</td><td>5.0 *</td>" in page and "<td>2.0 *</td><td>3.0</td>" in page
     assert "note &lt;1&gt;" in page and "<img" not in page
+
+
+def test_a_stored_model_fits_the_setup_only_at_its_pitches_and_ratio():
+    """At 2 µm design, 250 nm simulation and r = 8 the litho input is 2 µm and a model at r maps it to
+    2 µm / r; a model for other pitches, another ratio or another pitch along one axis does not fit."""
+    setup = Setup(2e-6, 250e-9, 8, ORMOCOMP, 633e-9, 0.1)
+    assert setup.output_pitch() == pytest.approx(250e-9, rel=1e-15)
+    assert setup.output_pitch(4) == pytest.approx(500e-9, rel=1e-15)
+    assert setup.fits((2e-6, 2e-6), (250e-9, 250e-9))
+    assert setup.fits((2e-6 * (1 + 1e-12), 2e-6), (250e-9, 250e-9))  # a rounding off in the 12th digit
+    assert setup.fits((2e-6, 2e-6), (500e-9, 500e-9), r=4)
+    assert not setup.fits((2e-6, 2e-6), (500e-9, 500e-9))
+    assert not setup.fits((1e-6, 1e-6), (250e-9, 250e-9))
+    assert not setup.fits((2e-6, 1e-6), (250e-9, 250e-9))
+    assert not setup.fits((2e-6, 2e-6), (250e-9, 125e-9))
+    assert not setup.fits((2e-6,), (250e-9,))
+
+
+def test_the_physical_fit_memory_is_its_blur_on_the_simulation_grid():
+    """24 design pixels of 2 µm are 192 samples of 250 nm; σ = 0.8 µm is 3.2 samples, a kernel of
+    half-width ceil(12.8) = 13: 3 float32 images of 218² with gradients (×4)."""
+    from labflow.design.footprint import physical_fit_bytes
+
+    assert physical_fit_bytes(24, 2e-6, 250e-9, 0.8e-6, 3) == 3 * 16 * 218**2
+    assert physical_fit_bytes(24, 2e-6, 250e-9, 0.8e-6, 0) == 16 * 218**2  # at least one image

@@ -191,3 +191,17 @@ def test_the_oasis_file_carries_a_crc32_so_no_flipped_byte_reads_as_a_layout(tmp
     (tmp_path / "o" / "manifest.json").write_text(json.dumps(m))
     report = verify_package(tmp_path / "o")
     assert not report.ok and ("validation signature" in report.verdict or "crashed gdstk" in report.verdict)
+
+
+def test_the_manifest_digest_is_the_sha256_of_its_bytes_and_sees_one_changed_byte(tmp_path):
+    import hashlib
+
+    from labflow.handoff.manifest import manifest_sha256
+
+    out = tmp_path / "pkg"
+    gray = np.arange(12, dtype=np.uint16).reshape(3, 4)
+    export_package(source(gray, 16), out, ExportOptions(formats=("tiff",)))
+    raw = (out / "manifest.json").read_bytes()
+    assert manifest_sha256(out) == hashlib.sha256(raw).hexdigest()
+    (out / "manifest.json").write_bytes(raw[:-2] + bytes([raw[-2] ^ 1]) + raw[-1:])
+    assert manifest_sha256(out) != hashlib.sha256(raw).hexdigest()

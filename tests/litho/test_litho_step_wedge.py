@@ -83,3 +83,19 @@ def test_a_bad_patch_table_is_refused_in_one_line(edit, message):
     with pytest.raises(InputError, match=message) as info:
         wedge_from_table(wedge.image, {"patches": table}, 1024, "layout:w@1")
     assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("shape, patch, gap, margin", [((7, 7), 64, 32, None), ((3, 4), 20, 6, None),
+                                                        ((1, 5), 9, 0, 4), ((2, 1), 12, 3, 10)])
+def test_the_wedge_shape_is_the_drawn_image_and_its_memory_holds_it_twice(shape, patch, gap, margin):
+    """n patches with n − 1 gaps between them and a margin each side, per axis; the estimate holds the
+    drawn uint16 image twice (as drawn and as stored) and its patch table."""
+    from labflow.litho.step_wedge import wedge_memory_bytes, wedge_shape
+
+    wedge = step_wedge(shape, patch, gap, n_levels=64, margin=margin, fiducials=False)
+    m = 2 * gap if margin is None else margin
+    assert wedge_shape(shape, patch, gap, margin) == wedge.image.shape == (
+        2 * m + shape[0] * patch + (shape[0] - 1) * gap, 2 * m + shape[1] * patch + (shape[1] - 1) * gap)
+    if margin is None:
+        assert wedge_memory_bytes(shape, patch, gap) == 2 * wedge.image.nbytes + 256 * len(wedge.patches)
+    assert wedge_shape((7, 7), 64, 32) == (768, 768)  # Fig. S1: 7 x 64 + 6 x 32 + 2 x 64
