@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from labflow.errors import InputError
 from labflow.recipes._runtime.runner import RunContext
-from labflow.records import AfmScan, Layout
+from labflow.records import AfmScan, ContrastCurve, Layout
 from labflow.store import Array
 
 
@@ -63,22 +63,22 @@ def run(ctx: RunContext, p: Params) -> None:
         raise InputError(f"contrast curve from {scan.ref} on {layout.ref} failed: {curve.message}")
     ctx.progress("fitted", 1.0)
     table = level_table(curve)
-    ctx.put("calibration", f"contrast-{layout.name}"[:128], {
-        "calibration_type": "contrast_curve",
-        "description": f"gray level -> developed depth (m) of {layout.ref}, from {scan.ref}",
-        "params": curve.to_dict(),
-        "quality": {
+    calibration = ContrastCurve(
+        description=f"gray level -> developed depth (m) of {layout.ref}, from {scan.ref}",
+        params=curve.to_dict(),
+        quality={
             "n_points": curve.n_points, "patches": len(wedge.patches),
             "patches_measured": patches.n_measured, "noise_m": curve.noise,
             "rms_residual_m": curve.rms_residual, "max_abs_residual_m": curve.max_abs_residual,
             "reference_m": patches.reference, "max_depth_m": curve.max_depth,
             "dead_zone": curve.dead_zone, "saturation": curve.saturation,
             "invertible_levels": len(curve.invertible_levels), "message": curve.message},
-        "extra": {"erode_px": p.erode_px, "min_points": p.min_points, "depth_sign": "depth = -height"}},
-        {"knots_gray": Array(curve.knots_gray, "1"), "knots_depth_m": Array(curve.knots_depth, "m"),
-         "depth_per_level": Array(table.depth, "m"), "level_calibrated": Array(table.calibrated, "1"),
-         "quantisation_error_m": Array(table.quantisation_error, "m"),
-         "patch_gray": Array(patches.gray.astype(float), "1"),
-         "patch_depth_m": Array(patches.depth, "m"), "patch_sigma_m": Array(patches.sigma, "m"),
-         "patch_count": Array(patches.count, "1"), "plot": Array(curve_image(curve, patches), "1")},
-        parents=[scan.id, layout.id])
+        extra={"erode_px": p.erode_px, "min_points": p.min_points, "depth_sign": "depth = -height"})
+    arrays = {"knots_gray": Array(curve.knots_gray, "1"), "knots_depth_m": Array(curve.knots_depth, "m"),
+              "depth_per_level": Array(table.depth, "m"), "level_calibrated": Array(table.calibrated, "1"),
+              "quantisation_error_m": Array(table.quantisation_error, "m"),
+              "patch_gray": Array(patches.gray.astype(float), "1"),
+              "patch_depth_m": Array(patches.depth, "m"), "patch_sigma_m": Array(patches.sigma, "m"),
+              "patch_count": Array(patches.count, "1"), "plot": Array(curve_image(curve, patches), "1")}
+    ctx.put("calibration", f"contrast-{layout.name}"[:128], calibration.to_metadata(), arrays,
+            parents=[scan.id, layout.id])

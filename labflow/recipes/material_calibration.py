@@ -13,6 +13,7 @@ from pathlib import Path
 from labflow.choices import MaterialModel
 from labflow.errors import InputError
 from labflow.recipes._runtime.runner import RunContext
+from labflow.records import Material
 from labflow.store import Array
 
 
@@ -43,10 +44,9 @@ def run(ctx: RunContext, p: Params) -> None:
         raise InputError(f"{p.model} fit of {path.name} failed: {fit.message}")
     model = fit.model
     params = material_to_dict(model) | {"valid_range": [float(wavelength.min()), float(wavelength.max())]}
-    ctx.put("calibration", p.name, {
-        "calibration_type": "dispersion", "description": f"{fit.method} of {path.name}",
-        "params": params,
-        "quality": {"rms_residual": fit.rms_residual, "max_residual": fit.max_residual,
-                    "n_points": fit.n_points, "method": fit.method}},
-        {"wavelength_m": Array(wavelength, "m"), "n_measured": Array(n, "1"),
-         "n_fitted": Array(np.asarray(model.n(wavelength), float), "1")})
+    material = Material(description=f"{fit.method} of {path.name}", params=params,
+                        quality={"rms_residual": fit.rms_residual, "max_residual": fit.max_residual,
+                                 "n_points": fit.n_points, "method": fit.method})
+    ctx.put("calibration", p.name, material.to_metadata(),
+            {"wavelength_m": Array(wavelength, "m"), "n_measured": Array(n, "1"),
+             "n_fitted": Array(np.asarray(model.n(wavelength), float), "1")})

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
-from labflow.errors import InputError
+from labflow.errors import InputError, SchemaError
 from labflow.records.base import RecordKind
 from labflow.store.record import Record
 
@@ -42,6 +42,11 @@ class Calibration(RecordKind):
     quality: Mapping[str, Any] | None = None
     extra: Mapping[str, Any] | None = None
 
+    def __post_init__(self) -> None:
+        if self.TYPE is not None and self.calibration_type != self.TYPE:
+            raise SchemaError(f"{self.WHAT} has calibration_type {self.TYPE!r}, not "
+                              f"{self.calibration_type!r}")
+
     @classmethod
     def from_record(cls: type[C], rec: Record) -> C:
         """The calibration of a stored record; a subclass refuses a calibration of another type.
@@ -51,10 +56,11 @@ class Calibration(RecordKind):
         InputError
             For a calibration of another type than the subclass reads.
         """
-        obj = super().from_record(rec)
-        if cls.TYPE is not None and obj.calibration_type != cls.TYPE:
-            raise InputError(f"{rec.ref} is a {obj.calibration_type} calibration, not {cls.WHAT}")
-        return obj
+        if cls.TYPE is not None:
+            found = Calibration.from_record(rec).calibration_type
+            if found != cls.TYPE:
+                raise InputError(f"{rec.ref} is a {found} calibration, not {cls.WHAT}")
+        return super().from_record(rec)
 
     def frame(self) -> RawFrame:
         """The RAW frame of a dark or white reference (its ``params`` and array ``image``).
@@ -73,10 +79,16 @@ class Calibration(RecordKind):
 
 @dataclass(frozen=True)
 class ContrastCurve(Calibration):
-    """A ``contrast_curve`` calibration: depth written against gray level (:meth:`curve`)."""
+    """A ``contrast_curve`` calibration: depth written against gray level (:meth:`curve`).
+
+    ``params`` is the curve's :meth:`labflow.litho.contrast_curve.ContrastCurve.to_dict` (depths in
+    metres); ``calibration_type`` is ``contrast_curve``, given or not.
+    """
 
     TYPE: ClassVar[str | None] = "contrast_curve"
     WHAT: ClassVar[str] = "a contrast curve"
+
+    calibration_type: str = field(default="contrast_curve", kw_only=True)
 
     def curve(self) -> Curve:
         """The curve as the library's :class:`labflow.litho.contrast_curve.ContrastCurve`."""
@@ -87,10 +99,16 @@ class ContrastCurve(Calibration):
 
 @dataclass(frozen=True)
 class Material(Calibration):
-    """A ``dispersion`` calibration: a material's refractive index n(λ) (:meth:`material`)."""
+    """A ``dispersion`` calibration: a material's refractive index n(λ) (:meth:`material`).
+
+    ``params`` is :func:`labflow.optics.materials.material_to_dict` of the model (wavelengths in
+    metres), with its ``valid_range``; ``calibration_type`` is ``dispersion``, given or not.
+    """
 
     TYPE: ClassVar[str | None] = "dispersion"
     WHAT: ClassVar[str] = "a material dispersion"
+
+    calibration_type: str = field(default="dispersion", kw_only=True)
 
     def material(self) -> Dispersion:
         """The Cauchy or Sellmeier model (:func:`labflow.optics.materials.material_from_dict`)."""

@@ -69,3 +69,20 @@ def test_a_binary_file_given_as_the_csv_is_one_line_exit_2(tmp_path, content):
     assert out.stderr.count("\n") == 1 and "is not a text file" in out.stderr
     assert "wavelength_nm,n" in out.stderr
     assert "Traceback" not in out.output and store.log() == []
+
+
+def test_the_calibration_is_written_as_a_typed_material_and_reads_back_the_same(tmp_path):
+    from labflow.recipes._runtime.runner import run_recipe
+    from labflow.records import Material
+
+    csv = tmp_path / "m.csv"
+    csv.write_text("wavelength_um,n\n" + "".join(f"{w},{malitson(w):.6f}\n" for w in (0.45, 0.55, 0.65, 0.8)))
+    (rec,) = run_recipe(Store.create(tmp_path / "labstore"), "calibrate.material",
+                        {"file": str(csv), "name": "silica", "terms": 2}).outputs
+    typed = Material.from_record(rec)
+    assert typed.to_metadata() == rec.metadata and typed.description == f"{typed.quality['method']} of m.csv"
+    assert typed.quality is not None and typed.quality["n_points"] == 4
+    assert typed.params["valid_range"] == pytest.approx([0.45e-6, 0.8e-6], rel=1e-12)
+    lam = rec.read("wavelength_m")
+    np.testing.assert_allclose(typed.material().n(lam), rec.read("n_fitted"), rtol=1e-12)  # the stored fit
+    np.testing.assert_allclose(rec.read("n_fitted"), malitson(lam / 1e-6), atol=5e-4)

@@ -126,6 +126,17 @@ def test_a_patch_table_that_disagrees_with_the_image_is_refused(chain):
         wedge_from_table(wedge.read("gray"), extra, 1024, wedge.ref)
 
 
+def test_the_calibration_is_written_as_a_typed_contrast_curve_and_reads_back_the_same(chain):
+    from labflow.records import ContrastCurve as CurveRecord
+
+    *_, result = chain
+    (cal,) = result.outputs
+    typed = CurveRecord.from_record(cal)
+    assert typed.to_metadata() == cal.metadata and typed.calibration_type == "contrast_curve"
+    assert typed.curve().to_dict() == cal.metadata["params"]
+    assert typed.extra == {"erode_px": 0, "min_points": 5, "depth_sign": "depth = -height"}
+
+
 def test_contrast_curve_recovers_the_known_curve_within_the_noise(chain):
     store, wedge, scan, true_curve, result = chain
     (cal,) = result.outputs

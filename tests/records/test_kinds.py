@@ -108,3 +108,25 @@ def test_the_handoff_of_such_a_layout_exits_1_in_one_line_and_writes_nothing(sto
     assert "contradicts itself" in res.stderr and len(res.stderr.strip().splitlines()) == 1
     assert "Traceback" not in res.output and not out.exists()
     assert [r.kind for r in store.log()] == ["layout"]
+
+
+def test_a_calibration_subclass_is_of_its_own_type_made_or_read(store):
+    """A contrast curve or a material is made without naming its type, cannot be made of another, and
+    a stored calibration of another type is refused in one line."""
+    from labflow.errors import InputError
+
+    curve = records.ContrastCurve(params={"knots_gray": [0, 1]}, quality={"n_points": 2})
+    assert curve.to_metadata() == {"calibration_type": "contrast_curve", "params": {"knots_gray": [0, 1]},
+                                   "quality": {"n_points": 2}}
+    with pytest.raises(SchemaError, match=r"^a contrast curve has calibration_type 'contrast_curve', not "
+                                          r"'dispersion'$"):
+        records.ContrastCurve(params={}, calibration_type="dispersion")
+    with pytest.raises(SchemaError, match=r"metadata.quality: \[1\] is not of type 'object'"):
+        records.Material(params={}, quality=[1]).to_metadata()  # type: ignore[arg-type]
+    material = records.Material(params={"model": "cauchy"}, description="a fit")
+    rec = store.put("calibration", "m", material.to_metadata())
+    assert records.Material.from_record(rec) == material
+    assert records.Calibration.from_record(rec).calibration_type == "dispersion"
+    with pytest.raises(InputError, match=r"^calibration:m@1 is a dispersion calibration, not a contrast "
+                                         r"curve$"):
+        records.ContrastCurve.from_record(rec)
