@@ -60,9 +60,19 @@ def blur_bytes(side_px: int, sigma_px: float, batch: int) -> int:
 
 def physical_fit_bytes(layout_px: int, design_pitch: float, simulation_pitch: float, sigma: float,
                        n_layouts: int) -> int:
-    """:func:`blur_bytes` of the physical litho model fitted to ``n_layouts`` layouts of ``layout_px``²
-    writer pixels at ``design_pitch``, blurred on the simulation grid at ``simulation_pitch`` by a
-    Gaussian of standard deviation ``sigma`` (all metres), bytes."""
+    """:func:`blur_bytes` of the physical litho model fitted to ``n_layouts`` layouts, bytes.
+
+    Parameters
+    ----------
+    layout_px : int
+        Side of each layout, writer (design) pixels.
+    design_pitch, simulation_pitch : float
+        Writer pitch and the pitch of the simulation grid the blur runs on, metres.
+    sigma : float
+        Standard deviation of the Gaussian blur, metres.
+    n_layouts : int
+        Layouts blurred at once (the fit's full batch).
+    """
     side = int(layout_px * (design_pitch / simulation_pitch))
     return blur_bytes(side, sigma / simulation_pitch, n_layouts)
 

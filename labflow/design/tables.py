@@ -113,12 +113,21 @@ class Setup:
         return self.input_pitch / (self.r if r is None else r)
 
     def fits(self, input_pitch: Sequence[float], output_pitch: Sequence[float], r: int | None = None) -> bool:
-        """Whether a litho model stored for ``input_pitch`` → ``output_pitch`` (metres, one per axis)
-        maps this set-up's litho input at ratio ``r`` (default the set-up's): every axis within 1e-9
-        (relative) of :attr:`input_pitch` and of :meth:`output_pitch`."""
-        pairs = [(got, self.input_pitch) for got in input_pitch] + [(got, self.output_pitch(r))
-                                                                     for got in output_pitch]
-        return len(pairs) == 4 and all(math.isclose(got, want, rel_tol=1e-9) for got, want in pairs)
+        """Whether a litho model stored for ``input_pitch`` → ``output_pitch`` maps this set-up's litho
+        input at ratio ``r``: both axes of each within 1e-9 (relative) of :attr:`input_pitch` and of
+        :meth:`output_pitch`.
+
+        Parameters
+        ----------
+        input_pitch, output_pitch : sequence of float
+            The model's (dy, dx) input and output pitch, metres.
+        r : int, optional
+            The upsample ratio the set-up needs; default the set-up's ``r``.
+        """
+        if len(input_pitch) != 2 or len(output_pitch) != 2:
+            return False
+        want = [self.input_pitch] * 2 + [self.output_pitch(r)] * 2
+        return all(math.isclose(got, w, rel_tol=1e-9) for got, w in zip([*input_pitch, *output_pitch], want))
 
     @property
     def height_range(self) -> float:

@@ -92,8 +92,13 @@ def sha256_file(path: Path) -> str:
 
 
 def manifest_sha256(package: Path) -> str:
-    """sha256 (hex) of the bytes of the ``manifest.json`` in the package folder ``package``, as a
-    ``handoff`` record states it."""
+    """sha256 (hex) of the bytes of a package's ``manifest.json``, as a ``handoff`` record states it.
+
+    Parameters
+    ----------
+    package : Path
+        The package folder.
+    """
     return sha256_file(package / MANIFEST)
 
 

@@ -84,10 +84,22 @@ def _draw_cross(image: np.ndarray, cy: int, cx: int, size: int, width: int, gray
 
 
 def wedge_shape(shape: tuple[int, int], patch: int, gap: int, margin: int | None = None) -> tuple[int, int]:
-    """Size of the :func:`step_wedge` image, (rows, columns) in layout pixels.
+    """Size of the :func:`step_wedge` image: along each axis ``n`` patches with ``n - 1`` gaps between
+    them, inside a margin each side, ``2 margin + n (patch + gap) - gap``.
 
-    Along each axis ``n`` patches of side ``patch`` with ``n - 1`` gaps of ``gap`` between them,
-    inside a margin of ``margin`` (default ``2 * gap``) each side: ``2 margin + n (patch + gap) - gap``.
+    Parameters
+    ----------
+    shape : (int, int)
+        Patch grid (rows, columns).
+    patch, gap : int
+        Patch side and the gap between neighbouring patches, layout pixels.
+    margin : int, optional
+        Unexposed border around the grid, layout pixels; defaults to ``2 * gap``.
+
+    Returns
+    -------
+    (int, int)
+        Image rows and columns, layout pixels.
     """
     margin = 2 * gap if margin is None else margin
     rows, cols = shape
@@ -95,9 +107,17 @@ def wedge_shape(shape: tuple[int, int], patch: int, gap: int, margin: int | None
 
 
 def wedge_memory_bytes(shape: tuple[int, int], patch: int, gap: int) -> int:
-    """Peak memory of drawing and storing a :func:`step_wedge` (default margin), bytes: its uint16 image
-    twice, as drawn and as stored (4 B per pixel of :func:`wedge_shape`), and ~256 B of patch table per
-    patch."""
+    """Peak memory of drawing and storing a :func:`step_wedge` with the default margin, bytes: its uint16
+    image twice, as drawn and as stored (4 B per pixel of :func:`wedge_shape`), and ~256 B of patch
+    table per patch.
+
+    Parameters
+    ----------
+    shape : (int, int)
+        Patch grid (rows, columns).
+    patch, gap : int
+        Patch side and the gap between neighbouring patches, layout pixels.
+    """
     height, width = wedge_shape(shape, patch, gap)
     return 4 * height * width + 256 * shape[0] * shape[1]
 
