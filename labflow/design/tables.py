@@ -108,8 +108,13 @@ class Setup:
         return self.r * self.simulation_pitch
 
     def output_pitch(self, r: int | None = None) -> float:
-        """Output pitch of a litho model that upsamples :attr:`input_pitch` ``r`` times (default the
-        set-up's ``r``, whose output is the simulation grid), metres."""
+        """Output pitch of a litho model that upsamples :attr:`input_pitch` ``r`` times, metres.
+
+        Parameters
+        ----------
+        r : int, optional
+            The upsample ratio; default the set-up's ``r``, whose output is the simulation grid.
+        """
         return self.input_pitch / (self.r if r is None else r)
 
     def fits(self, input_pitch: Sequence[float], output_pitch: Sequence[float], r: int | None = None) -> bool:
