@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
+import jsonschema
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from labflow.cli import app
 from labflow.store import Store
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def malitson(lam_um):
@@ -79,10 +83,14 @@ def test_the_calibration_is_written_as_a_typed_material_and_reads_back_the_same(
     csv.write_text("wavelength_um,n\n" + "".join(f"{w},{malitson(w):.6f}\n" for w in (0.45, 0.55, 0.65, 0.8)))
     (rec,) = run_recipe(Store.create(tmp_path / "labstore"), "calibrate.material",
                         {"file": str(csv), "name": "silica", "terms": 2}).outputs
+    schema = json.loads((ROOT / "data_schema" / "calibration.v1.json").read_text())
+    jsonschema.Draft202012Validator(schema).validate(rec.metadata)
     typed = Material.from_record(rec)
     assert typed.to_metadata() == rec.metadata and typed.description == f"{typed.quality['method']} of m.csv"
     assert typed.quality is not None and typed.quality["n_points"] == 4
-    assert typed.params["valid_range"] == pytest.approx([0.45e-6, 0.8e-6], rel=1e-12)
     lam = rec.read("wavelength_m")
+    assert rec.arrays["wavelength_m"].units == "m"
+    assert typed.params["valid_range"] == [lam.min(), lam.max()]  # metres, as the stored wavelengths
+    assert typed.params["valid_range"] == pytest.approx([0.45e-6, 0.8e-6], rel=1e-12)
     np.testing.assert_allclose(typed.material().n(lam), rec.read("n_fitted"), rtol=1e-12)  # the stored fit
     np.testing.assert_allclose(rec.read("n_fitted"), malitson(lam / 1e-6), atol=5e-4)

@@ -11,6 +11,7 @@ import hashlib
 import json
 from pathlib import Path
 
+import jsonschema
 import numpy as np
 import pytest
 import torch
@@ -131,10 +132,20 @@ def test_the_calibration_is_written_as_a_typed_contrast_curve_and_reads_back_the
 
     *_, result = chain
     (cal,) = result.outputs
+    schema = json.loads((ROOT / "data_schema" / "calibration.v1.json").read_text())
+    jsonschema.Draft202012Validator(schema).validate(cal.metadata)
     typed = CurveRecord.from_record(cal)
     assert typed.to_metadata() == cal.metadata and typed.calibration_type == "contrast_curve"
     assert typed.curve().to_dict() == cal.metadata["params"]
     assert typed.extra == {"erode_px": 0, "min_points": 5, "depth_sign": "depth = -height"}
+    # the same SI values as the stored arrays: knots and depth per level in metres, exactly
+    curve = typed.curve()
+    assert cal.arrays["knots_depth_m"].units == cal.arrays["depth_per_level"].units == "m"
+    np.testing.assert_array_equal(curve.knots_depth, cal.read("knots_depth_m"))
+    np.testing.assert_array_equal(curve.forward(np.arange(1024)), cal.read("depth_per_level"))
+    # metres, not µm or nm: the saturated top of the known 1.6 µm curve, a patch median of standard
+    # error ≈ 0.13 nm here; 10 nm is loose for that and still refuses any unit slip (a factor 1e3)
+    assert curve.max_depth == pytest.approx(DEPTH, abs=10e-9)
 
 
 def test_contrast_curve_recovers_the_known_curve_within_the_noise(chain):
