@@ -384,11 +384,6 @@ MATHS_METHODS = {"mean", "sum", "std", "var", "median", "cumsum", "cumprod", "pr
                  "clip", "clamp", "reshape", "diff", "abs", "square", "sqrt", "exp", "log", "angle", "conj",
                  "norm", "percentile", "quantile", "argsort", "sort", "bincount", "fft", "interp"}
 ARITHMETIC = (ast.Add, ast.Sub, ast.Mult, ast.Div, ast.FloorDiv, ast.Mod, ast.Pow, ast.MatMult)
-ARITHMETIC_NOT_YET_MOVED = {
-    "design_lens": 1, "design_table_s2": 5, "handoff_export": 1, "layout_step_wedge": 8,
-}
-"""Recipe modules with arithmetic on computed values still in them (findings each may keep, never more):
-a count that falls is lowered here, a module that reaches none leaves the table."""
 
 
 def _dotted(node: ast.AST) -> str:
@@ -462,17 +457,13 @@ def test_recipes_only_wire_records():
     - it does no arithmetic on computed values: a ``+ - * / // % **`` whose two operands are both
       other than literals (``a * b``, ``gray * step``); one literal side is a unit conversion for a
       message (``f * 1e3``), a path (``out / "manifest.json"``) or a repetition (``[p] * 2``).
-      ``ARITHMETIC_NOT_YET_MOVED`` lists the modules whose arithmetic is still to move, and how much.
     """
     offenders = {}
     known = set(all_modules())
     for path in sorted(RECIPES.glob("*.py")):
         found = recipe_findings(path, known)
-        allowed = ARITHMETIC_NOT_YET_MOVED.get(path.stem, 0)
-        arithmetic = _arithmetic(found)
-        kept = [f for f in found if f not in arithmetic] + (arithmetic if len(arithmetic) != allowed else [])
-        if kept:
-            offenders[path.stem] = kept
+        if found:
+            offenders[path.stem] = found
     assert not offenders, offenders
 
 

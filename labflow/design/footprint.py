@@ -68,6 +68,25 @@ def blur_pitch_bytes(crop_px: int, ratio: int, sigma_m: float, output_pitch_m: S
     return blur_bytes(crop_px * ratio, sigma_m / min(output_pitch_m), batch)
 
 
+def physical_fit_bytes(layout_px: int, design_pitch: float, simulation_pitch: float, sigma: float,
+                       n_layouts: int) -> int:
+    """:func:`blur_bytes` of the physical litho model fitted to ``n_layouts`` layouts, bytes.
+
+    Parameters
+    ----------
+    layout_px : int
+        Side of each layout, writer (design) pixels.
+    design_pitch, simulation_pitch : float
+        Writer pitch and the pitch of the simulation grid the blur runs on, metres.
+    sigma : float
+        Standard deviation of the Gaussian blur, metres.
+    n_layouts : int
+        Layouts blurred at once (the fit's full batch).
+    """
+    side = int(layout_px * (design_pitch / simulation_pitch))
+    return blur_bytes(side, sigma / simulation_pitch, n_layouts)
+
+
 def hologram_pitch_bytes(design_px: int, design_pitch: float, simulation_pitch: float) -> int:
     """:func:`hologram_bytes` of a design at ``design_pitch`` simulated at ``simulation_pitch`` metres
     (0: on the design grid itself)."""

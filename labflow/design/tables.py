@@ -107,6 +107,33 @@ class Setup:
         """Litho-input pitch ``r · simulation_pitch``, metres."""
         return self.r * self.simulation_pitch
 
+    def output_pitch(self, r: int | None = None) -> float:
+        """Output pitch of a litho model that upsamples :attr:`input_pitch` ``r`` times, metres.
+
+        Parameters
+        ----------
+        r : int, optional
+            The upsample ratio; default the set-up's ``r``, whose output is the simulation grid.
+        """
+        return self.input_pitch / (self.r if r is None else r)
+
+    def fits(self, input_pitch: Sequence[float], output_pitch: Sequence[float], r: int | None = None) -> bool:
+        """Whether a litho model stored for ``input_pitch`` → ``output_pitch`` maps this set-up's litho
+        input at ratio ``r``: both axes of each within 1e-9 (relative) of :attr:`input_pitch` and of
+        :meth:`output_pitch`.
+
+        Parameters
+        ----------
+        input_pitch, output_pitch : sequence of float
+            The model's (dy, dx) input and output pitch, metres.
+        r : int, optional
+            The upsample ratio the set-up needs; default the set-up's ``r``.
+        """
+        if len(input_pitch) != 2 or len(output_pitch) != 2:
+            return False
+        want = [self.input_pitch] * 2 + [self.output_pitch(r)] * 2
+        return all(math.isclose(got, w, rel_tol=1e-9) for got, w in zip([*input_pitch, *output_pitch], want))
+
     @property
     def height_range(self) -> float:
         """``max_height``, or one 2π height at the wavelength, metres."""
@@ -119,7 +146,7 @@ class Setup:
 
     def stage(self, model: LithoModel, name: str) -> LithoStage:
         """``model`` on this set-up's grids (litho input → its own output pitch)."""
-        return LithoStage(model, self.input_pitch, self.input_pitch / model.scale, name)
+        return LithoStage(model, self.input_pitch, self.output_pitch(model.scale), name)
 
     def forward(self, stage: LithoStage, r: int | None = None) -> DesignForward:
         """The forward model of a design through ``stage``; ``r`` (default the set-up's) is checked."""
@@ -127,7 +154,7 @@ class Setup:
         if isinstance(stage.model, Conventional):  # the design grid is the simulation grid
             r, simulation = 1, self.design_pitch
         else:
-            simulation = self.input_pitch / r
+            simulation = self.output_pitch(r)
         return DesignForward(stage, self.design_pitch, self.material, self.wavelength, self.distance,
                              levels=self.level_table, simulation_pitch=simulation, r=r, tile=self.tile)
 
