@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import html
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,40 +67,52 @@ class Report:
         """A flagged line the reader must not miss (a clipped PSF core, a channel left out)."""
         self.parts.append(f'<p class="warning">&#9888; {html.escape(text)}</p>')
 
-    def _png(self, png: bytes, caption: str, width_px: int, pixelated: bool) -> None:
+    def _png(self, png: bytes, caption: str, width_px: int, pixelated: bool,
+             shown: list[dict] | None = None) -> None:
         data = base64.b64encode(png).decode()
         style = ' style="image-rendering:pixelated"' if pixelated else ""
-        self.parts.append(f'<figure><img width="{width_px}"{style} alt="{html.escape(caption)}" '
+        what = "" if shown is None else f" data-panels='{html.escape(json.dumps(shown), quote=True)}'"
+        self.parts.append(f'<figure><img width="{width_px}"{style}{what} alt="{html.escape(caption)}" '
                           f'src="data:image/png;base64,{data}"><figcaption>{html.escape(caption)}'
                           f"</figcaption></figure>")
+
+    def link(self, text: str, href: str, what: str = "") -> None:
+        """A paragraph linking to another page beside this one (``href`` relative to this page)."""
+        tail = f" {html.escape(what)}" if what else ""
+        self.parts.append(f'<p><a href="{html.escape(href, quote=True)}">{html.escape(text)}</a>{tail}</p>')
 
     def image(self, image: np.ndarray, caption: str, gamma: float = 1.0, width_px: int = 320,
               scale: tuple[float, float] | None = None) -> None:
         """An array as a gray image, min to max or on a given ``scale`` (black, white): images to be
-        compared share one."""
+        compared share one. Bare pixels, with neither scale bar nor colour bar: report pages show
+        fields with :meth:`figure` (:func:`labflow.report.figures.fields_figure`) instead."""
         self._png(png_bytes(image, gamma, scale), caption, width_px, pixelated=True)
 
     def plot(self, image: np.ndarray, caption: str) -> None:
         """A plot already rendered to 8-bit RGB pixels (a stored figure), shown as it is: its own
-        width and colours, neither resampled nor rescaled."""
-        self._png(encode_png(image), caption, int(image.shape[1]), pixelated=False)
+        width and colours, neither resampled nor rescaled. It is a chart: no image panels."""
+        self._png(encode_png(image), caption, int(image.shape[1]), pixelated=False, shown=[])
 
-    def figure(self, fig, caption: str, width_px: int = 720) -> None:
-        """A matplotlib figure, rendered to PNG at 100 dpi and embedded; the figure is closed."""
-        import io
-
+    def figure(self, fig, caption: str, width_px: int | None = None) -> None:
+        """A matplotlib figure, rendered to PNG at 100 dpi and embedded, shown at its own size unless
+        ``width_px`` is given; the figure is closed. The page states what each panel shows
+        (:func:`labflow.report.figures.panels`) in the image's ``data-panels``."""
         import matplotlib.pyplot as plt
 
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=100, metadata={"Software": None})
+        from labflow.report.figures import panels
+
+        fig.set_dpi(100)
+        shown = panels(fig)  # draws the figure once; its pixels are taken from that drawing
+        pixels = np.asarray(fig.canvas.buffer_rgba())[..., :3]
+        width = int(pixels.shape[1])
         plt.close(fig)
-        self._png(buf.getvalue(), caption, width_px, pixelated=False)
+        self._png(encode_png(pixels), caption, width_px or width, pixelated=False, shown=shown)
 
     def html(self) -> str:
-        """The whole page as one string: no scripts, no links, every image a data URI."""
+        """The whole page as one string: no scripts, every image a data URI, links only to pages beside it."""
         style = ("body{font-family:sans-serif;max-width:60em;margin:2em auto}"
                  "table{border-collapse:collapse}td,th{border:1px solid #999;padding:.2em .5em}"
-                 "figure{display:inline-block;margin:.5em}"
+                 "figure{display:inline-block;margin:.5em;max-width:100%}img{max-width:100%;height:auto}"
                  ".warning{background:#fff3cd;border-left:4px solid #d39e00;padding:.3em .6em}")
         return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(self.title)}"
                 f"</title><style>{style}</style></head><body><h1>{html.escape(self.title)}</h1>"

@@ -12,10 +12,15 @@ from collections.abc import Sequence
 _LENGTH_UNITS = ((1.0, "m"), (1e-3, "mm"), (1e-6, "µm"), (1e-9, "nm"))
 
 
+def length_unit(metres: float) -> tuple[float, str]:
+    """The largest unit (m, mm, µm, nm) in which ``metres`` is at least 1: (its size in metres, its name)."""
+    size = abs(metres)
+    return next(((s, u) for s, u in _LENGTH_UNITS if size >= s), _LENGTH_UNITS[-1])
+
+
 def length_text(metres: float) -> str:
     """A length with the largest unit (m, mm, µm, nm) in which it is at least 1, four digits."""
-    size = abs(metres)
-    scale, unit = next(((s, u) for s, u in _LENGTH_UNITS if size >= s), _LENGTH_UNITS[-1])
+    scale, unit = length_unit(metres)
     return f"{metres / scale:.4g} {unit}" if metres else "0 m"
 
 

@@ -109,7 +109,9 @@ def put_table(ctx: RunContext, name: str, table: str, result: TableResult, setup
     designs = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in result.designs.items()}
     seen = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in result.intensities.items()}
     title = title or f"Table {table[-2:].upper()}: PSNR (dB) of each design (column) under each model (row)"
-    page = cross_table_page(title, t.rows, t.columns, t.psnr_db, notes, designs, seen)
+    page = cross_table_page(title, t.rows, t.columns, t.psnr_db, notes, designs, seen, target=target,
+                            design_pitch_m=setup.design_pitch, wavelength_m=setup.wavelength,
+                            distance_m=setup.distance)
     pitch = (setup.design_pitch, setup.design_pitch)
     ctx.put("cross_evaluation", name[:128], {
         "description": title, "table": table, "rows": t.rows, "columns": t.columns, "psnr_db": t.psnr_db,
