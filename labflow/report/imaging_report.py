@@ -13,9 +13,12 @@ from typing import Any
 
 import numpy as np
 
+from labflow.report.figures import Quantity, add_colour_bar, shared_norm, show_field
 from labflow.report.html import Report
-from labflow.report.psf_report import _fmt, _pyplot
+from labflow.report.psf_report import _fmt, _pyplot, metric_cell
 from labflow.report.quantities import setting_text
+
+LARGEST_PEAK = Quantity("power per pixel", "largest peak = 1")
 
 
 def _colours(count: int) -> list:
@@ -25,22 +28,29 @@ def _colours(count: int) -> list:
     return [cmap(0.1 + 0.8 * i / max(count - 1, 1)) for i in range(count)]
 
 
+def _channel_cell(channel: Mapping[str, Any], key: str) -> str:
+    """One channel's metric for the table, or why it has none (no light in the window, an MTF above 0.5
+    to the last frequency)."""
+    if key == "mtf50_cy_per_mm" and not channel["window_energy"] > 0:
+        return "n/a: no light in the window"
+    return metric_cell(key, channel[key])
+
+
 def psf_figure(psfs: Mapping[str, np.ndarray], names: Sequence[str], pitch: float):
-    """PSF of every design (rows) and channel (columns) on the sensor's pixels, √ of one shared scale."""
+    """PSF of every design (rows) and channel (columns) on the sensor's pixels, √ of one shared scale,
+    with scale bars and one colour bar."""
     plt = _pyplot()
     rows, cols = len(psfs), len(names)
     fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols + 1.0, 2.5 * rows + 0.4), squeeze=False,
                              layout="constrained")
     top = max(float(p.max()) for p in psfs.values()) or 1.0
-    for i, (label, stack) in enumerate(psfs.items()):
-        m = stack.shape[-1]
-        half = m / 2 * pitch * 1e6
+    shown = {label: np.clip(stack / top, 0, None) for label, stack in psfs.items()}
+    norm = shared_norm(list(shown.values()), LARGEST_PEAK, gamma=0.5, low=0.0, high=1.0)
+    for i, (label, stack) in enumerate(shown.items()):
         for j, name in enumerate(names):
-            im = axes[i, j].imshow(np.sqrt(np.clip(stack[j] / top, 0, None)), cmap="magma", vmin=0, vmax=1,
-                                   extent=[-half, half, half, -half])
-            axes[i, j].set_title(f"{label}\n{name}", fontsize="small")
-            axes[i, j].set_xlabel("x (µm)", fontsize="small")
-    fig.colorbar(im, ax=axes, shrink=0.6, label="√(power / largest peak)")
+            im = show_field(axes[i, j], stack[j], (pitch, pitch), LARGEST_PEAK, norm, cmap="magma",
+                            centred=True, title=f"{label}\n{name}")
+    add_colour_bar(fig, im, axes, LARGEST_PEAK, shrink=0.6)
     return fig
 
 
@@ -153,8 +163,8 @@ def build(psfs: Mapping[str, np.ndarray], evaluated: Mapping[str, Mapping[str, A
                              ("window_energy", "energy on the PSF window", "1"),
                              ("mtf50_cy_per_mm", "MTF50", "cycles/mm")):
         for label in labels:
-            rows.append([title, unit, label,
-                         *(_fmt(evaluated[label]["channels"][n][key]) for n in names)])
+            rows.append([title, unit, label, *(_channel_cell(evaluated[label]["channels"][n], key)
+                                               for n in names)])
     rep.table(["quantity", "unit", "design", *names], rows)
     rep.heading("Chromatic consistency (supplement B.3; 0 when all channels are alike)")
     rep.table(["design", "L_energy_cst", "L_channel_cst", "L_cst", "worst peak", "worst encircled energy",

@@ -15,10 +15,12 @@ from typing import Any
 import numpy as np
 
 from labflow.capture.compare import Comparison
+from labflow.report.figures import Quantity, add_colour_bar, shared_norm, show_field
 from labflow.report.figures import pyplot as _pyplot
 from labflow.report.html import Report
 
 COLOURS = {"R": "tab:red", "G": "tab:green", "B": "tab:blue"}
+CHANNEL_PEAK = Quantity("energy per pixel", "channel peak = 1")
 
 
 @dataclass(frozen=True)
@@ -43,23 +45,21 @@ def _fmt(value: float, scale: float = 1.0, digits: int = 4) -> str:
 
 
 def psf_figure(cmp: Comparison):
-    """Measured (top) and simulated (bottom) PSF of each channel on the sensor's pixels, √ scale."""
+    """Measured (top) and simulated (bottom) PSF of each channel on the sensor's pixels, √ scale: both of a
+    channel on one colour scale (the brighter one's peak = 1), with scale bars."""
     plt = _pyplot()
     n = len(cmp.channels)
     fig, axes = plt.subplots(2, n, figsize=(3.2 * n + 0.6, 6.2), squeeze=False, layout="constrained")
+    pitch = (cmp.pitch_m[0], cmp.pitch_m[1])
     for j, ch in enumerate(cmp.channels):
-        h, w = ch.measured.shape
-        extent = [-w / 2 * cmp.pitch_m[1] * 1e6, w / 2 * cmp.pitch_m[1] * 1e6,
-                  h / 2 * cmp.pitch_m[0] * 1e6, -h / 2 * cmp.pitch_m[0] * 1e6]
         top = max(ch.measured.max(), ch.simulated.max())
-        for i, (label, image) in enumerate((("measured", ch.measured), ("simulated", ch.simulated))):
-            ax = axes[i, j]
-            im = ax.imshow(np.sqrt(np.clip(image / top, 0, None)), extent=extent, cmap="magma",
-                           vmin=0, vmax=1)
-            ax.set_title(f"{ch.channel} {label}")
-            ax.set_xlabel("x (µm)")
-            ax.set_ylabel("y (µm)")
-        fig.colorbar(im, ax=axes[:, j], shrink=0.8, label="√(energy / channel peak)")
+        pair = [(label, np.clip(image / top, 0, None))
+                for label, image in (("measured", ch.measured), ("simulated", ch.simulated))]
+        norm = shared_norm([image for _, image in pair], CHANNEL_PEAK, gamma=0.5, low=0.0, high=1.0)
+        for i, (label, image) in enumerate(pair):
+            im = show_field(axes[i, j], image, pitch, CHANNEL_PEAK, norm, cmap="magma", centred=True,
+                            title=f"{ch.channel} {label}")
+        add_colour_bar(fig, im, axes[:, j], CHANNEL_PEAK, shrink=0.8)
     return fig
 
 
@@ -100,18 +100,13 @@ def ee_figure(cmp: Comparison):
 
 
 def restoration_figure(rest: Restorations):
-    """The captured scene and its two restorations side by side, axes in mm on the sensor."""
+    """The captured scene and its two restorations side by side, axes in mm on the sensor, scale bars."""
     plt = _pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(12, 4.4), layout="constrained")
-    h, w = rest.captured.shape[:2]
-    extent = [0, w * rest.pitch_m[1] * 1e3, h * rest.pitch_m[0] * 1e3, 0]
     for ax, image, title in zip(axes, (rest.captured, rest.with_measured, rest.with_simulated),
                                 ("captured", "restored with the measured PSF",
                                  "restored with the simulated PSF")):
-        ax.imshow(image, extent=extent)
-        ax.set_title(title)
-        ax.set_xlabel("x (mm)")
-        ax.set_ylabel("y (mm)")
+        show_field(ax, image, rest.pitch_m, title=title)
     return fig
 
 
@@ -136,6 +131,18 @@ ROWS = (("MTF50 measured", "cycles/mm", "mtf50_measured_cy_per_mm", 1.0),
         ("80 % encircled-energy radius, measured", "µm", "ee80_radius_measured_m", 1e6),
         ("80 % encircled-energy radius, simulated", "µm", "ee80_radius_simulated_m", 1e6),
         ("simulated energy inside the crop", "1", "simulated_energy_in_window", 1.0))
+
+
+UNDEFINED = {"mtf50": "n/a: the MTF stays above 0.5 to the last frequency",
+             "ee": "n/a: not reached inside the crop"}
+"""What a metrics cell says where its metric does not apply, by the start of its key."""
+
+
+def metric_cell(key: str, value: float | None, scale: float = 1.0) -> str:
+    """A metric in a table, to four digits, or why it has no value (:data:`UNDEFINED`)."""
+    if value is not None and math.isfinite(value):
+        return _fmt(value, scale)
+    return next((why for start, why in UNDEFINED.items() if key.startswith(start)), "n/a")
 
 
 def build(cmp: Comparison, rest: Restorations | None, inputs: dict[str, Any],
@@ -171,7 +178,7 @@ def build(cmp: Comparison, rest: Restorations | None, inputs: dict[str, Any],
     rep.figure(ee_figure(cmp), "fraction of the energy within a radius of the centroid")
     rep.heading("Metrics")
     names = [c.channel for c in cmp.channels]
-    rows = [[label, unit, *(_fmt(data["channels"][c][key], scale) for c in names)]
+    rows = [[label, unit, *(metric_cell(key, data["channels"][c][key], scale) for c in names)]
             for label, unit, key, scale in ROWS]
     rep.table(["quantity", "unit", *names], rows)
     if cmp.consistency:

@@ -130,3 +130,31 @@ def test_a_dark_frame_brighter_than_the_capture_is_refused(small_lab):
     lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert result.exit_code == 2 and len(lines) == 1 and "dark frame is brighter than the capture" in lines[0]
     assert not page.exists() and len(store.log()) == before
+
+
+def _panels(fig):
+    from labflow.report.figures import panels, pyplot
+
+    shown = panels(fig)
+    norms = [im.norm for ax in fig.axes for im in ax.get_images()]
+    pyplot().close(fig)
+    return shown, norms
+
+
+def test_each_psf_has_a_scale_bar_and_measured_and_simulated_of_a_channel_share_one_colour_bar():
+    from labflow.report.psf_report import psf_figure
+
+    shown, norms = _panels(psf_figure(comparison()))
+    assert len(shown) == 6 and all(p["kind"] == "field" for p in shown)
+    assert [p["colour_key"] for p in shown] == ["energy per pixel (channel peak = 1)"] * 6
+    assert {p["scale_bar"] for p in shown} == {"50 µm"}              # 0.3 × 48 pixels of 4 µm = 57.6 µm
+    measured, simulated = norms[:3], norms[3:]                       # row by row: R, G, B each
+    assert all(m is s and (m.vmin, m.vmax) == (0.0, 1.0) for m, s in zip(measured, simulated))
+
+
+def test_the_restorations_are_pictures_with_scale_bars():
+    from labflow.report.psf_report import Restorations, restoration_figure
+
+    image = np.random.default_rng(1).integers(0, 255, (40, 60, 3), dtype=np.uint8)
+    shown, _ = _panels(restoration_figure(Restorations(image, image, image, 30.0, 1e-3, (4e-6, 4e-6))))
+    assert [(p["kind"], p["scale_bar"]) for p in shown] == [("picture", "50 µm")] * 3  # 0.3 × 240 µm
