@@ -304,12 +304,12 @@ def _run(demo: _Demo, say: Callable[[str], Any]) -> dict[str, Any]:
     root = demo.root
     bundle = export_bundle(demo.store, [lens["simulation"].id, litho["model"].id], root / "demo-bundle.h5")
     demo.wrote(root / "demo-bundle.h5")
-    report = demo.wrote(_report(demo, lens, calib, litho, hologram, verify, len(bundle), capture))
+    say("step 6 of 6: the lens layout handed to the writer (GDS and TIFF), read back and verified")
+    handoff = _handoff(demo, lens["layout"])
+    report = demo.wrote(_report(demo, lens, calib, litho, hologram, verify, len(bundle), capture, handoff))
     design_check = next(c for c in lens["psf_checks"]
                         if math.isclose(c["wavelength_m"], DESIGN_WAVELENGTH_M))
     metrics = dict(LithoModel.from_record(litho["model"]).metrics or {})
-    say("step 6 of 6: the lens layout handed to the writer (GDS and TIFF), read back and verified")
-    handoff = _handoff(demo, lens["layout"])
     return {"store": str(demo.store.root), "report": str(report), "bundle": str(root / "demo-bundle.h5"),
             "records": [r.id for r in demo.store.log()], "verified": bool(verify),
             "airy_check": design_check, "psf_checks": lens["psf_checks"],
@@ -369,9 +369,18 @@ def _litho_section(rep, store, litho: dict[str, LithoModel]) -> None:
 
 
 def _report(demo: _Demo, lens: dict, calib: dict, litho: dict, hologram: dict, verify, n_bundle: int,
-            capture: dict) -> Path:
+            capture: dict, handoff: dict) -> Path:
     from labflow.demo.hologram import hologram_section
+    from labflow.report.figures import (
+        HEIGHT_UM,
+        Quantity,
+        field_figure,
+        fields_figure,
+        gray_levels,
+        picture_figure,
+    )
     from labflow.report.html import Report
+    from labflow.report.quantities import length_text
 
     store = demo.store
     rep = Report("labflow demo: design, calibration and litho model on synthesised data")
@@ -379,10 +388,16 @@ def _report(demo: _Demo, lens: dict, calib: dict, litho: dict, hologram: dict, v
              f"{litho['model'].ref} --store {store.root}` prints the history of the litho model.")
     rep.heading("1. Contrast curve from a step wedge")
     reg = AfmScan.from_record(calib["scan"]).registration or {}
-    rep.image(calib["wedge"].read("gray"), f"{calib['wedge'].ref}: the step-wedge layout")
-    rep.image(calib["scan"].read("overlay"), f"registered scan (green) on the layout (magenta): "
-              f"NCC {reg['ncc']:.4f} (correlation, dimensionless), scale {reg['scale']:.4f} (the scan's true "
-              f"pitch over its nominal one; the synthetic piezo error is 0.985)")
+    wedge = calib["wedge"]
+    wedge_pitch = _pitch(wedge, "gray")
+    rep.figure(field_figure(wedge.read("gray"), wedge_pitch, gray_levels(LEVELS), cmap="gray",
+                            size_in=(5.6, 4.6)),
+               f"{wedge.ref}: the step-wedge layout, {length_text(wedge_pitch[1])} writer pixels")
+    rep.figure(picture_figure(calib["scan"].read("overlay"), wedge_pitch,
+                              {"layout": "#ff00ff", "registered scan": "#00ff00", "both": "#c0c0c0"}),
+               f"registered scan (green) on the layout (magenta), gray where they agree: NCC "
+               f"{reg['ncc']:.4f} (correlation, dimensionless), scale {reg['scale']:.4f} (the scan's true "
+               f"pitch over its nominal one; the synthetic piezo error is 0.985)")
     if "plot" in calib["curve"].arrays:
         rep.plot(calib["curve"].read("plot"), f"{calib['curve'].ref}: the fitted contrast curve")
     rep.text(f"RMS difference between the fitted curve and the true one over the levels between dead zone "
@@ -390,19 +405,23 @@ def _report(demo: _Demo, lens: dict, calib: dict, litho: dict, hologram: dict, v
              f"{calib['true_depth'].max() * 1e6:.2f} µm, 3 nm AFM noise per pixel).")
     rep.heading("2. A Fresnel lens: design, layout through the contrast curve, simulated PSF")
     design, layout, sim = lens["design"], lens["layout"], lens["simulation"]
-    h = design.read("height")
-    rep.image(h, f"{design.ref}: height 0 (black) to {h.max() * 1e6:.3f} µm, pitch "
-              f"{design.arrays['height'].pitch[0] * 1e6:g} µm")
+    h, pitch = design.read("height"), _pitch(design, "height")
+    rep.figure(field_figure(h, pitch, HEIGHT_UM, size_in=(5.6, 4.6)),
+               f"{design.ref}: height, {length_text(pitch[1])} pixels")
     quantisation_rms_m = (Layout.from_record(layout).extra or {})["quantisation_rms_m"]
-    rep.image(layout.read("gray"), f"{layout.ref}: gray levels through the measured contrast curve, "
-              f"quantisation RMS {quantisation_rms_m * 1e9:.2f} nm")
-    psf = sim.read("intensity")
+    rep.figure(field_figure(layout.read("gray"), _pitch(layout, "gray"), gray_levels(LEVELS), cmap="gray",
+                            size_in=(5.6, 4.6)),
+               f"{layout.ref}: gray levels through the measured contrast curve, quantisation RMS "
+               f"{quantisation_rms_m * 1e9:.2f} nm")
+    psf, psf_pitch = sim.read("intensity"), _pitch(sim, "intensity")
     cy, cx, crop = psf.shape[1] // 2, psf.shape[2] // 2, 40
     crops = psf[:, cy - crop:cy + crop, cx - crop:cx + crop]
-    for lam, image in zip(WAVELENGTHS_M, crops, strict=True):
-        rep.image(image, f"PSF at {lam * 1e9:.0f} nm, {2 * crop} µm square, intensity ** 0.5 on one scale "
-                  f"for the three (white: the brightest channel's peak)", gamma=0.5, width_px=220,
-                  scale=(0.0, float(crops.max())))
+    rep.figure(fields_figure({f"{lam * 1e9:.0f} nm": image / crops.max()
+                              for lam, image in zip(WAVELENGTHS_M, crops, strict=True)},
+                             psf_pitch, Quantity("intensity", "brightest peak = 1"), gamma=0.5,
+                             cmap="magma", centred=True, low=0.0, high=1.0),
+               f"PSF at each wavelength in the focal plane of {FOCAL_LENGTH_M * 1e3:g} mm, "
+               f"{length_text(2 * crop * psf_pitch[1])} square, intensity ** 0.5 on one scale for the three")
     rep.text("A diffractive lens focuses λ at f(λ) = f₀ λ₀ / λ, so only the design wavelength is in focus "
              "at this plane; there its first dark ring must sit at the Airy radius 1.22 λ f / D. A channel "
              "whose focus lies beyond the depth of focus, 2 λ (f / D)², from this plane has no Airy ring "
@@ -419,16 +438,38 @@ def _report(demo: _Demo, lens: dict, calib: dict, litho: dict, hologram: dict, v
     hologram_section(rep, hologram)
     rep.heading("5. The fabricated lens photographed, and compared with its simulation")
     m = capture["metrics"]
-    rep.text(f"{capture['record'].ref}: the measured-vs-simulated PSF report is {capture['html'].name} "
-             f"(metrics in {capture['json'].name}); `labflow lineage {capture['record'].ref} --store "
-             f"{store.root}` leads from it back to the step wedge.")
+    rep.link("The measured-vs-simulated PSF report", capture["html"].name,
+             f"({capture['record'].ref}; metrics in {capture['json'].name}): the PSFs, MTFs, encircled "
+             "energy and the restored test chart.")
+    rep.text(f"`labflow lineage {capture['record'].ref} --store {store.root}` leads from it back to the "
+             "step wedge.")
     rep.table(["channel", "MTF50 measured (cycles/mm)", "MTF50 simulated (cycles/mm)", "peak ratio", "NCC"],
               [[c, *(f"{v:.4g}" if v is not None else "n/a" for v in (
                   x["mtf50_measured_cy_per_mm"], x["mtf50_simulated_cy_per_mm"], x["peak_ratio"], x["ncc"]))]
                for c, x in m["channels"].items()])
+    rep.heading("6. The lens handed to the writer")
+    _handoff_section(rep, store, handoff, layout)
     rep.heading("Store")
     rep.table(["record", "id", "parents"], [[r.ref, r.short_id, ", ".join(p[:12] for p in r.parents) or "-"]
                                             for r in store.log()])
     rep.text(f"verify: {verify.checked} records checked, {len(verify.damaged)} damaged. Bundle of the "
              f"simulation, the litho model and all their ancestors: demo-bundle.h5 ({n_bundle} records).")
     return rep.write(demo.root / "report.html")
+
+
+def _pitch(record, name: str) -> tuple[float, float]:
+    """The pixel pitch (dy, dx) of a record's stored image ``name``, metres."""
+    dy, dx = record.arrays[name].pitch
+    return float(dy), float(dx)
+
+
+def _handoff_section(rep, store, handoff: dict, layout) -> None:
+    """The handoff step in the demo's report: the package's files, and its read-back verdict."""
+    record = store.get(handoff["record"])
+    package = Handoff.from_record(record)
+    rep.text(f"{record.ref}: {layout.ref} exported as a writer package in {package.package} (recipe "
+             f"handoff.export), then every file read back and compared with the stored layout pixel for "
+             f"pixel (`labflow handoff verify {package.package} --store {store.root}` does it again).")
+    rep.table(["file", "format", "size (kB)"],
+              [[f.path, f.format, f"{f.bytes / 1e3:.1f}"] for f in package.files])
+    (rep.text if handoff["verified"] else rep.warning)(f"Read back: {handoff['verdict']}")

@@ -23,12 +23,17 @@ STEPS = 80            # Adam steps per design, from a Gerchberg–Saxton start
 LR = 0.03             # Adam step, in units of one 2π height
 
 
-def target_image() -> np.ndarray:
-    """The target: the letters "LF" in white on black, (TARGET_PX, TARGET_PX) uint8."""
+def target_image(margin_px: int = 2) -> np.ndarray:
+    """The target: the letters "LF" in white on black, (TARGET_PX, TARGET_PX) uint8, as large as fits
+    centred with ``margin_px`` of black on every side."""
     import cv2
 
+    font, thick, room = cv2.FONT_HERSHEY_SIMPLEX, 2, TARGET_PX - 2 * margin_px - 2
+    scale = next(s for s in np.arange(1.0, 0.1, -0.05)
+                 if max(cv2.getTextSize("LF", font, s, thick)[0]) <= room)
+    (w, h), _ = cv2.getTextSize("LF", font, scale, thick)
     image = np.zeros((TARGET_PX, TARGET_PX), np.uint8)
-    cv2.putText(image, "LF", (1, 26), cv2.FONT_HERSHEY_SIMPLEX, 0.95, 255, 2)
+    cv2.putText(image, "LF", ((TARGET_PX - w) // 2, (TARGET_PX + h) // 2), font, scale, 255, thick)
     return image
 
 
@@ -56,7 +61,8 @@ def design_holograms(demo, models: dict[str, Any], material, wavelength_m: float
     dict
         ``designs`` (name → design record), ``target`` (record), ``table`` (a
         :class:`~labflow.design.crosseval.CrossTable`, rows = evaluation, columns = design) and
-        ``seconds`` (wall time of each design, s) and ``surface_error_m`` (RMS difference between the
+        ``seconds`` (wall time of each design, s), ``wavelength_m`` (the design wavelength, m) and
+        ``surface_error_m`` (RMS difference between the
         surface each model predicts for its own design and the truth's, m).
     """
     import cv2
@@ -98,27 +104,46 @@ def design_holograms(demo, models: dict[str, Any], material, wavelength_m: float
         error = {name: (evaluators[name].fabricate(h) - evaluators["truth"].fabricate(h))[8:-8, 8:-8]
                  for name, h in heights.items()}
     return {"designs": designs, "target": target, "table": table, "seconds": seconds,
+            "wavelength_m": wavelength_m,
             "surface_error_m": {name: float(e.square().mean().sqrt()) for name, e in error.items()}}
 
 
 def hologram_section(rep, result: dict[str, Any]) -> None:
     """The hologram step in the demo's report: target, designs, and the PSNR of each under each model."""
     from labflow.records import Design
+    from labflow.report.hologram_figures import (
+        clipped_peaks,
+        far_field_pitch,
+        heights_figure,
+        reconstructions_figure,
+    )
+    from labflow.report.quantities import length_text
 
     table, designs = result["table"], result["designs"]
-    rep.image(result["target"].read("intensity"),
-              f"{result['target'].ref}: the target, {TARGET_PX}² far-field pixels", width_px=160)
+    target = result["target"].read("intensity")
+    heights = {name: d.read("height") for name, d in designs.items()}
+    far = {name: d.read("intensity") for name, d in designs.items()}
+    pitch = far_field_pitch(next(iter(heights.values())).shape, DESIGN_PITCH_M, result["wavelength_m"],
+                            DISTANCE_M)
     rep.text(f"Each design is {DESIGN_PX}² pixels of {DESIGN_PITCH_M * 1e6:g} µm (writer gray levels of the "
              f"layouts the litho models learnt, up to one 2π depth), optimised by {STEPS} Adam steps of "
              f"supplement B.2's loss through one litho model (recipe design.hologram), then simulated "
              f"through every model: fabricated on the 0.5 µm grid, phase through the replica polymer, "
              f"Fraunhofer propagation to {DISTANCE_M * 1e3:g} mm. The last row fabricates it with the demo's "
              f"synthetic process itself (the truth the models were trained to imitate).")
-    for name, design in designs.items():
-        psnr_db = (Design.from_record(design).metrics or {})["psnr_db"]
-        rep.image(design.read("intensity"), f"{design.ref}: its far field through the {name} model it was "
-                  f"designed with, PSNR {psnr_db:.1f} dB, designed in "
-                  f"{result['seconds'][name]:.1f} s", width_px=160)
+    rep.figure(heights_figure(heights, DESIGN_PITCH_M),
+               f"each design's heights, named by the litho model it was designed through, "
+               f"{length_text(DESIGN_PITCH_M)} pixels, one colour scale")
+    rep.figure(reconstructions_figure(target, far, pitch),
+               f"{result['target'].ref}, the target ({TARGET_PX}² far-field pixels of "
+               f"{length_text(pitch[1])}), then each design's far field through the model it was designed "
+               f"with, scaled by B.2's α onto the target (what the PSNR compares); intensity ** 0.5 on one "
+               f"scale")
+    for text in clipped_peaks(target, far).values():
+        rep.warning(text)
+    rep.table(["design", "PSNR through its own model (dB)", "designed in (s)"],
+              [[designs[name].ref, f"{(Design.from_record(designs[name]).metrics or {})['psnr_db']:.1f}",
+                f"{result['seconds'][name]:.1f}"] for name in designs])
     rep.table(["evaluated under ↓ / designed through →", *table.columns],
               [[row, *(f"{v:.1f}" for v in values)] for row, values in zip(table.rows, table.psnr_db)])
     rep.text("PSNR in dB of the simulated far-field intensity against the target in its window, after the "

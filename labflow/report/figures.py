@@ -41,6 +41,11 @@ HEIGHT_NM = Quantity("height", "nm", 1e-9)
 HEIGHT_UM = Quantity("height", "µm", 1e-6)
 
 
+def gray_levels(levels: int) -> Quantity:
+    """The writer's gray level of ``levels`` (0 to ``levels`` − 1) as a colour bar's quantity."""
+    return Quantity("gray level", f"0 to {levels - 1}")
+
+
 def pyplot():
     """``matplotlib.pyplot`` on the non-interactive Agg backend."""
     import matplotlib
@@ -234,6 +239,37 @@ def fields_figure(images: dict[str, np.ndarray], pitch_m: tuple[float, float], q
                         0.15 / size[0], high_in / size[1]))
     above = high is not None and any(float(np.max(i)) > high for i in images.values())
     fig.colorbar(im, cax=cax, label=quantity.label, extend="max" if above else "neither")
+    return fig
+
+
+def picture_figure(image: np.ndarray, pitch_m: tuple[float, float], key: dict[str, str] | None = None,
+                   title: str | None = None, size_in: tuple[float, float] = (5.2, 4.4)):
+    """An RGB picture with physical axes and a scale bar, its colours named in a legend.
+
+    Parameters
+    ----------
+    image : numpy.ndarray
+        ``(rows, columns, 3)`` uint8 RGB.
+    pitch_m : (float, float)
+        Pixel pitch (dy, dx), metres.
+    key : dict of str to str, optional
+        What each colour means: label → matplotlib colour (e.g. ``{"layout": "#ff00ff"}``).
+    title : str, optional
+        Panel title.
+    size_in : (float, float)
+        Figure (width, height), inches.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.patches import Patch
+
+    fig, ax = pyplot().subplots(figsize=size_in, layout="constrained")
+    show_field(ax, image, pitch_m, title=title)
+    if key:
+        ax.legend(handles=[Patch(color=c, label=label) for label, c in key.items()], loc="upper left",
+                  fontsize="small", framealpha=0.8)
     return fig
 
 
