@@ -31,13 +31,18 @@ def _far_fields() -> dict[str, np.ndarray]:
     return {"nearest": spike, "neural": good}
 
 
-@pytest.fixture(scope="module")
-def page() -> str:
+def table_page() -> str:
+    """A Table S2 page of two designs, one of them with a zero-order spike."""
     heights = {c: np.random.default_rng(2).uniform(0, 1.2e-6, (16, 16)) for c in ("nearest", "neural")}
     return cross_table_page("Table S2", ["nearest", "neural", "true"], ["nearest", "neural"],
                             [[15.0, 7.0], [4.0, 14.0], [3.9, 13.6]], ["Design pitch 2 µm."], heights,
                             _far_fields(), target=_target(), design_pitch_m=2e-6, wavelength_m=633e-9,
                             distance_m=0.1)
+
+
+@pytest.fixture(scope="module")
+def page() -> str:
+    return table_page()
 
 
 def test_the_page_shows_heights_and_far_fields_with_their_bars_and_the_target_first(page):
