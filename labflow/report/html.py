@@ -11,6 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
+PAGE_PX = 1060
+"""The page's widest content, CSS pixels: a figure up to :data:`FIGURE_PX` wide is drawn at its own size."""
+FIGURE_PX = PAGE_PX - 20  # a figure's margins: .5em on each side
+
 
 def png_bytes(image: np.ndarray, gamma: float = 1.0, scale: tuple[float, float] | None = None) -> bytes:
     """An image scaled to 0..255 (min to max, or ``scale`` = (black, white) clipped, then ``** gamma``)
@@ -110,7 +114,7 @@ class Report:
 
     def html(self) -> str:
         """The whole page as one string: no scripts, every image a data URI, links only to pages beside it."""
-        style = ("body{font-family:sans-serif;max-width:60em;margin:2em auto}"
+        style = (f"body{{font-family:sans-serif;max-width:{PAGE_PX}px;margin:2em auto}}"
                  "table{border-collapse:collapse}td,th{border:1px solid #999;padding:.2em .5em}"
                  "figure{display:inline-block;margin:.5em;max-width:100%}img{max-width:100%;height:auto}"
                  ".warning{background:#fff3cd;border-left:4px solid #d39e00;padding:.3em .6em}")

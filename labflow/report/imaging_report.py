@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from labflow.report.figures import Quantity, add_colour_bar, shared_norm, show_field
-from labflow.report.html import Report
+from labflow.report.html import FIGURE_PX, Report
 from labflow.report.psf_report import _fmt, _pyplot, metric_cell
 from labflow.report.quantities import setting_text
 
@@ -26,6 +26,11 @@ def _colours(count: int) -> list:
 
     cmap = matplotlib.colormaps["turbo"]
     return [cmap(0.1 + 0.8 * i / max(count - 1, 1)) for i in range(count)]
+
+
+def _row_size(panels: int) -> tuple[float, float]:
+    """(width, height) in inches of a row of ``panels`` plots, 4.2 inches each at most, within the page."""
+    return min(4.2 * panels, FIGURE_PX / 100), 3.6
 
 
 def _channel_cell(channel: Mapping[str, Any], key: str) -> str:
@@ -41,8 +46,9 @@ def psf_figure(psfs: Mapping[str, np.ndarray], names: Sequence[str], pitch: floa
     with scale bars and one colour bar."""
     plt = _pyplot()
     rows, cols = len(psfs), len(names)
-    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols + 1.0, 2.5 * rows + 0.4), squeeze=False,
-                             layout="constrained")
+    side = min(2.6, (FIGURE_PX / 100 - 1.0) / cols)  # inches a panel, the figure within the page
+    fig, axes = plt.subplots(rows, cols, figsize=(side * cols + 1.0, 0.96 * side * rows + 0.4),
+                             squeeze=False, layout="constrained")
     top = max(float(p.max()) for p in psfs.values()) or 1.0
     shown = {label: np.clip(stack / top, 0, None) for label, stack in psfs.items()}
     norm = shared_norm(list(shown.values()), LARGEST_PEAK, gamma=0.5, low=0.0, high=1.0)
@@ -59,7 +65,7 @@ def mtf_figure(psfs: Mapping[str, np.ndarray], names: Sequence[str], pitch: floa
     from labflow.capture.mtf import psf_mtf
 
     plt = _pyplot()
-    fig, axes = plt.subplots(1, len(psfs), figsize=(4.2 * len(psfs), 3.6), squeeze=False, sharey=True,
+    fig, axes = plt.subplots(1, len(psfs), figsize=_row_size(len(psfs)), squeeze=False, sharey=True,
                              layout="constrained")
     colours = _colours(len(names))
     for ax, (label, stack) in zip(axes[0], psfs.items()):
@@ -82,7 +88,7 @@ def ee_figure(psfs: Mapping[str, np.ndarray], names: Sequence[str], pitch: float
     from labflow.capture.compare import encircled_energy
 
     plt = _pyplot()
-    fig, axes = plt.subplots(1, len(psfs), figsize=(4.2 * len(psfs), 3.6), squeeze=False, sharey=True,
+    fig, axes = plt.subplots(1, len(psfs), figsize=_row_size(len(psfs)), squeeze=False, sharey=True,
                              layout="constrained")
     colours = _colours(len(names))
     for ax, (label, stack) in zip(axes[0], psfs.items()):
@@ -147,14 +153,13 @@ def build(psfs: Mapping[str, np.ndarray], evaluated: Mapping[str, Mapping[str, A
         rep.warning(text)
     rep.table(["setting", "value"], [[k, setting_text(k, v)] for k, v in settings.items()])
     rep.heading("PSFs per channel")
-    rep.figure(psf_figure(psfs, names, pitch), "PSF of each design (rows) and channel (columns)",
-               width_px=900)
+    rep.figure(psf_figure(psfs, names, pitch), "PSF of each design (rows) and channel (columns)")
     rep.heading("MTF")
     rep.figure(mtf_figure(psfs, names, pitch), "radial MTF of the sensor PSF, pixel aperture included; "
-               "grey: 0.5", width_px=900)
+               "grey: 0.5")
     rep.heading("Encircled energy")
     rep.figure(ee_figure(psfs, names, pitch, radius), f"energy within a radius of the axis; grey: the "
-               f"reported radius {radius * 1e6:.3g} µm", width_px=900)
+               f"reported radius {radius * 1e6:.3g} µm")
     rep.heading("Per channel")
     labels = list(evaluated)
     rows = []

@@ -102,7 +102,7 @@ def ee_figure(cmp: Comparison):
 def restoration_figure(rest: Restorations):
     """The captured scene and its two restorations side by side, axes in mm on the sensor, scale bars."""
     plt = _pyplot()
-    fig, axes = plt.subplots(1, 3, figsize=(12, 4.4), layout="constrained")
+    fig, axes = plt.subplots(1, 3, figsize=(10.2, 3.9), layout="constrained")
     for ax, image, title in zip(axes, (rest.captured, rest.with_measured, rest.with_simulated),
                                 ("captured", "restored with the measured PSF",
                                  "restored with the simulated PSF")):
@@ -194,7 +194,7 @@ def build(cmp: Comparison, rest: Restorations | None, inputs: dict[str, Any],
         rep.text("No scene capture was given, so there is no restoration to compare.")
     else:
         rep.figure(restoration_figure(rest), "Wiener inverse filtering per channel in linear RGB, then the "
-                   "B.5 ISP for display", width_px=900)
+                   "B.5 ISP for display")
         rep.table(["quantity", "unit", "value"],
                   [["PSNR between the two restorations (linear RGB, peak 1)", "dB", _fmt(rest.psnr_db)],
                    ["Wiener noise-to-signal ratio K", "1", _fmt(rest.nsr)]])

@@ -27,6 +27,7 @@ import pytest
 IMAGES_JS = "JSON.stringify([...document.images].map(i => [i.complete, i.naturalWidth, i.alt]))"
 PIXELS_JS = r"""JSON.stringify([...document.images].map(img => {
   const out = {complete: img.complete, width: img.naturalWidth, alt: img.alt,
+               drawn: img.getBoundingClientRect().width,
                panels: img.dataset.panels === undefined ? null : JSON.parse(img.dataset.panels)};
   if (!img.complete || !img.naturalWidth) return out;
   const canvas = document.createElement('canvas');
@@ -188,6 +189,9 @@ def image_problems(n: int, img: dict) -> list[str]:
         found.append(f"{name} is blank: {img['whole']}")
     if img["panels"] is None:
         return [*found, f"{name} is bare pixels: it says nothing of what it shows (no data-panels)"]
+    if abs(img["drawn"] - img["width"]) > 0.5:
+        found.append(f"{name} is drawn {img['drawn']:g} px wide, not at its own {img['width']} px "
+                     "(resampled)")
     for k, (panel, inside) in enumerate(zip(img["panels"], img["inside"])):
         if not panel["scale_bar"]:
             found.append(f"{name} panel {k} ({panel['kind']}) has no scale bar")
@@ -201,7 +205,8 @@ def image_problems(n: int, img: dict) -> list[str]:
 def check_pages(pages: list[Path], profile: Path) -> dict[str, list[str]]:
     """Every page in one headless chromium: per page, its console errors, failed loads, broken links to
     files beside it, and each image that did not decode, is blank (whole, or inside a field panel),
-    is bare pixels, or shows a field without its scale bar or colour bar."""
+    is bare pixels, is drawn at another width than its own (resampled), or shows a field without its
+    scale bar or colour bar."""
     from urllib.parse import unquote, urlparse
 
     browser = DevTools(_chromium(), profile)
@@ -277,20 +282,22 @@ def test_the_page_check_finds_blank_bare_and_unlabelled_images_broken_links_and_
     rep.figure(fig, "3: no scale bar")
     rep.figure(field_figure(np.zeros((48, 64)), (1e-6, 1e-6), HEIGHT_NM), "4: a blank field")
     rep.image(field, "5: bare pixels")
+    rep.figure(field_figure(field, (1e-6, 1e-6), HEIGHT_NM), "6: shrunk", width_px=240)
     rep.link("a page that is not there", "missing.html")
     rep.parts.append("<script>console.error('planted')</script>")
     page = rep.write(tmp_path / "planted.html")
     (problems,) = check_pages([page], tmp_path / "profile").values()
-    by_image = {n: [p for p in problems if p.startswith(f"image {n} ")] for n in range(6)}
+    by_image = {n: [p for p in problems if p.startswith(f"image {n} ")] for n in range(7)}
     assert by_image[0] == []
     assert len(by_image[1]) == 1 and "is blank" in by_image[1][0]
     assert len(by_image[2]) == 1 and "without its colour bar" in by_image[2][0]
     assert len(by_image[3]) == 1 and "no scale bar" in by_image[3][0]
     assert len(by_image[4]) == 1 and "blank inside" in by_image[4][0]
     assert len(by_image[5]) == 1 and "bare pixels" in by_image[5][0]
+    assert len(by_image[6]) == 1 and "drawn 240 px wide, not at its own" in by_image[6][0]
     assert any("missing.html" in p and "leads nowhere" in p for p in problems)
     assert any("planted" in p and p.startswith("console") for p in problems)
-    assert len(problems) == 7, problems
+    assert len(problems) == 8, problems
 
 
 @pytest.mark.slow
