@@ -81,7 +81,7 @@ def run(ctx: RunContext, p: Params) -> None:
     """Table S2: a hologram designed through each of four litho models, scored under each and the truth."""
     import torch
 
-    from labflow.design.tables import PAPER_S2, Designing, Setup, Training, table_s2
+    from labflow.design.tables import Designing, Setup, Training, table_s2
     from labflow.litho.train import TrainConfig
     from labflow.optics import get_material
     from labflow.recipes._runtime.params import as_config
@@ -103,11 +103,19 @@ def run(ctx: RunContext, p: Params) -> None:
                       physical=physical, progress=ctx.progress)
     truth = {"process": "labflow.synthetic.true_litho", **truth_model.config}
     models = {k: put_model(ctx, f"{p.name}-{k}", k, m, truth) for k, m in result.models.items()}
-    notes = [f"Rows: the model each design is evaluated under ('true': the synthetic true process); columns: "
-             f"the model it was designed through. Design pitch {p.design_pitch_m:.3g} m, simulation pitch "
-             f"{p.simulation_pitch_m:.3g} m, r = {p.r}, {p.levels} levels, {p.material} at "
-             f"{p.wavelength_m:.4g} m, {designing.design_px} px designs, {p.steps} Adam steps.",
-             f"The supplement's Table S2 (real fabrication, no true row), dB, rows in this order: "
-             f"{'; '.join(map(str, PAPER_S2))}."]
     put_table(ctx, p.name, "table_s2", result, setup, target, [target_id, *models.values()], models, truth,
-              as_config(p), notes)
+              as_config(p), notes(p, designing.design_px))
+
+
+def notes(p: Params, design_px: int) -> list[str]:
+    """The paragraphs under the table: what its rows and columns are, its settings with their units, and
+    the supplement's figures."""
+    from labflow.design.tables import PAPER_S2
+    from labflow.report.quantities import length_text
+
+    return [f"Rows: the model each design is evaluated under ('true': the synthetic true process); columns: "
+            f"the model it was designed through. Design pitch {length_text(p.design_pitch_m)}, simulation "
+            f"pitch {length_text(p.simulation_pitch_m)}, r = {p.r}, {p.levels} levels, {p.material} at "
+            f"{length_text(p.wavelength_m)}, {design_px} px designs, {p.steps} Adam steps.",
+            f"The supplement's Table S2 (real fabrication, no true row), dB, rows in this order: "
+            f"{'; '.join(map(str, PAPER_S2))}."]

@@ -28,7 +28,7 @@ def run(ctx: RunContext, p: Params) -> None:
     """Table S3: neural models at each r; designs scored at their own r, the standard r and by the truth."""
     import torch
 
-    from labflow.design.tables import PAPER_S3, Designing, Setup, Training, table_s3
+    from labflow.design.tables import Designing, Setup, Training, table_s3
     from labflow.litho.train import TrainConfig
     from labflow.optics import get_material
     from labflow.recipes._runtime.params import as_config
@@ -52,12 +52,19 @@ def run(ctx: RunContext, p: Params) -> None:
     models = {name: put_model(ctx, f"{p.name}-{name}", "neural", m, process)
               for name, m in result.models.items()}
     title = "Table S3: PSNR (dB) of designs made at each r (column) at their own r, the standard r, the truth"
-    notes = [f"Columns: the r of the neural model a design was made through. Rows: evaluated by that "
-             f"model ('same'), by the r = {p.standard_r} model ('{p.standard_r}x', the paper's standard), "
-             f"and "
-             f"by the synthetic true process at r = {p.standard_r} ('true'). Litho input pitch "
-             f"{setup.input_pitch:.3g} m, design pitch {p.design_pitch_m:.3g} m, {designing.design_px} px "
-             f"designs, {p.steps} Adam steps.",
-             f"The supplement's Table S3 (r = 2, 4, 8, 10), dB: same {PAPER_S3[0]}, 10× {PAPER_S3[1]}."]
     put_table(ctx, p.name, "table_s3", result, setup, target, [target_id, *models.values()], models, process,
-              as_config(p), notes, title)
+              as_config(p), notes(p, setup.input_pitch, designing.design_px), title)
+
+
+def notes(p: Params, input_pitch_m: float, design_px: int) -> list[str]:
+    """The paragraphs under the table: what its rows and columns are, its settings with their units, and
+    the supplement's figures."""
+    from labflow.design.tables import PAPER_S3
+    from labflow.report.quantities import length_text
+
+    return [f"Columns: the r of the neural model a design was made through. Rows: evaluated by that model "
+            f"('same'), by the r = {p.standard_r} model ('{p.standard_r}x', the paper's standard), and by "
+            f"the synthetic true process at r = {p.standard_r} ('true'). Litho input pitch "
+            f"{length_text(input_pitch_m)}, design pitch {length_text(p.design_pitch_m)}, {design_px} px "
+            f"designs, {p.steps} Adam steps.",
+            f"The supplement's Table S3 (r = 2, 4, 8, 10), dB: same {PAPER_S3[0]}, 10× {PAPER_S3[1]}."]

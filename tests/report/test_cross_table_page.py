@@ -71,3 +71,14 @@ def test_a_far_field_on_the_target_scale_is_the_one_the_psnr_compares():
     scaled = on_target_scale(intensity, target)
     alpha = (intensity * target / 2).sum() / (intensity**2).sum()   # B.2's α onto the peak-1 target
     np.testing.assert_allclose(scaled, alpha * intensity, rtol=1e-6)
+
+
+def test_the_table_pages_notes_give_pitches_and_wavelength_in_the_units_a_person_writes():
+    """They read ``Design pitch 2e-06 m`` before."""
+    from labflow.recipes import design_table_s2, design_table_s3
+
+    s2 = " ".join(design_table_s2.notes(design_table_s2.Params(design_pitch_m=2e-6, simulation_pitch_m=0.5e-6,
+                                                                 wavelength_m=633e-9), 16))
+    assert "Design pitch 2 µm, simulation pitch 500 nm" in s2 and "at 633 nm" in s2 and "e-0" not in s2
+    s3 = " ".join(design_table_s3.notes(design_table_s3.Params(design_pitch_m=2e-6), 0.2e-6, 16))
+    assert "Litho input pitch 200 nm, design pitch 2 µm" in s3 and "e-0" not in s3
