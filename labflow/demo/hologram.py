@@ -24,16 +24,19 @@ LR = 0.03             # Adam step, in units of one 2π height
 
 
 def target_image(margin_px: int = 2) -> np.ndarray:
-    """The target: the letters "LF" in white on black, (TARGET_PX, TARGET_PX) uint8, as large as fits
-    centred with ``margin_px`` of black on every side."""
+    """The target: the letters "LF" in white on black, (TARGET_PX, TARGET_PX) uint8, drawn whole and
+    stretched to fill the frame but ``margin_px`` of black on every side."""
     import cv2
 
-    font, thick, room = cv2.FONT_HERSHEY_SIMPLEX, 2, TARGET_PX - 2 * margin_px - 2
-    scale = next(s for s in np.arange(1.0, 0.1, -0.05)
-                 if max(cv2.getTextSize("LF", font, s, thick)[0]) <= room)
-    (w, h), _ = cv2.getTextSize("LF", font, scale, thick)
+    font, side = cv2.FONT_HERSHEY_SIMPLEX, TARGET_PX - 2 * margin_px
+    (w, h), _ = cv2.getTextSize("LF", font, 1.0, 2)
+    text = np.zeros((h + 4, w + 4), np.uint8)
+    cv2.putText(text, "LF", (2, h + 2), font, 1.0, 255, 2)
+    rows, cols = np.nonzero(text)
+    letters = text[rows.min():rows.max() + 1, cols.min():cols.max() + 1]
     image = np.zeros((TARGET_PX, TARGET_PX), np.uint8)
-    cv2.putText(image, "LF", ((TARGET_PX - w) // 2, (TARGET_PX + h) // 2), font, scale, 255, thick)
+    image[margin_px:-margin_px, margin_px:-margin_px] = cv2.resize(letters, (side, side),
+                                                                  interpolation=cv2.INTER_NEAREST)
     return image
 
 
