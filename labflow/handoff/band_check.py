@@ -1,8 +1,9 @@
 """A package's layout file checked band by band: rectangles painted a band of rows at a time and each band
 compared with the layout's as it is made, so no whole-layout raster is ever held.
 
-:func:`gds_bands` reads a GDSII file of rectangles in bulk (:mod:`labflow.io.gds_bulk`, numpy over
-the record stream) and paints them onto the pitch grid one band at a time: each rectangle adds +1
+:func:`vector_bands` reads a GDSII file of rectangles (:mod:`labflow.io.gds_bulk`) or an OASIS file
+(:mod:`labflow.io.oasis_bulk`) in bulk, numpy over the record stream, and paints the rectangles
+onto the pitch grid one band at a time: each rectangle adds +1
 at two corners and -1 at the other two of a difference grid (one ``bincount`` per band), whose two
 cumulative sums give each pixel's cover count and level. :class:`Summary` takes bands in order
 from any reader (the bitmaps' too) and keeps what the verdict needs: the content hash, the pixels
@@ -19,8 +20,9 @@ from __future__ import annotations
 
 import hashlib
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,7 +30,8 @@ import numpy as np
 from labflow.errors import InputError
 from labflow.handoff.grid import MAX_EXTENT_M, Grid
 from labflow.handoff.manifest import PREVIEW_PX, LayoutSource
-from labflow.io.gds_bulk import NotBulk, Scanned, scan
+from labflow.io import oasis_bulk
+from labflow.io.gds_bulk import NotBulk, scan
 
 BAND_PIXELS = 1 << 24
 CORNERS = 1 << 22  # rectangle corners summed at once (24 bytes each)
@@ -122,42 +125,79 @@ class Summary:
         return str(self.sha256.hexdigest())
 
 
-def _placed(sc: Scanned) -> list[tuple[str, int, int]]:
+@dataclass
+class _Reader:
+    """A vector file scanned by its bulk reader: the top cell, each cell's placements and pieces of
+    rectangles, and how to read a piece (batches of ``(x0, y0, x1, y1, layer, datatype)`` in nm)."""
+
+    top: str
+    cells: int
+    references: int
+    refs: Callable[[str], list[tuple[str, int, int]]]
+    pieces: Callable[[str], list[Any]]
+    read: Callable[[Any, str], Iterator[tuple[np.ndarray, ...]]]
+    unit_problem: str | None
+
+
+def _gds_reader(path: Path, cap: int) -> _Reader:
+    sc = scan(path)
+    units = None
+    if not (np.isclose(sc.unit_m, 1e-6) and np.isclose(sc.precision_m, 1e-9)):
+        units = (f"units are {sc.unit_m:g} m user / {sc.precision_m:g} m database; the manifest says "
+                 f"1 µm / 1 nm")
+    return _Reader(sc.top, len(sc.cells), sc.references, lambda name: sc.cells[name].refs, sc.pieces,
+                   lambda piece, name: iter([sc.read(*piece)]), units)
+
+
+def _oasis_reader(path: Path, cap: int) -> _Reader:
+    sc = oasis_bulk.scan(path, cap)
+    units = None if np.isclose(sc.precision_m, 1e-9) else f"database unit is {sc.precision_m:g} m, not 1 nm"
+    return _Reader(sc.top, len(sc.cells), sc.references, lambda name: sc.cells[name].refs,
+                   lambda name: sc.cells[name].pieces, sc.read, units)
+
+
+def _placed(rd: _Reader) -> list[tuple[str, int, int]]:
     """(cell, x nm, y nm) of every placement of a cell with rectangles: the top cell at the origin,
     then each reference."""
-    top = sc.cells[sc.top]
-    return [(sc.top, 0, 0)] * bool(top.runs) + [r for r in top.refs if sc.cells[r[0]].runs]
+    return [(rd.top, 0, 0)] * bool(rd.pieces(rd.top)) + [r for r in rd.refs(rd.top) if rd.pieces(r[0])]
 
 
 def gds_bands(path, manifest: dict[str, Any], table: dict[tuple[int, int], int], problems: list[str],
               reply: dict[str, Any]) -> Iterator[tuple[int, np.ndarray]]:
-    """The gray levels of a GDSII file of rectangles, a band of rows at a time, checked as they come.
+    """:func:`vector_bands` of a GDSII file."""
+    return vector_bands(path, "gds", manifest, table, problems, reply)
+
+
+def vector_bands(path, fmt: str, manifest: dict[str, Any], table: dict[tuple[int, int], int],
+                 problems: list[str], reply: dict[str, Any]) -> Iterator[tuple[int, np.ndarray]]:
+    """The gray levels of a GDSII or OASIS file of rectangles, a band of rows at a time, checked as
+    they come.
 
     The structure and the DWL 66 rules are checked into ``problems`` (worded as
     :mod:`labflow.handoff.vector_check` words them) and the counts into ``reply`` (``polygons``,
     ``vertices``, ``per_level``, ``top_cell``, ``cells``, ``references``); the bands stop at the first
-    problem.
+    problem. An OASIS file is read by :mod:`labflow.io.oasis_bulk` only: what it does not read is a
+    problem, never a reason to read the file another way.
 
     Raises
     ------
     NotBulk
-        Before any band, when the file holds more than rectangles in plain cells (the caller then
+        Before any band, when a GDSII file holds more than rectangles in plain cells (the caller then
         reads it with gdstk).
     """
     h, w = (int(v) for v in manifest["size_px"])
     grid = Grid.from_layout((h, w), tuple(manifest["pitch_m"]))
     py, px = grid.pitch
     try:
-        sc = scan(path)
+        rd = (_gds_reader if fmt == "gds" else _oasis_reader)(Path(path), h * w)
     except InputError as e:
         problems.append(str(e).split(": ", 1)[-1])
         return
-    reply.update(top_cell=sc.top, cells=len(sc.cells), references=sc.references)
-    if not (np.isclose(sc.unit_m, 1e-6) and np.isclose(sc.precision_m, 1e-9)):
-        problems.append(f"units are {sc.unit_m:g} m user / {sc.precision_m:g} m database; the manifest says "
-                        f"1 µm / 1 nm")
-    if len(sc.cells) + sc.references > MAX_CELLS_AND_REFS:
-        problems.append(f"{len(sc.cells)} cells and {sc.references} references exceed the DWL 66 limit of "
+    reply.update(top_cell=rd.top, cells=rd.cells, references=rd.references)
+    if rd.unit_problem:
+        problems.append(rd.unit_problem)
+    if rd.cells + rd.references > MAX_CELLS_AND_REFS:
+        problems.append(f"{rd.cells} cells and {rd.references} references exceed the DWL 66 limit of "
                         f"{MAX_CELLS_AND_REFS}")
     if problems:
         return
@@ -166,38 +206,55 @@ def gds_bands(path, manifest: dict[str, Any], table: dict[tuple[int, int], int],
     grays = np.array([table[k] for k in keys], np.int64)
     levels = max(table.values(), default=0) + 1
     per_level = np.zeros(levels, np.int64)
-    units = []  # (byte offset, elements, dx, dy, first row, last row + 1) of each piece as placed
+    units = []  # (piece, cell, dx, dy, first row, last row + 1) of each piece as placed
     lo, hi = np.full(2, np.iinfo(np.int64).max), np.full(2, np.iinfo(np.int64).min)
     limit = round(MAX_EXTENT_M * 1e9)
-    for name, dx, dy in _placed(sc):
-        for offset, n in sc.pieces(name):
-            x0, y0, x1, y1, layer, datatype = sc.read(offset, n)
-            key = layer * 65536 + datatype
-            pos = np.clip(np.searchsorted(lut, key), 0, max(len(keys) - 1, 0))
-            known = (lut[pos] == key) if len(keys) else np.zeros(key.size, bool)
-            if not known.all():
-                i = int(np.argmax(~known))
-                problems.append(f"polygon on layer {layer[i]}/{datatype[i]}, which the manifest's level "
-                                f"table does not list")
-                return
-            per_level += np.bincount(grays[pos], minlength=levels)
-            a = np.array([x0.min() + dx, y0.min() + dy])
-            b = np.array([x1.max() + dx, y1.max() + dy])
-            if np.abs(a).max() > limit or np.abs(b).max() > limit:
-                problems.append("coordinates beyond ±2000 mm of the origin")
-                return
-            bad = (((x0 + dx) % px != 0) | ((x1 + dx) % px != 0) | ((y0 + dy) % py != 0)
-                   | ((y1 + dy) % py != 0))
-            if bad.any():
-                i = int(np.argmax(bad))
-                problems.append(f"a polygon's vertex ({x0[i] + dx}, {y0[i] + dy}) nm is not on the "
-                                f"{px} x {py} nm pixel grid")
-                return
-            if a[0] < 0 or a[1] < 0 or b[0] > w * px or b[1] > h * py:
-                problems.append(f"polygons reach outside the layout's {w} x {h} px")
-                return
-            lo, hi = np.minimum(lo, a), np.maximum(hi, b)
-            units.append((offset, n, dx, dy, h - int(b[1]) // py, h - int(a[1]) // py))
+    try:
+        for name, dx, dy in _placed(rd):
+            for piece in rd.pieces(name):
+                a = np.full(2, np.iinfo(np.int64).max)
+                b = np.full(2, np.iinfo(np.int64).min)
+                for x0, y0, x1, y1, layer, datatype in rd.read(piece, name):
+                    if not x0.size:
+                        continue
+                    key = layer * 65536 + datatype
+                    pos = np.clip(np.searchsorted(lut, key), 0, max(len(keys) - 1, 0))
+                    known = (lut[pos] == key) if len(keys) else np.zeros(key.size, bool)
+                    if not known.all():
+                        i = int(np.argmax(~known))
+                        problems.append(f"polygon on layer {layer[i]}/{datatype[i]}, which the manifest's "
+                                        f"level table does not list")
+                        return
+                    per_level += np.bincount(grays[pos], minlength=levels)
+                    if per_level.sum() > h * w:
+                        problems.append(f"holds more rectangles than the layout's {h * w} pixels: they "
+                                        f"overlap")
+                        return
+                    a = np.minimum(a, [x0.min() + dx, y0.min() + dy])
+                    b = np.maximum(b, [x1.max() + dx, y1.max() + dy])
+                    if np.abs(a).max() > limit or np.abs(b).max() > limit:
+                        problems.append("coordinates beyond ±2000 mm of the origin")
+                        return
+                    bad = (((x0 + dx) % px != 0) | ((x1 + dx) % px != 0) | ((y0 + dy) % py != 0)
+                           | ((y1 + dy) % py != 0))
+                    if bad.any():
+                        i = int(np.argmax(bad))
+                        problems.append(f"a polygon's vertex ({x0[i] + dx}, {y0[i] + dy}) nm is not on the "
+                                        f"{px} x {py} nm pixel grid")
+                        return
+                    if ((x1 <= x0) | (y1 <= y0)).any():
+                        problems.append("a rectangle with no area")
+                        return
+                    if a[0] < 0 or a[1] < 0 or b[0] > w * px or b[1] > h * py:
+                        problems.append(f"polygons reach outside the layout's {w} x {h} px")
+                        return
+                if a[0] > b[0]:
+                    continue
+                lo, hi = np.minimum(lo, a), np.maximum(hi, b)
+                units.append((piece, name, dx, dy, h - int(b[1]) // py, h - int(a[1]) // py))
+    except InputError as e:
+        problems.append(str(e).split(": ", 1)[-1])
+        return
     reply.update(per_level={str(g): [int(n), 4 * int(n)] for g, n in enumerate(per_level) if n},
                  polygons=int(per_level.sum()), vertices=4 * int(per_level.sum()))
     want = manifest.get("bbox_m")
@@ -214,9 +271,14 @@ def gds_bands(path, manifest: dict[str, Any], table: dict[tuple[int, int], int],
     for r0 in range(0, h, rows):
         r1 = min(r0 + rows, h)
         paint = _Painter((r0, r1), (h, w), (py, px), lut, grays)
-        for offset, n, dx, dy, top, bottom in units:
-            if top < r1 and bottom > r0:
-                paint.add(sc.read(offset, n), dx, dy)
+        try:
+            for piece, name, dx, dy, top, bottom in units:
+                if top < r1 and bottom > r0:
+                    for rects in rd.read(piece, name):
+                        paint.add(rects, dx, dy)
+        except InputError as e:
+            problems.append(str(e).split(": ", 1)[-1])
+            return
         count, gray = paint.result()
         over = count > 1
         if over.any():
@@ -282,13 +344,13 @@ class _Painter:
         return np.rint(count[:-1, :-1]).astype(np.int64), np.rint(level[:-1, :-1]).astype(np.uint16)
 
 
-def bulk_gds(path, manifest: dict[str, Any], table: dict[tuple[int, int], int], summary: Summary,
-             reply: dict[str, Any]) -> bool:
-    """Check a GDSII file band by band into ``summary`` and ``reply["problems"]``; ``False`` (and
-    nothing checked) where the file needs the general reader (:class:`~labflow.io.gds_bulk.NotBulk`)."""
+def bulk_vector(path, fmt: str, manifest: dict[str, Any], table: dict[tuple[int, int], int], summary: Summary,
+                reply: dict[str, Any]) -> bool:
+    """Check a GDSII or OASIS file band by band into ``summary`` and ``reply["problems"]``; ``False`` (and
+    nothing checked) where a GDSII file needs the general reader (:class:`~labflow.io.gds_bulk.NotBulk`)."""
     problems: list[str] = reply["problems"]
     try:
-        for row0, band in gds_bands(path, manifest, table, problems, reply):
+        for row0, band in vector_bands(path, fmt, manifest, table, problems, reply):
             summary.add(row0, band)
     except NotBulk:
         problems.clear()

@@ -11,8 +11,9 @@ What is checked, and against what:
 - The files: every file of the folder (or member of the zip, :mod:`labflow.handoff.package_zip`)
   listed in the manifest, every listed file present, exactly once, with its size and sha256.
 - The pixels: each layout file re-read by a reader other than the one that wrote it (a GDS of
-  rectangles in bulk with numpy and band by band, :mod:`labflow.handoff.band_check`; any other
-  GDS, and OASIS, by gdstk in a child process, :mod:`labflow.handoff.vector_check`; tifffile for
+  rectangles, and every OASIS, in bulk with numpy and band by band, :mod:`labflow.handoff.band_check`
+  over :mod:`labflow.io.gds_bulk` and :mod:`labflow.io.oasis_bulk`; any other GDS by gdstk in a
+  child process, :mod:`labflow.handoff.vector_check`; tifffile for
   TIFF, OpenCV for PNG and BMP, :mod:`labflow.handoff.bitmap_check`), rasterised back onto the
   pitch grid and compared with the layout record pixel for pixel where there is one, and always
   with the layout's content hash. The level table (grays and pixel counts), ``bbox_m`` and the preview
@@ -24,7 +25,7 @@ What is checked, and against what:
 - The folder and its zip must hold the same manifest (:mod:`labflow.handoff.swap`), and no export
   may be half-way through replacing them.
 
-Memory: a GDS of rectangles takes one band of rows (:mod:`labflow.handoff.band_check`); the vector
+Memory: a GDS of rectangles or an OASIS takes one band of rows (:mod:`labflow.handoff.band_check`); the vector
 child holds a count (int16) and a gray (int32) image of the layout; this process holds one uint16
 image per bitmap or child-read file; a manifest whose size would need more than the machine's
 available memory is refused before anything is read.
@@ -45,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from labflow.errors import InputError
-from labflow.handoff.band_check import BAND_PIXELS, Bands, Summary, bulk_gds, gds_bands
+from labflow.handoff.band_check import BAND_PIXELS, Bands, Summary, bulk_vector, vector_bands
 from labflow.handoff.bitmap_check import read_bitmap
 from labflow.handoff.manifest import (
     MANIFEST,
@@ -188,13 +189,12 @@ def _take_reply(reply: dict[str, Any], fmt: str, manifest: dict[str, Any], rep: 
 
 
 def _bulk_vector(path: Path, fmt: str, manifest: dict[str, Any], rep: FileReport, summary: Summary) -> bool:
-    """A GDS file of rectangles checked band by band into ``summary`` (:mod:`labflow.handoff.band_check`);
-    ``False`` where it needs the general reader."""
-    if fmt != "gds":
-        return False
+    """A GDS or OASIS file of rectangles checked band by band into ``summary``
+    (:mod:`labflow.handoff.band_check`); ``False`` where a GDS needs the general reader (an OASIS never
+    does: what its bulk reader does not read is refused)."""
     table = {(int(a), int(b)): int(g) for a, b, g in _table(manifest)}
     reply: dict[str, Any] = {"problems": []}
-    if not bulk_gds(path, manifest, table, summary, reply):
+    if not bulk_vector(path, fmt, manifest, table, summary, reply):
         return False
     _take_reply(reply, fmt, manifest, rep)
     return True
@@ -428,7 +428,7 @@ def _verify_contents(folder: Path, raw: bytes, manifest: dict[str, Any], referen
     elif against.where:
         report.handoff = f"; {against.where} holds no handoff record of this layout to compare {MANIFEST} to"
     h, w = manifest["size_px"]
-    whole = any(e["format"] not in ("gds", "preview") for e in manifest["files"])
+    whole = any(e["format"] not in ("gds", "oasis", "preview") for e in manifest["files"])
     need = BYTES_PER_PIXEL * h * w if whole else BAND_BYTES_PER_PIXEL * min(h * w, 4 * BAND_PIXELS)
     free = _available_bytes()
     if need > free:
@@ -468,7 +468,7 @@ def _verify_contents(folder: Path, raw: bytes, manifest: dict[str, Any], referen
         if fmt in ("gds", "oasis") and not rep.problems and _bulk_vector(path, fmt, manifest, rep, summary):
             if rep.problems or summary.rows_done != h:
                 continue
-            bands[name] = _gds_bands(path, manifest)
+            bands[name] = _vector_bands(path, fmt, manifest)
         elif fmt in ("gds", "oasis"):
             image = _check_vector(path, fmt, manifest, rep)
         else:
@@ -536,6 +536,6 @@ def _image_bands(image: np.ndarray) -> Callable[[], Bands]:
     return lambda: ((i, image[i:i + 1024]) for i in range(0, image.shape[0], 1024))
 
 
-def _gds_bands(path: Path, manifest: dict[str, Any]) -> Callable[[], Bands]:
+def _vector_bands(path: Path, fmt: str, manifest: dict[str, Any]) -> Callable[[], Bands]:
     table = {(int(a), int(b)): int(g) for a, b, g in _table(manifest)}
-    return lambda: gds_bands(path, manifest, table, [], {})
+    return lambda: vector_bands(path, fmt, manifest, table, [], {})
