@@ -6,8 +6,7 @@ peak memory (ru_maxrss) are its own:
 
 * ``export-gds``, ``export-tiff``: the ``handoff.export`` recipe from the store record (1 mm tile
   cells), each including the read-back verification every export ends with; ``quadrant-gds``,
-  ``quadrant-oasis``, ``quadrant-tiff``: the same on one 5 mm quadrant (OASIS goes through gdstk,
-  which holds the whole geometry in memory);
+  ``quadrant-oasis``, ``quadrant-tiff``: the same on one 5 mm quadrant;
 * ``verify-gds``: ``labflow handoff verify`` of the GDS package against the store record;
 * ``bare``: the floor, a bare numpy GDS writer of the same rectangles: the array read whole, the
   same run-length rectangles per 1000 x 1000 tile, packed with ``struct``/numpy into one flat cell
@@ -40,9 +39,9 @@ import numpy as np
 
 OUT = Path(__file__).parent / "results" / "handoff.json"
 LEVELS, PITCH, LAMBDA = 1024, 1e-6, 550e-9
-OASIS_NOTE = ("OASIS is written by labflow's streamed writer (labflow/io/oasis.py); its read-back still goes "
-              "through gdstk in a child process, which holds the whole geometry (~150 B per polygon), so "
-              "OASIS verification does not scale like the GDS one. The worst case's levels, (row + 2 col) "
+OASIS_NOTE = ("OASIS is written by labflow's streamed writer (labflow/io/oasis.py) and read back band by "
+              "band by labflow/io/oasis_bulk.py, a separate parser of the record stream, with the export's "
+              "jobs. The worst case's levels, (row + 2 col) "
               "mod 1023 + 1, repeat at regular spacings, which OASIS repetitions exploit: its OASIS size is "
               "not the worst an OASIS file can be")
 

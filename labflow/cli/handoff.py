@@ -43,7 +43,8 @@ def export(layout: Annotated[str, typer.Argument(help="layout record to hand off
            oasis_cblock: Annotated[bool, typer.Option(
                help="Compress the OASIS records in CBLOCKs (DEFLATE).")] = True,
            jobs: Annotated[int, typer.Option(
-               "--jobs", help="Threads encoding GDS/OASIS tiles; 0 = the cores available.")] = 0,
+               "--jobs", help="Threads encoding GDS/OASIS tiles and reading them back; 0 = the cores.")
+           ] = 0,
            plan: Annotated[bool, typer.Option(
                "--plan", help="Only predict each format's size and time from a sample of tiles.")] = False,
            store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
@@ -84,7 +85,10 @@ def export(layout: Annotated[str, typer.Argument(help="layout record to hand off
 
 @handoff_app.command("verify")
 def verify(folder: Annotated[Path, typer.Argument(help="Package folder (or its .zip).")],
-           store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False) -> None:
+           store: StoreOpt = DEFAULT_STORE, as_json: JsonOpt = False,
+           jobs: Annotated[int, typer.Option(
+               "--jobs", min=0, max=1024, help="Threads reading GDS/OASIS bands; 0 = the cores available.")
+           ] = 0) -> None:
     """Re-read every file of a package and prove it writes the layout pixel for pixel; exit 1 if not.
 
     Against the layout record when --store holds it, and always against the manifest's hashes.
@@ -92,7 +96,7 @@ def verify(folder: Annotated[Path, typer.Argument(help="Package folder (or its .
     """
     from labflow.recipes.handoff_export import verify_against_store
 
-    report = verify_against_store(folder, store)
+    report = verify_against_store(folder, store, jobs)
     if as_json:
         print_json(report.to_json())
     else:

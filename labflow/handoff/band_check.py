@@ -10,10 +10,11 @@ from any reader (the bitmaps' too) and keeps what the verdict needs: the content
 per level, the rows and columns written, the preview's samples, and the first pixel that differs
 from the layout record.
 
-Memory: one band (about :data:`BAND_PIXELS` pixels, 40 bytes each at the peak), up to
-:data:`CORNERS` rectangle corners (24 bytes each) and one piece of 2**16 rectangles being read,
-whatever the layout's size. Time: each piece of rectangles is read once for the counts and once
-more per band it reaches (bands hold whole tiles where they can).
+Memory: per job, one band (about :data:`BAND_PIXELS` pixels, 40 bytes each at the peak), up to
+:data:`CORNERS` rectangle corners (24 bytes each) and one piece of rectangles being read, and
+the gray (2 bytes a pixel) of up to two bands per job painted ahead, whatever the layout's size.
+Time: each piece of rectangles is read once for the counts and once more per band it reaches
+(bands hold whole tiles where they can); pieces and bands are shared among the jobs.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from __future__ import annotations
 import hashlib
 import math
 from collections.abc import Callable, Iterator
+from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,6 +32,7 @@ import numpy as np
 from labflow.errors import InputError
 from labflow.handoff.grid import MAX_EXTENT_M, Grid
 from labflow.handoff.manifest import PREVIEW_PX, LayoutSource
+from labflow.handoff.ordered import in_order
 from labflow.io import oasis_bulk
 from labflow.io.gds_bulk import NotBulk, scan
 
@@ -168,8 +171,97 @@ def gds_bands(path, manifest: dict[str, Any], table: dict[tuple[int, int], int],
     return vector_bands(path, "gds", manifest, table, problems, reply)
 
 
+@dataclass(frozen=True)
+class _Layout:
+    """What a file's rectangles are checked against: the layout's size (px) and pitch (nm), and the
+    level table as sorted keys ``layer * 65536 + datatype`` and their grays."""
+
+    h: int
+    w: int
+    py: int
+    px: int
+    lut: np.ndarray
+    grays: np.ndarray
+    levels: int
+
+
+@dataclass
+class _Checked:
+    """One placed piece of rectangles checked: the per-level counts of each batch read before the
+    first problem, its bounding box (nm, as placed) and that problem."""
+
+    counts: list[np.ndarray] = field(default_factory=list)
+    lo: np.ndarray = field(default_factory=lambda: np.full(2, np.iinfo(np.int64).max))
+    hi: np.ndarray = field(default_factory=lambda: np.full(2, np.iinfo(np.int64).min))
+    problem: str | None = None
+
+
+def _check_piece(rd: _Reader, lay: _Layout, piece: Any, name: str, dx: int, dy: int) -> _Checked:
+    """The rectangles of cell ``name``'s ``piece`` placed at ``(dx, dy)`` nm, checked against ``lay``."""
+    out = _Checked()
+    py, px, limit = lay.py, lay.px, round(MAX_EXTENT_M * 1e9)
+    try:
+        for x0, y0, x1, y1, layer, datatype in rd.read(piece, name):
+            if not x0.size:
+                continue
+            key = layer * 65536 + datatype
+            pos = np.clip(np.searchsorted(lay.lut, key), 0, max(lay.lut.size - 1, 0))
+            known = (lay.lut[pos] == key) if lay.lut.size else np.zeros(key.size, bool)
+            if not known.all():
+                i = int(np.argmax(~known))
+                out.problem = (f"polygon on layer {layer[i]}/{datatype[i]}, which the manifest's level table "
+                               f"does not list")
+                return out
+            out.counts.append(np.bincount(lay.grays[pos], minlength=lay.levels))
+            out.lo = np.minimum(out.lo, [x0.min() + dx, y0.min() + dy])
+            out.hi = np.maximum(out.hi, [x1.max() + dx, y1.max() + dy])
+            if np.abs(out.lo).max() > limit or np.abs(out.hi).max() > limit:
+                out.problem = "coordinates beyond ±2000 mm of the origin"
+                return out
+            bad = (((x0 + dx) % px != 0) | ((x1 + dx) % px != 0) | ((y0 + dy) % py != 0)
+                   | ((y1 + dy) % py != 0))
+            if bad.any():
+                i = int(np.argmax(bad))
+                out.problem = (f"a polygon's vertex ({x0[i] + dx}, {y0[i] + dy}) nm is not on the "
+                               f"{px} x {py} nm pixel grid")
+                return out
+            if ((x1 <= x0) | (y1 <= y0)).any():
+                out.problem = "a rectangle with no area"
+                return out
+            if out.lo[0] < 0 or out.lo[1] < 0 or out.hi[0] > lay.w * px or out.hi[1] > lay.h * py:
+                out.problem = f"polygons reach outside the layout's {lay.w} x {lay.h} px"
+                return out
+    except InputError as e:
+        out.problem = str(e).split(": ", 1)[-1]
+    return out
+
+
+def _paint_band(rd: _Reader, lay: _Layout, units: list[tuple], written_all: bool, r0: int, r1: int
+                ) -> tuple[np.ndarray | None, str | None]:
+    """The gray of rows ``r0..r1`` from the placed pieces ``units`` that reach them, or the problem."""
+    paint = _Painter((r0, r1), (lay.h, lay.w), (lay.py, lay.px), lay.lut, lay.grays)
+    try:
+        for piece, name, dx, dy, top, bottom in units:
+            if top < r1 and bottom > r0:
+                for rects in rd.read(piece, name):
+                    paint.add(rects, dx, dy)
+    except InputError as e:
+        return None, str(e).split(": ", 1)[-1]
+    count, gray = paint.result()
+    over = count > 1
+    if over.any():
+        r, c = np.argwhere(over)[0]
+        return None, (f"{int(over.sum())} pixel(s) covered by more than one polygon, first at (row {r0 + r}, "
+                      f"col {c}): overlapping or nested polygons")
+    if written_all and (count == 0).any():
+        r, c = np.argwhere(count == 0)[0]
+        return None, f"pixel (row {r0 + r}, col {c}) is covered by no polygon"
+    return gray, None
+
+
 def vector_bands(path, fmt: str, manifest: dict[str, Any], table: dict[tuple[int, int], int],
-                 problems: list[str], reply: dict[str, Any]) -> Iterator[tuple[int, np.ndarray]]:
+                 problems: list[str], reply: dict[str, Any], jobs: int = 1
+                 ) -> Iterator[tuple[int, np.ndarray]]:
     """The gray levels of a GDSII or OASIS file of rectangles, a band of rows at a time, checked as
     they come.
 
@@ -178,6 +270,10 @@ def vector_bands(path, fmt: str, manifest: dict[str, Any], table: dict[tuple[int
     ``vertices``, ``per_level``, ``top_cell``, ``cells``, ``references``); the bands stop at the first
     problem. An OASIS file is read by :mod:`labflow.io.oasis_bulk` only: what it does not read is a
     problem, never a reason to read the file another way.
+
+    ``jobs`` threads check the pieces of rectangles and paint the bands
+    (:func:`labflow.handoff.ordered.in_order`); the bands are the same rows and the results are taken
+    in order, so the bands, the counts and the first problem are the same for any number of jobs.
 
     Raises
     ------
@@ -202,59 +298,26 @@ def vector_bands(path, fmt: str, manifest: dict[str, Any], table: dict[tuple[int
     if problems:
         return
     keys = sorted(table)
-    lut = np.array([a * 65536 + b for a, b in keys], np.int64)
-    grays = np.array([table[k] for k in keys], np.int64)
-    levels = max(table.values(), default=0) + 1
-    per_level = np.zeros(levels, np.int64)
+    lay = _Layout(h, w, py, px, np.array([a * 65536 + b for a, b in keys], np.int64),
+                  np.array([table[k] for k in keys], np.int64), max(table.values(), default=0) + 1)
+    per_level = np.zeros(lay.levels, np.int64)
     units = []  # (piece, cell, dx, dy, first row, last row + 1) of each piece as placed
     lo, hi = np.full(2, np.iinfo(np.int64).max), np.full(2, np.iinfo(np.int64).min)
-    limit = round(MAX_EXTENT_M * 1e9)
-    try:
-        for name, dx, dy in _placed(rd):
-            for piece in rd.pieces(name):
-                a = np.full(2, np.iinfo(np.int64).max)
-                b = np.full(2, np.iinfo(np.int64).min)
-                for x0, y0, x1, y1, layer, datatype in rd.read(piece, name):
-                    if not x0.size:
-                        continue
-                    key = layer * 65536 + datatype
-                    pos = np.clip(np.searchsorted(lut, key), 0, max(len(keys) - 1, 0))
-                    known = (lut[pos] == key) if len(keys) else np.zeros(key.size, bool)
-                    if not known.all():
-                        i = int(np.argmax(~known))
-                        problems.append(f"polygon on layer {layer[i]}/{datatype[i]}, which the manifest's "
-                                        f"level table does not list")
-                        return
-                    per_level += np.bincount(grays[pos], minlength=levels)
-                    if per_level.sum() > h * w:
-                        problems.append(f"holds more rectangles than the layout's {h * w} pixels: they "
-                                        f"overlap")
-                        return
-                    a = np.minimum(a, [x0.min() + dx, y0.min() + dy])
-                    b = np.maximum(b, [x1.max() + dx, y1.max() + dy])
-                    if np.abs(a).max() > limit or np.abs(b).max() > limit:
-                        problems.append("coordinates beyond ±2000 mm of the origin")
-                        return
-                    bad = (((x0 + dx) % px != 0) | ((x1 + dx) % px != 0) | ((y0 + dy) % py != 0)
-                           | ((y1 + dy) % py != 0))
-                    if bad.any():
-                        i = int(np.argmax(bad))
-                        problems.append(f"a polygon's vertex ({x0[i] + dx}, {y0[i] + dy}) nm is not on the "
-                                        f"{px} x {py} nm pixel grid")
-                        return
-                    if ((x1 <= x0) | (y1 <= y0)).any():
-                        problems.append("a rectangle with no area")
-                        return
-                    if a[0] < 0 or a[1] < 0 or b[0] > w * px or b[1] > h * py:
-                        problems.append(f"polygons reach outside the layout's {w} x {h} px")
-                        return
-                if a[0] > b[0]:
-                    continue
-                lo, hi = np.minimum(lo, a), np.maximum(hi, b)
-                units.append((piece, name, dx, dy, h - int(b[1]) // py, h - int(a[1]) // py))
-    except InputError as e:
-        problems.append(str(e).split(": ", 1)[-1])
-        return
+    placed = [(rd, lay, piece, name, dx, dy) for name, dx, dy in _placed(rd) for piece in rd.pieces(name)]
+    with closing(in_order(_check_piece, placed, jobs)) as checked:
+        for (_, _, piece, name, dx, dy), got in zip(placed, checked):
+            for counts in got.counts:
+                per_level += counts
+                if per_level.sum() > h * w:
+                    problems.append(f"holds more rectangles than the layout's {h * w} pixels: they overlap")
+                    return
+            if got.problem:
+                problems.append(got.problem)
+                return
+            if got.lo[0] > got.hi[0]:
+                continue
+            lo, hi = np.minimum(lo, got.lo), np.maximum(hi, got.hi)
+            units.append((piece, name, dx, dy, h - int(got.hi[1]) // py, h - int(got.lo[1]) // py))
     reply.update(per_level={str(g): [int(n), 4 * int(n)] for g, n in enumerate(per_level) if n},
                  polygons=int(per_level.sum()), vertices=4 * int(per_level.sum()))
     want = manifest.get("bbox_m")
@@ -268,29 +331,15 @@ def vector_bands(path, fmt: str, manifest: dict[str, Any], table: dict[tuple[int
     span = int(np.median([u[5] - u[4] for u in units])) if units else rows
     if span <= rows:  # bands of whole tiles, so that a tile's pieces are read once more, not twice
         rows -= rows % span
-    for r0 in range(0, h, rows):
-        r1 = min(r0 + rows, h)
-        paint = _Painter((r0, r1), (h, w), (py, px), lut, grays)
-        try:
-            for piece, name, dx, dy, top, bottom in units:
-                if top < r1 and bottom > r0:
-                    for rects in rd.read(piece, name):
-                        paint.add(rects, dx, dy)
-        except InputError as e:
-            problems.append(str(e).split(": ", 1)[-1])
-            return
-        count, gray = paint.result()
-        over = count > 1
-        if over.any():
-            r, c = np.argwhere(over)[0]
-            problems.append(f"{int(over.sum())} pixel(s) covered by more than one polygon, first at "
-                            f"(row {r0 + r}, col {c}): overlapping or nested polygons")
-            return
-        if manifest.get("written_levels") == "all" and (count == 0).any():
-            r, c = np.argwhere(count == 0)[0]
-            problems.append(f"pixel (row {r0 + r}, col {c}) is covered by no polygon")
-            return
-        yield r0, gray
+    written_all = manifest.get("written_levels") == "all"
+    bands = [(rd, lay, units, written_all, r0, min(r0 + rows, h)) for r0 in range(0, h, rows)]
+    with closing(in_order(_paint_band, bands, jobs)) as painted:
+        for (*_, r0, _), (gray, problem) in zip(bands, painted):
+            if problem:
+                problems.append(problem)
+                return
+            assert gray is not None
+            yield r0, gray
 
 
 class _Painter:
@@ -345,12 +394,13 @@ class _Painter:
 
 
 def bulk_vector(path, fmt: str, manifest: dict[str, Any], table: dict[tuple[int, int], int], summary: Summary,
-                reply: dict[str, Any]) -> bool:
-    """Check a GDSII or OASIS file band by band into ``summary`` and ``reply["problems"]``; ``False`` (and
-    nothing checked) where a GDSII file needs the general reader (:class:`~labflow.io.gds_bulk.NotBulk`)."""
+                reply: dict[str, Any], jobs: int = 1) -> bool:
+    """Check a GDSII or OASIS file band by band (``jobs`` threads, :func:`vector_bands`) into ``summary``
+    and ``reply["problems"]``; ``False`` (and nothing checked) where a GDSII file needs the general
+    reader (:class:`~labflow.io.gds_bulk.NotBulk`)."""
     problems: list[str] = reply["problems"]
     try:
-        for row0, band in vector_bands(path, fmt, manifest, table, problems, reply):
+        for row0, band in vector_bands(path, fmt, manifest, table, problems, reply, jobs):
             summary.add(row0, band)
     except NotBulk:
         problems.clear()

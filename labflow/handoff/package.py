@@ -343,7 +343,7 @@ def export_package(src: LayoutSource, out: Path | str, opt: ExportOptions, name:
     verify
         Called on the finished temporary folder; returns a report whose ``ok`` must be true and
         whose ``summary()`` goes into the manifest. Default: :func:`labflow.handoff.verify.verify_package`
-        against ``src`` itself.
+        against ``src`` itself, with ``opt.jobs`` threads.
 
     Returns
     -------
@@ -372,8 +372,8 @@ def export_package(src: LayoutSource, out: Path | str, opt: ExportOptions, name:
         t0, c0 = time.perf_counter(), _cpu_s()
         manifest = _write_into(new, src, opt, name, zip_target.name if opt.zip else None)
         t1, c1 = time.perf_counter(), _cpu_s()
-        check = (verify or (lambda folder: verify_package(folder, lookup=lambda _: Against(reference=src))))(
-            new)
+        check = (verify or (lambda folder: verify_package(folder, lookup=lambda _: Against(reference=src),
+                                                          jobs=opt.jobs)))(new)
         manifest["timing_s"] = {"write": t1 - t0, "verify": time.perf_counter() - t1,
                                 "write_cpu": c1 - c0, "verify_cpu": _cpu_s() - c1}
         if not check.ok:

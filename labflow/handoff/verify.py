@@ -58,6 +58,7 @@ from labflow.handoff.manifest import (
     preview_bytes,
     sha256_file,
 )
+from labflow.handoff.package import default_jobs
 from labflow.handoff.swap import pending, zip_manifest_bytes
 
 CHECKER = [sys.executable, "-m", "labflow.handoff.vector_check"]
@@ -188,13 +189,14 @@ def _take_reply(reply: dict[str, Any], fmt: str, manifest: dict[str, Any], rep: 
                                 f"{gds.get(key)!r}")
 
 
-def _bulk_vector(path: Path, fmt: str, manifest: dict[str, Any], rep: FileReport, summary: Summary) -> bool:
+def _bulk_vector(path: Path, fmt: str, manifest: dict[str, Any], rep: FileReport, summary: Summary,
+                 jobs: int = 1) -> bool:
     """A GDS or OASIS file of rectangles checked band by band into ``summary``
-    (:mod:`labflow.handoff.band_check`); ``False`` where a GDS needs the general reader (an OASIS never
-    does: what its bulk reader does not read is refused)."""
+    (:mod:`labflow.handoff.band_check`, ``jobs`` threads); ``False`` where a GDS needs the general reader
+    (an OASIS never does: what its bulk reader does not read is refused)."""
     table = {(int(a), int(b)): int(g) for a, b, g in _table(manifest)}
     reply: dict[str, Any] = {"problems": []}
-    if not bulk_vector(path, fmt, manifest, table, summary, reply):
+    if not bulk_vector(path, fmt, manifest, table, summary, reply, jobs):
         return False
     _take_reply(reply, fmt, manifest, rep)
     return True
@@ -344,7 +346,7 @@ def _pair(path: Path, raw: bytes, manifest: dict[str, Any], is_zip: bool) -> str
 
 
 def verify_package(folder: Path | str, reference: LayoutSource | None = None,
-                   lookup: Lookup | None = None) -> PackageReport:
+                   lookup: Lookup | None = None, jobs: int = 0) -> PackageReport:
     """Check every file of the package at ``folder`` (a folder or a ``.zip``) against the layout.
 
     Parameters
@@ -355,6 +357,9 @@ def verify_package(folder: Path | str, reference: LayoutSource | None = None,
         Called with the checked manifest; says what to check against (e.g. the store's layout
         record and handoff records, :func:`labflow.recipes.handoff_export.verify_against_store`).
         Without ``reference`` or ``lookup`` the files are compared with the manifest's content hash.
+    jobs
+        Threads reading a GDS of rectangles or an OASIS band by band (0: the cores available), at
+        most as many as the available memory holds bands for; the verdict is the same for any number.
 
     Raises
     ------
@@ -375,7 +380,7 @@ def verify_package(folder: Path | str, reference: LayoutSource | None = None,
                 report.problems.append(problem)
                 return report
             report.problems += [p for p in [_pair(folder, raw, manifest, True)] if p]
-            _verify_contents(Path(tmp), raw, manifest, reference, lookup, report)
+            _verify_contents(Path(tmp), raw, manifest, reference, lookup, report, jobs)
         return report
     if folder.is_symlink() or not folder.is_dir():
         raise InputError(f"{folder} is not a package folder or zip")
@@ -391,12 +396,12 @@ def verify_package(folder: Path | str, reference: LayoutSource | None = None,
     manifest = parse_manifest(raw, str(path))
     report = PackageReport(str(folder))
     report.problems += [p for p in [_list_folder(folder, manifest), _pair(folder, raw, manifest, False)] if p]
-    _verify_contents(folder, raw, manifest, reference, lookup, report)
+    _verify_contents(folder, raw, manifest, reference, lookup, report, jobs)
     return report
 
 
 def _verify_contents(folder: Path, raw: bytes, manifest: dict[str, Any], reference: LayoutSource | None,
-                     lookup: Lookup | None, report: PackageReport) -> None:
+                     lookup: Lookup | None, report: PackageReport, jobs: int = 0) -> None:
     lay = manifest["layout"]
     against = lookup(manifest) if lookup is not None else Against(reference=reference)
     ref = against.reference
@@ -436,6 +441,8 @@ def _verify_contents(folder: Path, raw: bytes, manifest: dict[str, Any], referen
                                f"than the {free / 2**30:.1f} GiB of memory available")
     if report.problems:
         return
+    band = BAND_BYTES_PER_PIXEL * min(h * w, BAND_PIXELS)  # each further job paints one band more
+    jobs = max(1, min(jobs or default_jobs(), 1 + (free - need) // band))
     limit = max_file_bytes(manifest)
     changed = set()
     for entry in manifest["files"]:  # sizes and checksums first: they cost little
@@ -465,10 +472,11 @@ def _verify_contents(folder: Path, raw: bytes, manifest: dict[str, Any], referen
         report.files.append(rep)
         summary = Summary((h, w), manifest["levels"], lay["dtype"], ref)
         image = None
-        if fmt in ("gds", "oasis") and not rep.problems and _bulk_vector(path, fmt, manifest, rep, summary):
+        if fmt in ("gds", "oasis") and not rep.problems and _bulk_vector(path, fmt, manifest, rep, summary,
+                                                                         jobs):
             if rep.problems or summary.rows_done != h:
                 continue
-            bands[name] = _vector_bands(path, fmt, manifest)
+            bands[name] = _vector_bands(path, fmt, manifest, jobs)
         elif fmt in ("gds", "oasis"):
             image = _check_vector(path, fmt, manifest, rep)
         else:
@@ -536,6 +544,6 @@ def _image_bands(image: np.ndarray) -> Callable[[], Bands]:
     return lambda: ((i, image[i:i + 1024]) for i in range(0, image.shape[0], 1024))
 
 
-def _vector_bands(path: Path, fmt: str, manifest: dict[str, Any]) -> Callable[[], Bands]:
+def _vector_bands(path: Path, fmt: str, manifest: dict[str, Any], jobs: int) -> Callable[[], Bands]:
     table = {(int(a), int(b)): int(g) for a, b, g in _table(manifest)}
-    return lambda: vector_bands(path, fmt, manifest, table, [], {})
+    return lambda: vector_bands(path, fmt, manifest, table, [], {}, jobs)

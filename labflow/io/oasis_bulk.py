@@ -52,6 +52,7 @@ END_BYTES = 256
 SEGMENT = 1 << 22  # plain record bytes decoded at a time
 MAX_CBLOCK = 1 << 26  # uncompressed bytes a CBLOCK may declare
 RUN = 1 << 18  # records decoded, and rectangles expanded, at a time
+MIN_RUN = 32  # fewer fast-form records in a row are read record by record (array set-up costs more)
 MAX_INT_BYTES = 8  # an integer of 56 bits at most
 LIMIT = 1 << 44  # |coordinate|, size or spacing in database units (17.6 m at 1 nm)
 MAX_PLACEMENTS = 1 << 16
@@ -352,18 +353,19 @@ class _Segment:
 
     def run(self, p: int, m: Modal, cap: int) -> tuple[int, Batch | None]:
         """The fast-form RECTANGLE records from ``p`` (at most :data:`RUN`) as one batch, ``m`` moved
-        past them; ``(p, None)`` where the record at ``p`` is not of the fast form."""
+        past them; ``(p, None)`` where fewer than :data:`MIN_RUN` records from ``p`` are of the fast form."""
         chain: list[int] = []
         nxt = self._next
         add = chain.append
+        start = p
         for _ in range(RUN):
             q = nxt[p]
             if q < 0:
                 break
             add(p)
             p = q
-        if not chain:
-            return p, None
+        if len(chain) < MIN_RUN:
+            return start, None
         r = np.array(chain, np.int64)
         _, _, f = self._fields(r, True)
         info, n = f["info"], r.size

@@ -21,7 +21,8 @@ class Params:
     ``write_zero`` also writes gray 0 (unexposed) as polygons; ``force`` replaces an existing package
     (folder and zip) that labflow wrote, never a store nor a folder holding other files;
     ``oasis_cblock`` packs the OASIS records into compressed CBLOCKs; ``jobs`` threads encode the
-    tiles (0: the cores this process may use; the files are the same bytes for any number).
+    tiles and read the vector files back (0: the cores this process may use; the files are the same
+    bytes, and the verdict the same, for any number).
     """
 
     layout: str
@@ -200,8 +201,9 @@ def store_lookup(store_root: Path | None):
     return lookup
 
 
-def verify_against_store(folder: Path, store_root: Path | None):
-    """Verify a package against the store at ``store_root`` (:func:`store_lookup`).
+def verify_against_store(folder: Path, store_root: Path | None, jobs: int = 0):
+    """Verify a package against the store at ``store_root`` (:func:`store_lookup`), reading its vector
+    files with ``jobs`` threads (0: the cores available).
 
     Returns
     -------
@@ -209,4 +211,4 @@ def verify_against_store(folder: Path, store_root: Path | None):
     """
     from labflow.handoff.verify import verify_package
 
-    return verify_package(folder, lookup=store_lookup(store_root))
+    return verify_package(folder, lookup=store_lookup(store_root), jobs=jobs)
