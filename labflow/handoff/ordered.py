@@ -1,4 +1,5 @@
-"""Calls run by a pool of threads, their results taken in the order of the calls.
+"""Calls run by a pool of threads (as many as the cores by default), their results taken in the order
+of the calls.
 
 The work handed to it is numpy's and zlib's, which release the GIL, so threads run it on as many
 cores; the results come in order, so what follows from them is the same for any number of threads.
@@ -6,12 +7,21 @@ cores; the results come in order, so what follows from them is the same for any 
 
 from __future__ import annotations
 
+import os
 from collections import deque
 from collections.abc import Callable, Generator, Iterable
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any, TypeVar
 
 T = TypeVar("T")
+
+
+def default_jobs() -> int:
+    """The cores this process may run on (``os.sched_getaffinity``, else ``os.cpu_count``)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
 
 
 def in_order(fn: Callable[..., T], calls: Iterable[tuple[Any, ...]], jobs: int) -> Generator[T, None, None]:

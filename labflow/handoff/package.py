@@ -46,6 +46,7 @@ from labflow.handoff.manifest import (  # noqa: F401  (MANIFEST, sha256_file: th
     preview_of,
     sha256_file,
 )
+from labflow.handoff.ordered import default_jobs
 from labflow.handoff.rects import check_gray, tiled_rectangles
 from labflow.handoff.swap import (
     READY,
@@ -144,14 +145,6 @@ def _survey(src: LayoutSource) -> tuple[np.ndarray, np.ndarray, list[int] | None
         r, c = np.flatnonzero(rows), np.flatnonzero(cols)
         bbox = [int(r[0]), int(r[-1]) + 1, int(c[0]), int(c[-1]) + 1]
     return counts, preview, bbox
-
-
-def default_jobs() -> int:
-    """The cores this process may run on (``os.sched_getaffinity``, else ``os.cpu_count``)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
 
 
 @dataclass(frozen=True)

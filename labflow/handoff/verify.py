@@ -58,7 +58,7 @@ from labflow.handoff.manifest import (
     preview_bytes,
     sha256_file,
 )
-from labflow.handoff.package import default_jobs
+from labflow.handoff.ordered import default_jobs
 from labflow.handoff.swap import pending, zip_manifest_bytes
 
 CHECKER = [sys.executable, "-m", "labflow.handoff.vector_check"]
