@@ -326,6 +326,9 @@ class _Segment:
 
         def integer(has: np.ndarray, name: str) -> None:
             nonlocal q, ok
+            if not has.any():  # a field no record gives: zeros, and nothing to step over
+                out[name] = np.zeros(p.size, np.int64)
+                return
             e = self._end(q)
             ok &= ~has | (e - q <= MAX_INT_BYTES)
             if values:
