@@ -462,7 +462,7 @@ class _Segment:
 class _Sink:
     """What a walk over the records reports to (the scan keeps structure, a read keeps rectangles)."""
 
-    def cell(self, key: Any, where: int) -> None: ...
+    def cell(self, key: Any, where: int, at: int) -> None: ...
 
     def rectangles(self, batch: Batch) -> None: ...
 
@@ -500,7 +500,7 @@ def _walk(seg: _Segment, m: Modal, sink: _Sink, cap: int, offset: int, nested: b
             if rtype in (13, 14):
                 key: Any = c.uint() if rtype == 13 else c.string()
                 m.reset(key)
-                sink.cell(key, where)
+                sink.cell(key, where, p)
             elif rtype in (15, 16):
                 m.relative = rtype == 16
             elif rtype in (PLACEMENT, PLACEMENT_T):
@@ -615,9 +615,14 @@ class Piece:
 
 @dataclass
 class Cell:
-    """A cell's pieces (indices into :attr:`Scanned.pieces`), its rectangles and its placements."""
+    """A cell's pieces, its rectangles and its placements.
 
-    pieces: list[int] = field(default_factory=list)
+    Each piece is ``[index into Scanned.pieces, first byte, end byte]`` of the cell's records in that
+    piece's bytes (inflated, for a CBLOCK): from its CELL record, or from the piece's start where the
+    cell began in an earlier piece, to the next CELL record (``-1``: to the piece's end).
+    """
+
+    pieces: list[list[int]] = field(default_factory=list)
     rectangles: int = 0
     refs: list[tuple[Any, int, int]] = field(default_factory=list)
 
@@ -631,19 +636,23 @@ class _Structure(_Sink):
         self.first: dict[int, int] = {}
         self.runs: dict[int, int] = {}  # table -> how many separate runs of its records
         self.last = -1
-        self.cell_where: dict[Any, int] = {}
+        self.current: Cell | None = None
+        self.began = (-1, 0)  # the piece and byte of the current cell's CELL record
 
-    def cell(self, key: Any, where: int) -> None:
+    def cell(self, key: Any, where: int, at: int) -> None:
         if key in self.cells:
             raise _Bad(f"cell {key!r} is defined twice")
-        self.cells[key] = Cell()
+        if self.current is not None and self.current.pieces and self.current.pieces[-1][0] == self.piece:
+            self.current.pieces[-1][2] = at
+        self.current = self.cells[key] = Cell()
+        self.began = (self.piece, at)
 
     def rectangles(self, batch: Batch) -> None:
         if batch.cell is None:
             raise _Bad("a RECTANGLE outside any cell")
         cell = self.cells[batch.cell]
-        if not cell.pieces or cell.pieces[-1] != self.piece:
-            cell.pieces.append(self.piece)
+        if not cell.pieces or cell.pieces[-1][0] != self.piece:
+            cell.pieces.append([self.piece, self.began[1] if self.began[0] == self.piece else 0, -1])
         cell.rectangles += int(batch.counts.sum())
         if cell.rectangles > self.cap:
             raise _Bad(f"cell {batch.cell!r} holds more rectangles than the layout's {self.cap} pixels")
@@ -699,9 +708,9 @@ class Scanned:
     def references(self) -> int:
         return sum(len(c.refs) for c in self.cells.values())
 
-    def read(self, piece: int, name: str) -> Iterator[tuple[np.ndarray, ...]]:
-        """``(x0, y0, x1, y1, layer, datatype)`` (int64, nm) of cell ``name``'s rectangles in ``piece``,
-        at most :data:`RUN` at a time.
+    def read(self, piece: list[int], name: str) -> Iterator[tuple[np.ndarray, ...]]:
+        """``(x0, y0, x1, y1, layer, datatype)`` (int64, nm) of cell ``name``'s rectangles in ``piece``
+        (one of :attr:`Cell.pieces`), at most :data:`RUN` at a time.
 
         Raises
         ------
@@ -709,10 +718,12 @@ class Scanned:
             Where the file changed since it was scanned.
         """
         sink = _Collect(self.keys[name])
-        pc = self.pieces[piece]
+        index, begin, end = piece
+        pc = self.pieces[index]
+        modal = Modal() if begin else dataclasses.replace(pc.modal)  # a CELL record at begin resets it
         try:
-            seg = _Segment(_piece_bytes(self.path, pc))
-            _walk(seg, dataclasses.replace(pc.modal), sink, self.cap, -1, pc.inflated >= 0)
+            seg = _Segment(_piece_bytes(self.path, pc)[begin:None if end < 0 else end])
+            _walk(seg, modal, sink, self.cap, -1, pc.inflated >= 0)
         except (_Bad, OSError) as e:
             raise InputError(f"{self.path}: the file changed while it was read ({e})") from e
         for batch in sink.batches:
@@ -908,8 +919,8 @@ class _Located(_Sink):
     def __init__(self, inner: _Structure, where: int) -> None:
         self.inner, self.where = inner, where
 
-    def cell(self, key: Any, where: int) -> None:
-        self.inner.cell(key, self.where)
+    def cell(self, key: Any, where: int, at: int) -> None:
+        self.inner.cell(key, self.where, at)
 
     def rectangles(self, batch: Batch) -> None:
         self.inner.rectangles(batch)

@@ -297,3 +297,17 @@ def test_verify_reads_every_oasis_in_bulk_and_never_through_gdstk(tmp_path, monk
     monkeypatch.setattr(band_check, "BAND_PIXELS", 41 * 5)  # bands of 5 rows: each compared as it comes
     report = verify_package(tmp_path / "pkg", source(gray, levels))
     assert report.ok and report.files[0].polygons == manifest["verification"]["files"][0]["polygons"]
+
+
+@pytest.mark.parametrize("segment", [61, 97])
+def test_cells_split_across_segments_and_sharing_them_read_the_same(tmp_path, monkeypatch, segment):
+    monkeypatch.setattr(oasis_bulk, "SEGMENT", segment)
+    for name in ("grating", "odd-1024-levels"):
+        gray, levels = CASES[name]
+        path = _write(tmp_path / f"{name}.oas", gray, levels, 0.016, False)
+        sc = oasis_bulk.scan(path, gray.size)
+        ranges = [r for c in sc.cells.values() for r in c.pieces]
+        assert any(len(c.pieces) > 1 for c in sc.cells.values())  # a cell read from several pieces
+        assert any(b > 0 for _, b, _ in ranges) and any(e > 0 for _, _, e in ranges)  # pieces shared
+        image, problems = _bands(path, gray.shape, levels)
+        assert not problems and np.array_equal(image, gray), name
