@@ -8,8 +8,9 @@ unbroken run). It then walks every record once: plain bytes a segment of at most
 :data:`SEGMENT` bytes at a time, each CBLOCK inflated on its own (raw DEFLATE, exactly the
 declared sizes, at most :data:`MAX_CBLOCK` bytes). Each segment is a *piece*: its place in the
 file and the modal variables at its start, so that :meth:`Scanned.read` can decode it again
-alone, and expand its rectangles' repetitions :data:`RUN` rectangles at a time. Memory is one
-segment and one run of rectangles, whatever the file's size.
+alone (only the bytes of the one cell asked for, from its CELL record or the piece's start to the
+next CELL record), and expand its rectangles' repetitions :data:`RUN` rectangles at a time.
+Memory is one segment and one run of rectangles, whatever the file's size.
 
 What is read: CELL (by number or name) with the modal variables reset, XYABSOLUTE/XYRELATIVE,
 RECTANGLE (every field modal, squares too) with any of the twelve repetition types of the format,
