@@ -46,6 +46,7 @@ from labflow.handoff.manifest import (  # noqa: F401  (MANIFEST, sha256_file: th
     preview_of,
     sha256_file,
 )
+from labflow.handoff.ordered import default_jobs
 from labflow.handoff.rects import check_gray, tiled_rectangles
 from labflow.handoff.swap import (
     READY,
@@ -151,14 +152,6 @@ def _survey(src: LayoutSource) -> tuple[np.ndarray, np.ndarray, list[int] | None
         r, c = np.flatnonzero(rows), np.flatnonzero(cols)
         bbox = [int(r[0]), int(r[-1]) + 1, int(c[0]), int(c[-1]) + 1]
     return counts, preview, bbox
-
-
-def default_jobs() -> int:
-    """The cores this process may run on (``os.sched_getaffinity``, else ``os.cpu_count``)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
 
 
 @dataclass(frozen=True)
@@ -356,7 +349,7 @@ def export_package(src: LayoutSource, out: Path | str, opt: ExportOptions, name:
     verify
         Called on the finished temporary folder; returns a report whose ``ok`` must be true and
         whose ``summary()`` goes into the manifest. Default: :func:`labflow.handoff.verify.verify_package`
-        against ``src`` itself.
+        against ``src`` itself, with ``opt.jobs`` threads.
     progress
         ``progress(message, fraction done)``: told after each vector tile written (the fraction of
         the layout's pixels), at each bitmap file, and when the read-back check starts.
@@ -389,8 +382,8 @@ def export_package(src: LayoutSource, out: Path | str, opt: ExportOptions, name:
         manifest = _write_into(new, src, opt, name, zip_target.name if opt.zip else None, progress)
         t1, c1 = time.perf_counter(), _cpu_s()
         progress("verifying by read-back", 1.0)
-        check = (verify or (lambda folder: verify_package(folder, lookup=lambda _: Against(reference=src))))(
-            new)
+        check = (verify or (lambda folder: verify_package(folder, lookup=lambda _: Against(reference=src),
+                                                          jobs=opt.jobs)))(new)
         manifest["timing_s"] = {"write": t1 - t0, "verify": time.perf_counter() - t1,
                                 "write_cpu": c1 - c0, "verify_cpu": _cpu_s() - c1}
         if not check.ok:
