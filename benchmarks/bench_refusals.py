@@ -8,7 +8,10 @@ a ``--set`` float, a misspelt parameter, a lens whose zones alias at the design 
 does not exist, a unit split from its number, a lens too large for the machine, a missing input
 file), run in a folder with an empty store as a new ``labflow`` process: interpreter start,
 imports, the check, the one-line error. Each must exit 2 with one line on stderr. The target
-(issue 25) is a median <= 0.3 s each; ``load_average`` notes what else the machine ran.
+(issue 25) is a median <= 0.3 s each; ``load_average`` notes what else the machine ran. Once more
+under ``python -X importtime``, each mistake's modules are counted and their import times summed
+(``import_time_s``): the part of the latency that does not depend on how loaded the machine is
+as much (it is CPU time of one thread, still slower on a busy machine, but not a queue of waits).
 ``tests/cli/test_refusal_imports.py`` runs the same mistakes and checks that none imports torch,
 cv2, scipy or matplotlib.
 """
@@ -19,6 +22,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import shutil
 import statistics
 import subprocess
@@ -59,6 +63,15 @@ def labflow_command() -> list[str]:
                                                   "from labflow.console import main; main()"]
 
 
+def import_time(words: list[str], folder: Path, env: dict[str, str]) -> tuple[float, int]:
+    """The summed self times (seconds) and the count of the modules one refusal imports."""
+    entry = "from labflow.console import main; main()"
+    done = subprocess.run([sys.executable, "-X", "importtime", "-c", entry, *words], cwd=folder, env=env,
+                          capture_output=True, text=True, check=False)
+    selfs = [int(m.group(1)) for m in re.finditer(r"^import time:\s+(\d+) \|", done.stderr, re.M)]
+    return sum(selfs) * 1e-6, len(selfs)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
@@ -77,20 +90,26 @@ def main() -> None:
                                       text=True, check=False)
                 times.append(time.perf_counter() - t0)
             assert done is not None
+            imports_s, modules = import_time(words, folder, env)
             rows.append({"mistake": mistake, "command": "labflow " + " ".join(
                             Path(w).name if w == LENS else w for w in words),
                          "exit_code": done.returncode, "stderr": done.stderr.strip(),
                          "stderr_lines": done.stderr.count("\n"),
                          "median_s": round(statistics.median(times), 3),
-                         "times_s": [round(t, 3) for t in times]})
-            print(f"{rows[-1]['median_s']:6.3f} s  exit {done.returncode}  {mistake}", flush=True)
+                         "times_s": [round(t, 3) for t in times],
+                         "import_time_s": round(imports_s, 3), "modules_imported": modules})
+            print(f"{rows[-1]['median_s']:6.3f} s  imports {imports_s:5.3f} s ({modules} modules)  "
+                  f"exit {done.returncode}  {mistake}", flush=True)
     finally:
         shutil.rmtree(folder, ignore_errors=True)
     result = {"machine": {"processor": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
                           "python": platform.python_version()},
               "command": "python benchmarks/bench_refusals.py " + " ".join(sys.argv[1:]),
               "repeats": args.repeats, "target_s": 0.3,
-              "load_average_1min": {"min": min(load_average), "max": max(load_average)}, "rows": rows}
+              "load_average_1min": {"min": min(load_average), "max": max(load_average)},
+              "uptime": subprocess.run(["uptime"], capture_output=True, text=True,
+                                       check=False).stdout.strip(),
+              "rows": rows}
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(result, indent=2, ensure_ascii=False) + "\n")
 

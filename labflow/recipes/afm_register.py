@@ -34,13 +34,13 @@ class Params:
 
 def run(ctx: RunContext, p: Params) -> None:
     """Register the scan to the layout (coarse NCC search, then ECC) and store it on the layout grid."""
+    scan = AfmScan.from_record(ctx.input(p.scan, "afm_scan"))  # missing records are refused before cv2
+    layout = Layout.from_record(ctx.input(p.layout, "layout"))
     import numpy as np
 
     from labflow.afm.register import overlay, register, sample_on_layout
     from labflow.recipes._runtime.params import require_memory
 
-    scan = AfmScan.from_record(ctx.input(p.scan, "afm_scan"))
-    layout = Layout.from_record(ctx.input(p.layout, "layout"))
     heights = scan.require_height("register a height channel (m)")
     info = layout.gray.info
     if info.pitch is None:

@@ -34,13 +34,13 @@ def run(ctx: RunContext, p: Params) -> None:
     every level; ``level_calibrated`` marks those inside the measured gray range (the others hold
     the depth of the nearer end, an extrapolation that layouts are refused for).
     """
+    scan = AfmScan.from_record(ctx.input(p.scan, "afm_scan"))  # missing records are refused before scipy
+    layout = Layout.from_record(ctx.input(p.wedge, "layout"))
     from labflow.litho.contrast_curve import depth_map, fit_contrast_curve, measure_patches
     from labflow.litho.levels import level_table
     from labflow.litho.step_wedge import wedge_from_table
     from labflow.report.contrast_curve import curve_image
 
-    scan = AfmScan.from_record(ctx.input(p.scan, "afm_scan"))
-    layout = Layout.from_record(ctx.input(p.wedge, "layout"))
     registration = scan.registration
     if registration is None:
         raise InputError(f"{scan.ref} is not on a layout grid; run afm.register with layout = {layout.ref}")

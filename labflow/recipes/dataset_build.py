@@ -32,6 +32,8 @@ class Params:
 
 def run(ctx: RunContext, p: Params) -> None:
     """Cut aligned crops from each registered scan and its layout into one ``dataset`` record."""
+    for ref in p.scans:  # a scan not in the store is refused before torch; noted as an input below, in order
+        ctx.store.get(ref, "afm_scan")
     import numpy as np
 
     from labflow.afm.pairs import Cropping, cut_pairs

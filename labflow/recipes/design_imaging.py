@@ -122,6 +122,17 @@ def refuse_aliasing_zones(p: Params) -> None:
                                      p.wavelengths_m or [p.wavelength_min_m])
 
 
+def check_inputs(ctx: RunContext, p: Params) -> None:
+    """Refuse, before torch is imported, a lens whose zones alias and a litho model, a contrast curve or
+    a material calibration that is not stored; nothing is read or noted (the run reads each as its
+    input, in its own order)."""
+    refuse_aliasing_zones(p)
+    material = p.material if ":" in p.material or "@" in p.material else ""  # else a preset's name
+    for ref, kind in ((material, "calibration"), (p.litho, "litho_model"), (p.calibration, "calibration")):
+        if ref:
+            ctx.store.get(ref, kind)
+
+
 def metadata(p: Params, spectrum: Spectrum, stage: LithoStage, material: Material, levels: int,
              max_height: float, aware: ImagingForward) -> dict[str, Any]:
     """The design record's metadata (its checkpoints' and the conventional design's too), less metrics."""
@@ -184,7 +195,7 @@ def store_report(ctx: RunContext, base: str, spectrum: Spectrum, p: Params, psfs
 
 def run(ctx: RunContext, p: Params) -> None:
     """Design a broadband imaging DOE lens through a litho model; compare it with Fresnel and conventional."""
-    refuse_aliasing_zones(p)
+    check_inputs(ctx, p)
     import json
     import math
     from functools import partial

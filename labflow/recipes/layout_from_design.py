@@ -39,12 +39,12 @@ def run(ctx: RunContext, p: Params) -> None:
     The NIL replica's height ``h`` is moulded from the master's written depth ``d = h`` (see
     :class:`labflow.optics.Polarity`), so the layout holds the levels that write depth ``h``.
     """
+    design = Design.from_record(ctx.input(p.design, "design"))  # a missing design is refused before scipy
     import numpy as np
 
     from labflow.litho.levels import curve_level_map, deepest, linear_level_map, quantise_tiles
     from labflow.recipes._runtime.inputs import contrast_curve
 
-    design = Design.from_record(ctx.input(p.design, "design"))
     curve, cal = contrast_curve(ctx, p.calibration) if p.calibration else (None, None)
     info = design.height.info
     tiles = lambda: design.height.tiles((TILE_PX, TILE_PX))  # noqa: E731  ((index, block) pairs)

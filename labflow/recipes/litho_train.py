@@ -97,13 +97,13 @@ def run(ctx: RunContext, p: Params) -> None:
     validation set that picks the epoch and a test set that reports the errors. Losses
     are stored in m² (residuals in metres); weights as arrays ``w.<state-dict name>``.
     """
+    ds = Dataset.from_record(ctx.input(p.dataset, "dataset"))  # a missing dataset is refused before torch
     import numpy as np
 
     from labflow.litho.base import upsample_ratio
     from labflow.litho.registry import build_model
     from labflow.litho.train import TrainResult, evaluate, piston_free_rmse, split_by_scan, train
 
-    ds = Dataset.from_record(ctx.input(p.dataset, "dataset"))
     pin, pout = list(ds.input_pitch_m), list(ds.output_pitch_m)
     r = upsample_ratio(pin, pout, ds.ref)
     _require_memory(p, r, pout)

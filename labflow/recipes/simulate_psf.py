@@ -41,16 +41,7 @@ class Params:
 
 def run(ctx: RunContext, p: Params) -> None:
     """Simulate the replica's PSF at a distance: thin element with dispersion, then BL-ASM, streamed."""
-    import numpy as np
-    import torch
-
-    from labflow.litho.written import written_depth
-    from labflow.optics import Grid, padded_shape
-    from labflow.optics.psf_stream import normalised_strips, propagate_strips, transmission_strips
-    from labflow.optics.streaming import strip_shape, strip_size
-    from labflow.store.scratch import scratch_arrays
-
-    layout = ctx.input(p.layout, "layout")
+    layout = ctx.input(p.layout, "layout")  # the layout and the parameters are checked before torch
     if not p.wavelengths_m or min(p.wavelengths_m) <= 0:
         raise InputError(f"simulate.psf: wavelengths_m = {list(p.wavelengths_m)} must be positive metres")
     if p.working_memory_bytes < 1 << 20:
@@ -62,6 +53,15 @@ def run(ctx: RunContext, p: Params) -> None:
         raise InputError(f"{layout.ref}: simulate.psf needs a 2-D 'gray' array with a pitch (found {found}); "
                          f"re-import the layout with --pitch")
     step, curve, where = depth_source(ctx, layout)
+    import numpy as np
+    import torch
+
+    from labflow.litho.written import written_depth
+    from labflow.optics import Grid, padded_shape
+    from labflow.optics.psf_stream import normalised_strips, propagate_strips, transmission_strips
+    from labflow.optics.streaming import strip_shape, strip_size
+    from labflow.store.scratch import scratch_arrays
+
     material = resolve_material(ctx, p.material)
     ny, nx = info.shape
     pitch = info.pitch

@@ -1,7 +1,10 @@
-"""A refusal is quick because it comes before the heavy imports: no common mistake imports torch.
+"""A refusal is quick because it comes before the heavy imports: no refusal path imports torch, cv2,
+scipy or matplotlib.
 
-The ten mistakes of ``benchmarks/bench_refusals.py`` run one after another in one new interpreter
-(as the CLI runs them); after each, the modules it brought in are compared with the heavy ones.
+The ten mistakes of ``benchmarks/bench_refusals.py``, and a missing input record for each recipe
+that computes with those libraries, run one after another in one new interpreter (as the CLI runs
+them); after each, the modules it brought in are compared with the heavy ones. The check is by
+import sets, not by time, so it holds on a loaded machine.
 """
 
 from __future__ import annotations
@@ -15,6 +18,23 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 HEAVY = ("torch", "cv2", "scipy", "matplotlib")
+RECIPES = ROOT / "recipes"
+# a missing input record, refused by each recipe that imports the heavy libraries to compute
+MISSING_INPUTS: dict[str, list[str]] = {
+    "litho train, no such dataset": ["litho", "train", "--dataset", "dataset:absent", "--model", "neural"],
+    "dataset build, no such scan": ["dataset", "build", "afm_scan:absent", "--input-pitch", "1um",
+                                    "--output-pitch", "500nm"],
+    "afm register, no such scan": ["afm", "register", "afm_scan:absent", "--layout", "layout:absent"],
+    "calibrate contrast-curve, no such scan": ["calibrate", "contrast-curve", "--scan", "afm_scan:absent",
+                                               "--wedge", "layout:absent"],
+    "design imaging, no such litho model": ["design", "imaging", "--litho", "litho_model:absent"],
+    "design imaging, no such contrast curve": ["design", "imaging", "--set",
+                                               "calibration=calibration:absent"],
+    "simulate.psf, no such layout": ["run", str(RECIPES / "fresnel_lens_psf.toml")],
+    "layout.from-design, no such design": ["run", str(RECIPES / "fresnel_lens_layout.toml")],
+    "design hologram, no such litho model": ["design", "hologram", "--target", "design.png", "--litho",
+                                             "litho_model:absent"],
+}
 
 PROBE = """
 import json, sys
@@ -38,16 +58,31 @@ def bench_refusals():
     return module
 
 
-def test_no_common_mistake_imports_torch_cv2_scipy_or_matplotlib(tmp_path):
-    bench = bench_refusals()
-    bench.prepare(tmp_path)
-    code = f"HEAVY = {HEAVY!r}\n{PROBE}"
-    done = subprocess.run([sys.executable, "-c", code, json.dumps(bench.MISTAKES)], cwd=tmp_path,
-                          capture_output=True, text=True, check=True, timeout=600,
+def refusals(mistakes: dict[str, list[str]], folder: Path) -> dict[str, dict]:
+    """Each mistake's exit code, stderr and the heavy modules loaded after it, in one new interpreter
+    run in ``folder`` (which ``bench_refusals.prepare`` made: an empty store, a broken PNG)."""
+    done = subprocess.run([sys.executable, "-c", f"HEAVY = {HEAVY!r}\n{PROBE}", json.dumps(mistakes)],
+                          cwd=folder, capture_output=True, text=True, check=True, timeout=600,
                           env={k: v for k, v in os.environ.items() if k != "LABFLOW_STORE"})
     result = json.loads(done.stdout)
     assert result.pop("start-up") == []
-    assert len(result) == 10
-    for mistake, seen in result.items():
+    assert list(result) == list(mistakes)
+    return result
+
+
+def test_no_common_mistake_imports_torch_cv2_scipy_or_matplotlib(tmp_path):
+    bench = bench_refusals()
+    bench.prepare(tmp_path)
+    assert len(bench.MISTAKES) == 10
+    for mistake, seen in refusals(bench.MISTAKES, tmp_path).items():
         assert seen["exit"] == 2 and seen["stderr"].count("\n") == 1, (mistake, seen)
+        assert seen["heavy"] == [], f"{mistake}: {seen['stderr'].strip()} -- imported {seen['heavy']}"
+
+
+def test_a_missing_input_record_is_refused_before_the_recipe_imports_torch_cv2_or_scipy(tmp_path):
+    bench_refusals().prepare(tmp_path)
+    for mistake, seen in refusals(MISSING_INPUTS, tmp_path).items():
+        assert seen["exit"] == 2 and seen["stderr"].count("\n") == 1, (mistake, seen)
+        assert "absent" in seen["stderr"] or "fresnel-lens-f10" in seen["stderr"], (mistake, seen)
+        assert "no record" in seen["stderr"], (mistake, seen)
         assert seen["heavy"] == [], f"{mistake}: {seen['stderr'].strip()} -- imported {seen['heavy']}"
