@@ -1,15 +1,25 @@
-"""The README's command blocks run as written, step by step, in a new folder beside recipes/ and examples/.
+"""The README's command blocks run as written, in order, in a new folder that stands for the project root.
 
-The blocks are found as ``.ci/run`` finds its commands: the ```bash block after ``<!-- ci:NAME -->``.
-Whatever lines a block holds are run, so steps appended to it are tested too.
+Every ```bash block of README.md is run by a real ``bash -e`` of its own, one after another in one
+folder, each starting with the variables the blocks before it exported; a block runs within the time
+the README states beside it, ``(~N s on 2 loaded cores, ...)``, times :data:`SAFETY` (a guard against
+a hang, not a measure of speed). A block that cannot run here (it installs into the environment,
+needs a GPU, another machine or hours) says why in a ``<!-- not run: REASON -->`` line above it; a
+block that takes minutes says so in a ``<!-- long: REASON -->`` line, and runs only in the slow test
+that runs them all (``LABFLOW_README_LONG=1``). The tests check that the blocks left out are exactly
+those, so the default run stays short: the others take about 75 s of CPU.
 """
 
 from __future__ import annotations
 
+import os
 import re
 import shlex
+import signal
+import socket
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -18,10 +28,145 @@ from typer.testing import CliRunner
 from labflow.cli import app
 
 ROOT = Path(__file__).resolve().parents[1]
+BUDGET = re.compile(r"\(~(\d+) (s|min)\s+on\s+2\s+loaded\s+cores[^)]*\)")
+NOT_RUN = re.compile(r"^<!-- not run: (.+) -->$", re.M)
+LONG = re.compile(r"^<!-- long: (.+) -->$", re.M)
+SAFETY = 6  # a block may take six times its stated time (a loaded machine) before it counts as hung
+# the blocks the README marks as not run here, by their first command: a change to this list is deliberate
+NOT_RUN_HERE = (
+    "pip install torch==2.13.0 -e . && labflow demo",
+    "pip install torch==2.13.0 -e '.[test]' && pytest",
+    "pip install torch==2.13.0 -e '.[lint]' && ruff check && mypy labflow",
+    "labflow design hologram --target lab-files/target.png --litho litho_model:litho-neural --steps 2000",
+    "labflow design table-s2 recipes/hologram_table_s2.toml",
+    "labflow design imaging --focal-length 80mm --aperture 2mm --litho litho_model:litho-neural --steps 500",
+    "bash benchmarks/bench_sharded_gpu.sh",
+)
+# the blocks it marks as long, run by the slow test alone: a change to this list is deliberate too
+LONG_HERE = (
+    "labflow design hologram --target lab-files/target.png --litho litho_model:pairs-neural --steps 100",
+    "labflow design table-s2 recipes/hologram_table_s2_small.toml -o table_s2.html",
+    "labflow demo --store demo-lab",
+)
+RUN_LONG = os.environ.get("LABFLOW_README_LONG") == "1"
+
+
+@dataclass(frozen=True)
+class Block:
+    """One ```bash block of README.md.
+
+    Attributes
+    ----------
+    line : int
+        The line of its opening fence (1-based).
+    text : str
+        Its lines as written.
+    budget_s : float or None
+        The time the README states beside it, in seconds (``None`` where it states none).
+    not_run : str or None
+        Why it is not run here, from the ``<!-- not run: REASON -->`` line above it.
+    long : str or None
+        Why it runs in the slow test only, from the ``<!-- long: REASON -->`` line above it.
+    """
+
+    line: int
+    text: str
+    budget_s: float | None
+    not_run: str | None
+    long: str | None = None
+
+    @property
+    def commands(self) -> list[str]:
+        """Its command lines: the lines that are neither blank nor a comment."""
+        return [line for line in self.text.splitlines() if line.strip() and not line.lstrip().startswith("#")]
+
+    @property
+    def first_command(self) -> str:
+        """Its first command line without the comment after it."""
+        return re.sub(r"\s+#.*$", "", self.commands[0])
+
+
+def readme_bash_blocks(readme: str | None = None) -> list[Block]:
+    """Every ```bash block of the README, in order, with the budget and the mark written beside it."""
+    lines = (readme if readme is not None else (ROOT / "README.md").read_text()).splitlines()
+    blocks, before, start = [], [], None
+    for number, line in enumerate(lines, 1):
+        if start is None and line.startswith("```"):
+            start, body = number, []
+        elif start is not None and line.startswith("```"):
+            if lines[start - 1].strip() == "```bash":
+                prose = "\n".join(before)
+                budgets = BUDGET.findall(prose)
+                marks, long = NOT_RUN.findall(prose), LONG.findall(prose)
+                budget = None
+                if budgets:
+                    value, unit = budgets[-1]
+                    budget = float(value) * (60 if unit == "min" else 1)
+                blocks.append(Block(start, "\n".join(body), budget, marks[-1] if marks else None,
+                                    long[-1] if long else None))
+            start, before = None, []
+        elif start is not None:
+            body.append(line)
+        else:
+            before.append(line)
+    return blocks
+
+
+def free_port() -> str:
+    """A TCP port nothing on this machine listens on now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return str(s.getsockname()[1])
+
+
+def run_block(block: Block, folder: Path, env: dict[str, str], port: str) -> tuple[dict[str, str], str]:
+    """Run one block in ``folder`` as ``bash -e`` runs it; return the environment it exported and
+    what it printed (stdout and stderr together).
+
+    A background job it leaves (``labflow serve &``) is ended when the block ends; the README's
+    server port 8765 becomes ``port``, a free one, so a server elsewhere on the machine cannot answer.
+    """
+    assert block.budget_s is not None, f"README line {block.line}: no (~N s on 2 cores) beside the block"
+    state = folder.parent / "exported.env"
+    script = ("trap 'kill $(jobs -p) 2>/dev/null || true' EXIT\n" + block.text.replace("8765", port)
+              + f"\nenv -0 > {shlex.quote(str(state))}\n")
+    process = subprocess.Popen(["bash", "-e", "-c", script], cwd=folder, env=env, stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        output, _ = process.communicate(timeout=block.budget_s * SAFETY)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        output, _ = process.communicate()
+        pytest.fail(f"README line {block.line}: still running after {SAFETY} x its {block.budget_s:g} s\n"
+                    f"{output[-4000:]}")
+    if process.returncode != 0:
+        pytest.fail(f"README line {block.line}: exit {process.returncode}\n{output[-4000:]}")
+    exported = dict(item.split("=", 1) for item in state.read_text().split("\0") if "=" in item)
+    state.unlink()
+    return exported, output
+
+
+def project_root_stand_in(folder: Path) -> Path:
+    """A new folder with the project's ``recipes/``, ``examples/`` and ``benchmarks/``, and
+    ``../shared`` beside it, as a checkout has them; its stores and files are all new."""
+    root = folder / "labflow"
+    root.mkdir()
+    for name in ("recipes", "examples", "benchmarks"):
+        (root / name).symlink_to(ROOT / name)
+    if (ROOT.parent / "shared").is_dir():
+        (folder / "shared").symlink_to(ROOT.parent / "shared")
+    return root
+
+
+def shell_environment() -> dict[str, str]:
+    """This environment with ``labflow`` of this interpreter first on PATH and no store chosen."""
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    env.pop("LABFLOW_STORE", None)
+    return env
 
 
 def readme_block(name: str) -> list[str]:
-    """The command lines of the bash block after ``<!-- ci:NAME -->`` in README.md."""
+    """The command lines of the bash block after ``<!-- ci:NAME -->`` in README.md (``.ci/run``'s way)."""
     lines = (ROOT / "README.md").read_text().splitlines()
     start = lines.index(f"<!-- ci:{name} -->")
     fence = next(i for i in range(start, len(lines)) if lines[i].startswith("```bash"))
@@ -30,6 +175,8 @@ def readme_block(name: str) -> list[str]:
 
 
 def run_as_written(lines: list[str], folder: Path, monkeypatch) -> None:
+    """Run command lines in ``folder``, the ``labflow`` ones in this process (for the tests that
+    check a block's effect on a store they made themselves)."""
     for name in ("recipes", "examples"):
         (folder / name).symlink_to(ROOT / name)
     monkeypatch.chdir(folder)
@@ -51,34 +198,106 @@ def run_as_written(lines: list[str], folder: Path, monkeypatch) -> None:
         assert code == 0, f"README step {step}: {line}\n{output}"
 
 
+def bash_blocks() -> list[list[str]]:
+    """The command lines of every ```bash block of README.md, a block at a time."""
+    return [block.commands for block in readme_bash_blocks()]
+
+
 @pytest.mark.parametrize("block", ["using", "loop", "capture"])
 def test_readme_blocks_parse(block):
     lines = readme_block(block)
     assert lines and all(shlex.split(line, comments=True) for line in lines)
 
 
-@pytest.mark.slow  # ~25 s: a dozen recipes, two registrations and a short training
-def test_the_labs_loop_runs_as_written(tmp_path, monkeypatch):
-    run_as_written(readme_block("loop"), tmp_path, monkeypatch)
+def test_every_bash_block_states_its_time_or_why_it_is_not_run():
+    blocks = readme_bash_blocks()
+    assert len(blocks) == len(re.findall(r"^```bash$", (ROOT / "README.md").read_text(), re.M))
+    for block in blocks:
+        assert block.commands, f"README line {block.line}: an empty block"
+        assert block.not_run or block.budget_s, f"README line {block.line}: no time (~N s ...) beside it"
+        assert not (block.not_run and block.long), f"README line {block.line}: marked both not run and long"
+        done = subprocess.run(["bash", "-n", "-c", block.text], capture_output=True, text=True, check=False)
+        assert done.returncode == 0, f"README line {block.line}: not valid bash: {done.stderr}"
+    assert tuple(b.first_command for b in blocks if b.not_run) == NOT_RUN_HERE
+    assert tuple(b.first_command for b in blocks if b.long) == LONG_HERE
 
 
-@pytest.mark.slow  # ~15 s: a lens designed, written and simulated, then bundled into a new store
-def test_using_it_runs_as_written(tmp_path, monkeypatch):
-    run_as_written(readme_block("using"), tmp_path, monkeypatch)
+def test_the_ci_blocks_are_not_run_here():
+    """``.ci/run`` runs the install, test, lint and demo blocks itself: this test runs none of them."""
+    readme = (ROOT / "README.md").read_text()
+    ci_run = {line for name in ("demo", "test", "lint") for line in readme_block(name)}
+    assert len(ci_run) == 3
+    assert all(b.not_run for b in readme_bash_blocks() if set(b.commands) & ci_run)
+    assert all(f"<!-- ci:{name} -->" in readme for name in ("demo", "test", "lint"))
 
 
-def bash_blocks() -> list[list[str]]:
-    """The command lines of every ```bash block of README.md, a block at a time."""
-    blocks, block = [], None
-    for line in (ROOT / "README.md").read_text().splitlines():
-        if block is None and line.startswith("```bash"):
-            block = []
-        elif block is not None and line.startswith("```"):
-            blocks.append(block)
-            block = None
-        elif block is not None and line.strip() and not line.lstrip().startswith("#"):
-            block.append(line)
-    return blocks
+def test_blocks_are_read_with_the_time_and_the_mark_beside_them():
+    readme = ("Intro (~9 s on 2 loaded cores, 3 s of CPU) of the first.\n\n```bash\nlabflow init\n"
+              "# a comment\n```\n\n```python\nimport labflow\n```\n"
+              "Next (~2 min on 2 loaded cores):\n\n<!-- long: minutes of training -->\n"
+              "```bash\nlabflow log\n```\n"
+              "<!-- not run: it needs a GPU -->\n```bash\nbash gpu.sh\n```\n")
+    first, second, third = readme_bash_blocks(readme)
+    assert (first.line, first.commands, first.budget_s, first.not_run, first.long) == (
+        3, ["labflow init"], 9, None, None)
+    assert (second.line, second.budget_s, second.not_run) == (14, 120, None)
+    assert second.long == "minutes of training"
+    assert (third.budget_s, third.not_run, third.long) == (None, "it needs a GPU", None)
+
+
+def test_a_block_sees_what_the_blocks_before_it_exported_and_a_hung_block_is_stopped(tmp_path):
+    env = shell_environment()
+    env, _ = run_block(Block(1, "export GREETING=hello\ncd /\nNOT_EXPORTED=1", 5, None), tmp_path, env, "1")
+    check = ('test "$GREETING" = hello && test -z "${NOT_EXPORTED:-}" && test "$PWD" = '
+             + shlex.quote(str(tmp_path)))
+    _, output = run_block(Block(2, check + " && echo seen", 5, None), tmp_path, env, "1")
+    assert output == "seen\n"
+    with pytest.raises(pytest.fail.Exception, match="README line 3: exit 1"):
+        run_block(Block(3, "false\ntrue", 5, None), tmp_path, env, "1")
+    with pytest.raises(pytest.fail.Exception, match="still running after 6 x its 0.2 s"):
+        run_block(Block(4, "sleep 60 &\nsleep 60", 0.2, None), tmp_path, env, "1")
+
+
+def run_the_tutorial(folder: Path, with_long: bool) -> dict[str, str]:
+    """Run the README's blocks in order in a new project-root stand-in under ``folder``, leaving out
+    those marked not run (and, unless ``with_long``, those marked long); check the serve walk-through's
+    stores. Returns what each block printed, by its first command."""
+    root = project_root_stand_in(folder)
+    env, port = shell_environment(), free_port()
+    printed, not_run, long = {}, [], []
+    for block in readme_bash_blocks():
+        if block.not_run or (block.long and not with_long):
+            (not_run if block.not_run else long).append(block.first_command)
+            continue
+        env, printed[block.first_command] = run_block(block, root, env, port)
+    assert tuple(not_run) == NOT_RUN_HERE and tuple(long) == (() if with_long else LONG_HERE)
+    # the serve walk-through: the server and the writer's PC hold what the workstation pushed
+    from labflow.store import Store
+
+    serve = printed["labflow init --store lab-server"]
+    assert f"remote lab at http://127.0.0.1:{port}: this token may read" in serve, serve
+    server, ws, pc = (Store.open(root / n) for n in ("lab-server", "design-ws", "writer-pc"))
+    ids = {r.id for r in ws.log()}
+    assert {r.id for r in server.log()} == ids == {r.id for r in pc.log()}  # layout, its run
+    assert {r.kind for r in pc.log()} == {"layout", "run"}
+    assert server.verify() and pc.verify()
+    assert (root / "lens.html").stat().st_size > 10_000 and (root / "check.png").exists()
+    return printed
+
+
+@pytest.mark.slow  # the blocks not marked long: ~75 s of CPU; 208 s on 2 cores at load 7-8.5
+def test_the_readme_runs_as_written_in_order(tmp_path):
+    run_the_tutorial(tmp_path, with_long=False)
+
+
+@pytest.mark.slow  # every block: ~170 s of CPU, 12 min on 2 cores at load 10-13
+@pytest.mark.skipif(not RUN_LONG, reason="the README's long blocks take ~12 min on 2 loaded cores; "
+                                         "LABFLOW_README_LONG=1 runs them")
+def test_every_bash_block_of_the_readme_runs_as_written_in_order(tmp_path):
+    printed = run_the_tutorial(tmp_path, with_long=True)
+    root = tmp_path / "labflow"
+    assert (root / "psf-report.html").stat().st_size > 10_000 and (root / "table_s2.html").exists()
+    assert "psnr" in printed[LONG_HERE[1]].lower()
 
 
 def test_the_loop_runs_beside_the_store_of_the_block_before_it(tmp_path, monkeypatch):
