@@ -104,7 +104,7 @@ def main() -> None:
         shutil.rmtree(folder, ignore_errors=True)
     result = {"machine": {"processor": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
                           "python": platform.python_version()},
-              "command": "python benchmarks/bench_refusals.py " + " ".join(sys.argv[1:]),
+              "command": " ".join(["python", "benchmarks/bench_refusals.py", *sys.argv[1:]]),
               "repeats": args.repeats, "target_s": 0.3,
               "load_average_1min": {"min": min(load_average), "max": max(load_average)},
               "uptime": subprocess.run(["uptime"], capture_output=True, text=True,
