@@ -104,6 +104,20 @@ def bmp_palette_is_identity(path: Path) -> bool:
     return bool(np.array_equal(pal[:, :3], np.repeat(np.arange(256, dtype=np.uint8)[:, None], 3, 1)))
 
 
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+TIFF_SIGNATURES = (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+")  # classic and BigTIFF, either byte order
+
+
+def has_bitmap_header(path: Path) -> bool:
+    """Whether the file starts as a PNG (signature, then its 13-byte IHDR chunk, as the format
+    requires), a BMP (``BM`` and its 26-byte headers) or a TIFF (either byte order) does."""
+    with open(path, "rb") as f:
+        head = f.read(33)
+    if head.startswith(PNG_SIGNATURE):
+        return len(head) == 33 and head[8:16] == b"\x00\x00\x00\x0dIHDR"
+    return (head[:2] == b"BM" and len(head) >= 26) or head[:4] in TIFF_SIGNATURES
+
+
 def read_gray_image(path: Path) -> np.ndarray:
     """The gray levels of a bitmap/TIFF (PNG, BMP, TIFF) as a 2-D unsigned integer array.
 
@@ -116,6 +130,9 @@ def read_gray_image(path: Path) -> np.ndarray:
         If the file is not a readable image, its colour channels differ, or it holds fractional or
         negative values.
     """
+    if not has_bitmap_header(path):  # refused before OpenCV is imported, and before it logs a warning
+        raise InputError(f"{path} is not an image OpenCV can read (PNG, BMP or TIFF of gray levels): its "
+                         f"first bytes are no such header")
     import cv2
 
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)

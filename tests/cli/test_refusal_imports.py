@@ -2,9 +2,10 @@
 scipy or matplotlib.
 
 The ten mistakes of ``benchmarks/bench_refusals.py``, and a missing input record for each recipe
-that computes with those libraries, run one after another in one new interpreter (as the CLI runs
-them); after each, the modules it brought in are compared with the heavy ones. The check is by
-import sets, not by time, so it holds on a loaded machine.
+that computes with those libraries (and a broken image for ``layout import``), run one after
+another in one new interpreter (as the CLI runs them); after each, the modules it brought in are
+compared with the heavy ones. The check is by import sets, not by time, so it holds on a loaded
+machine.
 """
 
 from __future__ import annotations
@@ -19,21 +20,29 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 HEAVY = ("torch", "cv2", "scipy", "matplotlib")
 RECIPES = ROOT / "recipes"
-# a missing input record, refused by each recipe that imports the heavy libraries to compute
-MISSING_INPUTS: dict[str, list[str]] = {
-    "litho train, no such dataset": ["litho", "train", "--dataset", "dataset:absent", "--model", "neural"],
-    "dataset build, no such scan": ["dataset", "build", "afm_scan:absent", "--input-pitch", "1um",
-                                    "--output-pitch", "500nm"],
-    "afm register, no such scan": ["afm", "register", "afm_scan:absent", "--layout", "layout:absent"],
-    "calibrate contrast-curve, no such scan": ["calibrate", "contrast-curve", "--scan", "afm_scan:absent",
-                                               "--wedge", "layout:absent"],
-    "design imaging, no such litho model": ["design", "imaging", "--litho", "litho_model:absent"],
-    "design imaging, no such contrast curve": ["design", "imaging", "--set",
-                                               "calibration=calibration:absent"],
-    "simulate.psf, no such layout": ["run", str(RECIPES / "fresnel_lens_psf.toml")],
-    "layout.from-design, no such design": ["run", str(RECIPES / "fresnel_lens_layout.toml")],
-    "design hologram, no such litho model": ["design", "hologram", "--target", "design.png", "--litho",
-                                             "litho_model:absent"],
+# a missing input record, refused by each recipe that imports the heavy libraries to compute, and a
+# file that is no image, refused by layout import before OpenCV reads it
+REFUSED_INPUTS: dict[str, tuple[list[str], str]] = {
+    "litho train, no such dataset": (["litho", "train", "--dataset", "dataset:absent", "--model", "neural"],
+                                     "no record 'dataset:absent'"),
+    "dataset build, no such scan": (["dataset", "build", "afm_scan:absent", "--input-pitch", "1um",
+                                     "--output-pitch", "500nm"], "no record 'afm_scan:absent'"),
+    "afm register, no such scan": (["afm", "register", "afm_scan:absent", "--layout", "layout:absent"],
+                                   "no record 'afm_scan:absent'"),
+    "calibrate contrast-curve, no such scan": (["calibrate", "contrast-curve", "--scan", "afm_scan:absent",
+                                                "--wedge", "layout:absent"], "no record 'afm_scan:absent'"),
+    "design imaging, no such litho model": (["design", "imaging", "--litho", "litho_model:absent"],
+                                            "no record 'litho_model:absent'"),
+    "design imaging, no such contrast curve": (
+        ["design", "imaging", "--set", "calibration=calibration:absent"], "no record 'calibration:absent'"),
+    "simulate.psf, no such layout": (["run", str(RECIPES / "fresnel_lens_psf.toml")],
+                                     "no record 'layout:fresnel-lens-f10@latest'"),
+    "layout.from-design, no such design": (["run", str(RECIPES / "fresnel_lens_layout.toml")],
+                                           "no record 'design:fresnel-lens-f10@latest'"),
+    "design hologram, no such litho model": (["design", "hologram", "--target", "design.png", "--litho",
+                                              "litho_model:absent"], "no record 'litho_model:absent'"),
+    "layout import, a file that is no image": (["layout", "import", "design.png", "--pitch", "1um"],
+                                               "design.png is not an image OpenCV can read"),
 }
 
 PROBE = """
@@ -79,10 +88,10 @@ def test_no_common_mistake_imports_torch_cv2_scipy_or_matplotlib(tmp_path):
         assert seen["heavy"] == [], f"{mistake}: {seen['stderr'].strip()} -- imported {seen['heavy']}"
 
 
-def test_a_missing_input_record_is_refused_before_the_recipe_imports_torch_cv2_or_scipy(tmp_path):
+def test_a_missing_input_record_or_a_broken_image_is_refused_before_torch_cv2_or_scipy(tmp_path):
     bench_refusals().prepare(tmp_path)
-    for mistake, seen in refusals(MISSING_INPUTS, tmp_path).items():
+    found = refusals({mistake: words for mistake, (words, _) in REFUSED_INPUTS.items()}, tmp_path)
+    for mistake, seen in found.items():
         assert seen["exit"] == 2 and seen["stderr"].count("\n") == 1, (mistake, seen)
-        assert "absent" in seen["stderr"] or "fresnel-lens-f10" in seen["stderr"], (mistake, seen)
-        assert "no record" in seen["stderr"], (mistake, seen)
+        assert REFUSED_INPUTS[mistake][1] in seen["stderr"], (mistake, seen)
         assert seen["heavy"] == [], f"{mistake}: {seen['stderr'].strip()} -- imported {seen['heavy']}"
