@@ -290,9 +290,9 @@ def test_the_readme_runs_as_written_in_order(tmp_path):
     run_the_tutorial(tmp_path, with_long=False)
 
 
-@pytest.mark.slow  # every block: ~170 s of CPU, 12 min on 2 cores at load 10-13
-@pytest.mark.skipif(not RUN_LONG, reason="the README's long blocks take ~12 min on 2 loaded cores; "
-                                         "LABFLOW_README_LONG=1 runs them")
+@pytest.mark.slow  # every block: ~170 s of CPU; 267 s on 2 cores at load 4-6, 12 min at load 10-13
+@pytest.mark.skipif(not RUN_LONG, reason="with the README's long blocks it takes 4.5-12 min on 2 loaded "
+                                         "cores; LABFLOW_README_LONG=1 runs them")
 def test_every_bash_block_of_the_readme_runs_as_written_in_order(tmp_path):
     printed = run_the_tutorial(tmp_path, with_long=True)
     root = tmp_path / "labflow"
