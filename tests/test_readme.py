@@ -285,7 +285,7 @@ def run_the_tutorial(folder: Path, with_long: bool) -> dict[str, str]:
     return printed
 
 
-@pytest.mark.slow  # the blocks not marked long: ~75 s of CPU; 208 s on 2 cores at load 7-8.5
+@pytest.mark.slow  # the blocks not marked long: ~75 s of CPU; 186-208 s on 2 cores at load 5-8.5
 def test_the_readme_runs_as_written_in_order(tmp_path):
     run_the_tutorial(tmp_path, with_long=False)
 
