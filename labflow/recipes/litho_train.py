@@ -97,6 +97,7 @@ def run(ctx: RunContext, p: Params) -> None:
     validation set that picks the epoch and a test set that reports the errors. Losses
     are stored in m² (residuals in metres); weights as arrays ``w.<state-dict name>``.
     """
+    ds = Dataset.from_record(ctx.input(p.dataset, "dataset"))  # a missing dataset is refused before torch
     import numpy as np
 
     from labflow.litho.base import upsample_ratio
@@ -111,7 +112,6 @@ def run(ctx: RunContext, p: Params) -> None:
         train,
     )
 
-    ds = Dataset.from_record(ctx.input(p.dataset, "dataset"))
     pin, pout = list(ds.input_pitch_m), list(ds.output_pitch_m)
     r = upsample_ratio(pin, pout, ds.ref)
     _require_memory(p, r, pout)
