@@ -40,6 +40,7 @@ NOT_RUN_HERE = (
     "labflow design hologram --target lab-files/target.png --litho litho_model:litho-neural --steps 2000",
     "labflow design table-s2 recipes/hologram_table_s2.toml",
     "labflow design imaging --focal-length 80mm --aperture 2mm --litho litho_model:litho-neural --steps 500",
+    "labflow design hologram --target target:target --litho litho_model:pairs-neural --steps 4000 --ranks 4",
     "bash benchmarks/bench_sharded_gpu.sh",
 )
 # the blocks it marks as long, run by the slow test alone: a change to this list is deliberate too
@@ -77,8 +78,10 @@ class Block:
 
     @property
     def commands(self) -> list[str]:
-        """Its command lines: the lines that are neither blank nor a comment."""
-        return [line for line in self.text.splitlines() if line.strip() and not line.lstrip().startswith("#")]
+        """Its command lines: the lines that are neither blank nor a comment, a line ending in ``\\``
+        joined to the next as bash joins them."""
+        return [line for line in self.text.replace("\\\n", "").splitlines()
+                if line.strip() and not line.lstrip().startswith("#")]
 
     @property
     def first_command(self) -> str:
