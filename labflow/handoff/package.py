@@ -19,6 +19,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import datetime as dt
+import functools
 import json
 import math
 import os
@@ -46,7 +47,7 @@ from labflow.handoff.manifest import (  # noqa: F401  (MANIFEST, sha256_file: th
     preview_of,
     sha256_file,
 )
-from labflow.handoff.ordered import default_jobs
+from labflow.handoff.ordered import default_jobs, in_order
 from labflow.handoff.rects import check_gray, tiled_rectangles
 from labflow.handoff.swap import (
     READY,
@@ -81,7 +82,8 @@ class ExportOptions:
     ``depth_columns`` add level-table columns: name -> function of the used grays (metres).
     ``protected`` paths (the store) are never replaced, nor is a folder that holds one.
     ``oasis_compress`` packs the OASIS records into CBLOCKs (DEFLATE). ``jobs`` threads encode
-    the tiles (0: :func:`default_jobs`); the files are the same bytes for any number.
+    the GDS/OASIS tiles and the TIFF/PNG row bands (0: :func:`default_jobs`); the files are the
+    same bytes for any number.
     """
 
     formats: tuple[str, ...] = ("gds",)
@@ -277,15 +279,22 @@ def _write_vector(paths: dict[str, Path], src: LayoutSource, opt: ExportOptions,
             "references": first.references, "polygons_per_level": polygons}
 
 
-def _write_bitmap(path: Path, fmt: str, src: LayoutSource) -> None:
+def _write_bitmap(path: Path, fmt: str, src: LayoutSource, jobs: int) -> None:
+    """The TIFF, PNG or BMP file of ``src``, read in row bands of :data:`BAND_BYTES` at 8 bytes a pixel.
+
+    The bands (TIFF strips, PNG deflate segments) are fixed by the layout's width; TIFF and PNG bands
+    are encoded by ``jobs`` threads and written in order by this one, so the file is the same bytes
+    for any number of jobs.
+    """
     from labflow.io import bitmap
 
     band = max(1, BAND_BYTES // (8 * max(src.shape[1], 1)))
     bands = (np.asarray(b) for _, b in src.tiles((band, max(src.shape[1], 1))))
+    pool = functools.partial(in_order, jobs=jobs)
     if fmt == "tiff":
-        bitmap.write_tiff(path, src.shape, bands, band)
+        bitmap.write_tiff(path, src.shape, bands, band, in_order=pool)
     elif fmt == "png":
-        bitmap.write_png(path, src.shape, bands)
+        bitmap.write_png(path, src.shape, bands, in_order=pool)
     else:
         bitmap.write_bmp(path, src.shape, bands)
 
@@ -429,7 +438,7 @@ def _write_into(tmp: Path, src: LayoutSource, opt: ExportOptions, name: str,
     for fmt in (f for f in opt.formats if f not in ("gds", "oasis")):
         path = tmp / f"{stem}{SUFFIX[fmt]}"
         progress(f"writing {fmt}", 1.0 if vector else 0.0)
-        _write_bitmap(path, fmt, src)
+        _write_bitmap(path, fmt, src, opt.jobs or default_jobs())
         files.append({"path": path.name, "format": fmt})
     write_png(tmp / PREVIEW, preview.shape, [preview_bytes(preview, src.levels)], bits=8)
     files.append({"path": PREVIEW, "format": "preview"})

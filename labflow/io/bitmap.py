@@ -2,39 +2,68 @@
 
 Every writer takes the image size and an iterable of row bands (top band first, each a 2-D array
 of the full width), so memory stays one band whatever the layout's size. Pixel (0, 0) of each
-file is the layout's top-left pixel. The PNG (zlib streamed, filter 0) and BMP (seek-written,
-bottom-up as the format stores it) encoders are written out here; TIFF goes through tifffile.
+file is the layout's top-left pixel. The PNG (zlib, filter 0) and BMP (seek-written, bottom-up as
+the format stores it) encoders are written out here; TIFF goes through tifffile.
+
+The TIFF and PNG writers encode each band on its own, a pure function of its pixels, through
+``in_order(encode, calls)``: by default one band after another; given a pool that returns the
+results in the order of the calls (:func:`labflow.handoff.ordered.in_order`), bands are encoded
+on several cores while this thread writes them, and the file is the same bytes for any pool.
 """
 
 from __future__ import annotations
 
 import struct
 import zlib
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from labflow.errors import InputError
 
+InOrder = Callable[[Callable[..., Any], Iterable[tuple[Any, ...]]], Iterable[Any]]
+"""``in_order(fn, calls)``: ``fn(*args)`` for each ``args`` of ``calls``, yielded in that order."""
 
-def _bands(bands: Iterable[np.ndarray], shape: tuple[int, int], dtype) -> Iterable[np.ndarray]:
+ADLER_BASE = 65521  # RFC 1950: the largest prime below 2**16
+
+
+def one_by_one(fn: Callable[..., Any], calls: Iterable[tuple[Any, ...]]) -> Iterator[Any]:
+    """The calls computed here, one after another (the default :data:`InOrder`)."""
+    return (fn(*args) for args in calls)
+
+
+def _bands(bands: Iterable[np.ndarray], shape: tuple[int, int]) -> Iterator[np.ndarray]:
+    """The bands, each checked against the image width as it comes, their rows against its height."""
     rows = 0
     for band in bands:
         if band.ndim != 2 or band.shape[1] != shape[1]:
             raise InputError(f"bitmap band of shape {band.shape} does not match the image width {shape[1]}")
         rows += band.shape[0]
-        yield np.ascontiguousarray(band, dtype=dtype)
+        yield band
     if rows != shape[0]:
         raise InputError(f"bitmap bands hold {rows} rows; the image has {shape[0]}")
 
 
-def write_tiff(path: Path, shape: tuple[int, int], bands: Iterable[np.ndarray], band_rows: int) -> None:
-    """16-bit grayscale TIFF (uncompressed strips of ``band_rows`` rows, min-is-black)."""
+def tiff_strip(band: np.ndarray) -> np.ndarray:
+    """A band as the TIFF strip's samples: contiguous 16-bit unsigned, the file's (native) byte order."""
+    return np.ascontiguousarray(band, dtype=np.uint16)
+
+
+def write_tiff(path: Path, shape: tuple[int, int], bands: Iterable[np.ndarray], band_rows: int,
+               in_order: InOrder = one_by_one) -> None:
+    """16-bit grayscale TIFF (uncompressed strips of ``band_rows`` rows, min-is-black).
+
+    Each band is encoded by :func:`tiff_strip` through ``in_order``; tifffile writes them in order,
+    back to back, and the strips' offset and byte-count tables.
+    """
     import tifffile
 
+    strips = in_order(tiff_strip, ((b,) for b in _bands(bands, shape)))
     with tifffile.TiffWriter(path) as tw:
-        tw.write(_bands(bands, shape, np.uint16), shape=shape, dtype=np.uint16, rowsperstrip=band_rows,
+        tw.write(iter(strips), shape=shape, dtype=np.uint16, rowsperstrip=band_rows,
                  photometric="minisblack", metadata=None)
 
 
@@ -42,21 +71,67 @@ def _chunk(kind: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
 
 
+@dataclass(frozen=True)
+class PngBand:
+    """One band of PNG scanlines deflated on its own.
+
+    Attributes
+    ----------
+    data
+        Raw deflate blocks, none final, ending on a byte boundary (a sync flush), with no reference
+        to earlier bands: bands' ``data`` joined in order are one deflate stream.
+    adler
+        Adler-32 of the band's filtered scanlines.
+    size
+        Bytes of the band's filtered scanlines.
+    """
+
+    data: bytes
+    adler: int
+    size: int
+
+
+def png_band(band: np.ndarray, bits: int = 16, level: int = 6) -> PngBand:
+    """The scanlines of ``band`` (filter type 0, ``bits`` 16 big-endian or 8) deflated at ``level``."""
+    band = np.ascontiguousarray(band, ">u2" if bits == 16 else np.uint8)
+    rows = np.zeros((band.shape[0], 1 + band.itemsize * band.shape[1]), np.uint8)
+    rows[:, 1:] = band.view(np.uint8).reshape(band.shape[0], -1)
+    z = zlib.compressobj(level, zlib.DEFLATED, -zlib.MAX_WBITS)
+    return PngBand(z.compress(rows.data) + z.flush(zlib.Z_SYNC_FLUSH), zlib.adler32(rows.data), rows.size)
+
+
+def adler32_join(first: int, second: int, second_size: int) -> int:
+    """Adler-32 of ``x + y`` from ``first`` = adler32(x), ``second`` = adler32(y) and len(y) (bytes).
+
+    Both sums start at (1, 0); appending ``y`` to ``x`` adds ``sum(y)`` to the first and, to the
+    second, ``y``'s own second sum plus ``len(y)`` times the first sum of ``x`` less its initial 1.
+    """
+    a1, b1, a2, b2 = first & 0xFFFF, first >> 16, second & 0xFFFF, second >> 16
+    a = (a1 + a2 - 1) % ADLER_BASE
+    b = (b1 + b2 + second_size * (a1 - 1)) % ADLER_BASE
+    return b << 16 | a
+
+
 def write_png(path: Path, shape: tuple[int, int], bands: Iterable[np.ndarray], level: int = 6,
-              bits: int = 16) -> None:
-    """Grayscale PNG of ``bits`` 16 or 8, rows deflated as they come (filter type 0 on every row)."""
+              bits: int = 16, in_order: InOrder = one_by_one) -> None:
+    """Grayscale PNG of ``bits`` 16 or 8 (filter type 0 on every row), one IDAT chunk per band.
+
+    Each band is deflated on its own by :func:`png_band` through ``in_order``; the zlib stream is
+    the stream header, the bands' deflate blocks in order, an empty final block and the Adler-32
+    of all scanlines, joined from the bands' (:func:`adler32_join`). The bytes depend on the bands'
+    rows, never on how or where they were encoded.
+    """
     h, w = shape
-    nbytes = bits // 8
-    z = zlib.compressobj(level)
+    adler = 1  # Adler-32 of no bytes
+    head = zlib.compress(b"", level)[:2]  # the zlib stream's header (method, window, level)
     with open(path, "wb") as f:
         f.write(b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, bits, 0, 0, 0, 0)))
-        for band in _bands(bands, shape, ">u2" if bits == 16 else np.uint8):
-            rows = np.zeros((band.shape[0], 1 + nbytes * w), np.uint8)
-            rows[:, 1:] = band.view(np.uint8).reshape(band.shape[0], nbytes * w)
-            data = z.compress(rows.tobytes())
-            if data:
-                f.write(_chunk(b"IDAT", data))
-        f.write(_chunk(b"IDAT", z.flush()) + _chunk(b"IEND", b""))
+        for done in in_order(png_band, ((b, bits, level) for b in _bands(bands, shape))):
+            f.write(_chunk(b"IDAT", head + done.data))
+            head = b""
+            adler = adler32_join(adler, done.adler, done.size)
+        end = zlib.compressobj(level, zlib.DEFLATED, -zlib.MAX_WBITS).flush()  # an empty final block
+        f.write(_chunk(b"IDAT", head + end + struct.pack(">I", adler)) + _chunk(b"IEND", b""))
 
 
 BMP_HEADER = 14 + 40 + 4 * 256
@@ -78,7 +153,8 @@ def write_bmp(path: Path, shape: tuple[int, int], bands: Iterable[np.ndarray]) -
                 + palette.tobytes())
         f.truncate(size)
         top = 0
-        for band in _bands(bands, shape, np.int64):
+        for band in _bands(bands, shape):
+            band = np.asarray(band, np.int64)
             if band.size and (band.min() < 0 or band.max() > 255):
                 raise InputError(f"BMP holds 8-bit gray 0..255; rows {top}.. hold {int(band.max())}; "
                                  f"use tiff or png for more than 256 levels")

@@ -1,4 +1,4 @@
-"""Tiles encoded by several threads, written in order by one: the same bytes for any --jobs."""
+"""Tiles and bitmap bands encoded by several threads, written in order by one: the same bytes for any jobs."""
 
 from __future__ import annotations
 
@@ -7,9 +7,11 @@ import os
 
 import numpy as np
 import pytest
+import tifffile
+from PIL import Image
 
 from labflow.handoff import package
-from labflow.handoff.package import ExportOptions, _write_vector, default_jobs
+from labflow.handoff.package import ExportOptions, _write_bitmap, _write_vector, default_jobs, export_package
 from tests.handoff.conftest import source
 
 RNG = np.random.default_rng(24)
@@ -27,6 +29,32 @@ def test_gds_and_oasis_are_byte_identical_for_any_jobs(tmp_path, tile_mm, monkey
         files[jobs] = {f: p.read_bytes() for f, p in paths.items()}
     assert files[1] == files[2] == files[3]
     assert len(files[1]["gds"]) > 64 * 1000
+
+
+@pytest.mark.parametrize("fmt", ["png", "tiff"])
+def test_png_and_tiff_are_byte_identical_for_any_jobs_and_read_back_exactly(tmp_path, fmt, monkeypatch):
+    monkeypatch.setattr(package, "BAND_BYTES", 8 * 180 * 4)  # bands of 4 rows: 18 of them
+    gray = np.vstack([GRAY, GRAY[::-1] * 5]).astype(np.uint16)  # 140 x 180, levels up to 315
+    files = {}
+    for jobs in (1, 2, 3):
+        _write_bitmap(tmp_path / f"{jobs}.{fmt}", fmt, source(gray, 1024), jobs)
+        files[jobs] = (tmp_path / f"{jobs}.{fmt}").read_bytes()
+    assert files[1] == files[2] == files[3]
+    read = tifffile.imread if fmt == "tiff" else lambda p: np.asarray(Image.open(p))
+    np.testing.assert_array_equal(read(tmp_path / f"3.{fmt}"), gray)
+    if fmt == "tiff":
+        with tifffile.TiffFile(tmp_path / "3.tiff") as tif:
+            assert tif.pages[0].rowsperstrip == 4
+    else:
+        assert files[3].count(b"IDAT") == 140 // 4 + 1  # a deflate segment per band, then the stream's end
+
+
+def test_a_png_and_tiff_package_written_by_three_jobs_passes_its_read_back(tmp_path, monkeypatch):
+    monkeypatch.setattr(package, "BAND_BYTES", 8 * 180 * 16)
+    opt = ExportOptions(formats=("png", "tiff"), jobs=3)
+    manifest = export_package(source(GRAY, 64), tmp_path / "pkg", opt)
+    assert manifest["verification"]["ok"], manifest["verification"]["verdict"]
+    assert [f["format"] for f in manifest["files"]] == ["png", "tiff", "preview"]
 
 
 def test_jobs_default_to_the_cores_this_process_may_use():
