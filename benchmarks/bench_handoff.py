@@ -14,7 +14,11 @@ peak memory (ru_maxrss) are its own:
 * ``naive-gdstk`` vs ``labflow-gds-sub`` and ``labflow-sub``: one gdstk rectangle per pixel on the
   1000 x 1000 corner (the outer zones, the hard case) against labflow's GDS writer on that
   sub-area, and against the whole recipe (package: survey, GDS, sha256, manifest, preview, and
-  its read-back verification) exporting it as its own layout.
+  its read-back verification) exporting it as its own layout;
+* ``export-{png,tiff,gds}-jobs-{1,2}``: the export with 1 and 2 encoding threads;
+  ``{png,tiff}-writer-jobs``: the bitmap writer alone (row bands read from the store record,
+  encoded by 1 and by 2 threads, written in order), best of 3 each in alternation, the files'
+  sha256 (the same for any jobs), and how much 2 threads gained on plain zlib in the same rounds.
 
 The lens: depth levels of a wrapped paraboloid, level = floor(L frac(r^2 / (2 lambda f))) at
 lambda = 550 nm with f chosen so that the level changes by one per pixel at r = 5 mm: the outer
@@ -33,6 +37,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -158,21 +163,66 @@ def bare(root: Path, layout: str = "layout:bench-lens") -> dict:
             "cell_bytes": raw["TOPC"].size, "cell_bytes_expected": 40 + 64 * n}
 
 
+def _source(root: Path, layout: str):
+    """The store record ``layout`` as the export reads it, tile by tile."""
+    from labflow.handoff.package import LayoutSource
+    from labflow.store import Store
+
+    rec = Store.open(root / "labstore").get(layout)
+    info = rec.arrays["gray"]
+    return LayoutSource(info.shape, (PITCH, PITCH), LEVELS, info.dtype, info.sha256,
+                        lambda tile: rec.tiles("gray", tile))
+
+
 def gds_sub(root: Path) -> dict:
     """labflow's GDS writer alone (rectangles, layers, packing, cells) on the 1000 x 1000 corner."""
     from labflow.handoff.layers import layer_tables
-    from labflow.handoff.package import ExportOptions, LayoutSource, _write_vector
-    from labflow.store import Store
+    from labflow.handoff.package import ExportOptions, _write_vector
 
-    rec = Store.open(root / "labstore").get("layout:bench-corner")
-    info = rec.arrays["gray"]
-    src = LayoutSource(info.shape, (PITCH, PITCH), LEVELS, info.dtype, info.sha256,
-                       lambda tile: rec.tiles("gray", tile))
+    src = _source(root, "layout:bench-corner")
     layer, datatype = layer_tables(LEVELS, None, np.arange(LEVELS))
     t, t_cpu = time.perf_counter(), time.process_time()
     out = _write_vector({"gds": root / "sub.gds"}, src, ExportOptions(), "corner", layer, datatype)
     return {"wall_s": time.perf_counter() - t, "cpu_s": time.process_time() - t_cpu,
             "polygons": int(out["polygons_per_level"].sum())}
+
+
+def _two_deflates(threads: int) -> float:
+    """Seconds for two 8 MiB zlib compressions (they release the GIL) by ``threads`` threads."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    data = np.random.default_rng(0).integers(0, 16, 8 << 20, np.uint8).tobytes()
+    t = time.perf_counter()
+    with ThreadPoolExecutor(threads) as pool:
+        list(pool.map(lambda _: zlib.compress(data, 6), range(2)))
+    return time.perf_counter() - t
+
+
+def bitmap_writer(root: Path, fmt: str, rounds: int = 3) -> dict:
+    """labflow's TIFF or PNG writer alone on the lens, its bands encoded by 1 and by 2 threads, in
+    alternation, ``rounds`` times each (the machine is shared: the best of each is kept, and every
+    time); beside them, in the same rounds, the 1- over 2-thread time of two plain zlib compressions:
+    the most 2 threads could gain on the cores this process was given then."""
+    from labflow.handoff.manifest import sha256_file
+    from labflow.handoff.package import _write_bitmap
+
+    src = _source(root, "layout:bench-lens")
+    walls: dict[int, list[float]] = {1: [], 2: []}
+    cpus: dict[int, list[float]] = {1: [], 2: []}
+    probe = []
+    for _ in range(rounds):
+        for jobs in (1, 2):
+            t, t_cpu = time.perf_counter(), time.process_time()
+            _write_bitmap(root / f"writer-j{jobs}.{fmt}", fmt, src, jobs)
+            walls[jobs].append(time.perf_counter() - t)
+            cpus[jobs].append(time.process_time() - t_cpu)
+        probe.append(_two_deflates(1) / _two_deflates(2))
+    digests = {jobs: sha256_file(root / f"writer-j{jobs}.{fmt}") for jobs in (1, 2)}
+    best = {jobs: min(times) for jobs, times in walls.items()}
+    return {"jobs_1_s": best[1], "jobs_2_s": best[2], "jobs_1_over_jobs_2": best[1] / best[2],
+            "walls_s": walls, "cpu_s": cpus, "two_thread_zlib_speedup": probe,
+            "bytes": (root / f"writer-j1.{fmt}").stat().st_size, "same_bytes": digests[1] == digests[2],
+            "sha256": digests[1]}
 
 
 def naive(root: Path) -> dict:
@@ -205,6 +255,10 @@ CASES = {"export-gds": lambda root: export(root, "gds"), "verify-gds": verify,
          "export-oasis": lambda root: export(root, "oasis"),
          "export-gds-jobs-1": lambda root: export(root, "gds", jobs=1),
          "export-gds-jobs-2": lambda root: export(root, "gds", jobs=2),
+         **{f"export-{fmt}-jobs-{jobs}": (lambda root, fmt=fmt, jobs=jobs: export(root, fmt, jobs=jobs))
+            for fmt in ("png", "tiff") for jobs in (1, 2)},
+         **{f"{fmt}-writer-jobs": (lambda root, fmt=fmt: bitmap_writer(root, fmt))
+            for fmt in ("png", "tiff")},
          "worst-gds": lambda root: export(root, "gds", "layout:bench-worst"),
          "worst-oasis": lambda root: export(root, "oasis", "layout:bench-worst"),
          "worst-bare": lambda root: bare(root, "layout:bench-worst"),
@@ -239,7 +293,19 @@ def _targets(results: dict, px: int) -> dict:
             {"met": False, "failed": oas["failed"]} if "failed" in oas else {})},
         "oasis_peak_rss_gb": item(peak("export-oasis"), 2, "GB"),
         "gds_write_jobs_1_over_jobs_2": {"value": ratio(j1, j2), "jobs_1_write_s": j1, "jobs_2_write_s": j2},
+        **{f"{fmt}_jobs_1_over_jobs_2": _jobs_ratio(results, fmt) for fmt in ("png", "tiff")},
     }
+
+
+def _jobs_ratio(results: dict, fmt: str) -> dict:
+    """1-job over 2-job times of a bitmap format: its writer alone and its whole export's write phase."""
+    w = results.get(f"{fmt}-writer-jobs", {})
+    e1, e2 = (results.get(f"export-{fmt}-jobs-{j}", {}).get("write_s") for j in (1, 2))
+    return {"writer": w.get("jobs_1_over_jobs_2"), "writer_jobs_1_s": w.get("jobs_1_s"),
+            "writer_jobs_2_s": w.get("jobs_2_s"), "same_bytes": w.get("same_bytes"),
+            "two_thread_zlib_speedup_meanwhile": w.get("two_thread_zlib_speedup"),
+            "export_write": e1 / e2 if e1 is not None and e2 else None, "export_write_jobs_1_s": e1,
+            "export_write_jobs_2_s": e2}
 
 
 def child(case: str, root: Path, side: int) -> None:

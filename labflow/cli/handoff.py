@@ -43,7 +43,8 @@ def export(layout: Annotated[str, typer.Argument(help="layout record to hand off
            oasis_cblock: Annotated[bool, typer.Option(
                help="Compress the OASIS records in CBLOCKs (DEFLATE).")] = True,
            jobs: Annotated[int, typer.Option(
-               "--jobs", help="Threads encoding GDS/OASIS tiles and reading them back; 0 = the cores.")
+               "--jobs", help="Threads encoding GDS/OASIS tiles and TIFF/PNG bands, and reading GDS/OASIS "
+                              "back; 0 = the cores.")
            ] = 0,
            plan: Annotated[bool, typer.Option(
                "--plan", help="Only predict each format's size and time from a sample of tiles.")] = False,

@@ -21,8 +21,8 @@ class Params:
     ``write_zero`` also writes gray 0 (unexposed) as polygons; ``force`` replaces an existing package
     (folder and zip) that labflow wrote, never a store nor a folder holding other files;
     ``oasis_cblock`` packs the OASIS records into compressed CBLOCKs; ``jobs`` threads encode the
-    tiles and read the vector files back (0: the cores this process may use; the files are the same
-    bytes, and the verdict the same, for any number).
+    tiles and the TIFF/PNG row bands and read the vector files back (0: the cores this process may
+    use; the files are the same bytes, and the verdict the same, for any number).
     """
 
     layout: str

@@ -51,8 +51,16 @@ def test_png_and_tiff_are_byte_identical_for_any_jobs_and_read_back_exactly(tmp_
 
 def test_a_png_and_tiff_package_written_by_three_jobs_passes_its_read_back(tmp_path, monkeypatch):
     monkeypatch.setattr(package, "BAND_BYTES", 8 * 180 * 16)
+    pools, in_order = [], package.in_order
+
+    def counted(fn, calls, jobs):
+        pools.append(jobs)
+        return in_order(fn, calls, jobs)
+
+    monkeypatch.setattr(package, "in_order", counted)
     opt = ExportOptions(formats=("png", "tiff"), jobs=3)
     manifest = export_package(source(GRAY, 64), tmp_path / "pkg", opt)
+    assert pools == [3, 3]  # the export's jobs reached both writers
     assert manifest["verification"]["ok"], manifest["verification"]["verdict"]
     assert [f["format"] for f in manifest["files"]] == ["png", "tiff", "preview"]
 
