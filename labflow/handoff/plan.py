@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 import shutil
 import time
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,6 +28,7 @@ from labflow.handoff.package import (
     _encode_tile,
     plan_tiles,
 )
+from labflow.io.bitmap import png_band
 
 SAMPLE_TILES = 8
 MARGIN = 1.1  # a predicted size is refused above the free space over this factor
@@ -83,14 +83,8 @@ def predict(src: LayoutSource, opt: ExportOptions, k: int = SAMPLE_TILES) -> lis
         scale = h * w / max(px, 1)
     for fmt in bitmaps:
         t = time.perf_counter()
-        if fmt == "png":
-            size = 0
-            for b in blocks:
-                z = zlib.compressobj(6)
-                rows = np.zeros((b.shape[0], 1 + 2 * b.shape[1]), np.uint8)
-                rows[:, 1:] = b.astype(">u2").view(np.uint8).reshape(b.shape[0], -1)
-                size += len(z.compress(rows.tobytes()) + z.flush())
-            nbytes = round(size * scale)
+        if fmt == "png":  # each band deflated on its own, as the writer does
+            nbytes = round(sum(len(png_band(b).data) for b in blocks) * scale)
         else:
             nbytes = h * w * (2 if fmt == "tiff" else 1)  # uncompressed: the pixels decide
         out.append(Prediction(fmt, nbytes, (time.perf_counter() - t) * scale))
