@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, ContextManager, Optional
@@ -79,7 +80,7 @@ def remote_check(name: Annotated[Optional[str], typer.Argument(
 
 def _bar(verb: str, as_json: bool) -> ContextManager[Callable[[str, float], None]]:
     """A per-record progress bar on a terminal's stderr; none off a terminal, nor with --json."""
-    return progress_bar(verb, quiet=as_json)
+    return contextlib.nullcontext(lambda message, fraction: None) if as_json else progress_bar(verb)
 
 
 def _report(verb: str, moved, as_json: bool) -> None:
