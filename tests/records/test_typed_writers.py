@@ -184,7 +184,7 @@ def _table_inputs():
     table = CrossTable(rows=["true", "neural"], columns=["conventional", "neural"],
                        psnr_db=[[21.5, 24.25], [20.0, 26.5]])
     designs = {c: torch.full((4, 4), 1e-7 * (i + 1)) for i, c in enumerate(table.columns)}
-    seen = {c: torch.full((8, 8), 0.5) for c in table.columns}
+    seen = {c: torch.full((16, 16), 0.5) for c in table.columns}  # the far field on the target grid
     return trained, setup, TableResult(table, designs, seen, {"neural": trained})
 
 
