@@ -22,10 +22,10 @@ naming the record and its byte, never misread and never handed to another reader
 
 Runs of plain RECTANGLE records are decoded without a Python step per field: every byte that
 could start one gets its record's end computed at once, the chain of records is followed through
-those ends, and the fields of the run are decoded and their modal values carried forward with
-array operations; any record outside that form (a repetition with a list of spacings, an
-over-long integer, a record cut short) goes to the record-by-record reader, which is the
-definition the fast path must agree with.
+those ends by pointer doubling (array gathers, no Python step per record), and the fields of the
+run are decoded and their modal values carried forward with array operations; any record
+outside that form (a repetition with a list of spacings, an over-long integer, a record cut
+short) goes to the record-by-record reader, which is the definition the fast path must agree with.
 
 This reader is independent of the writer (:mod:`labflow.io.oasis`): it shares no code with it,
 decodes each field from the format's grammar rather than from the writer's tables, and accepts
@@ -300,9 +300,11 @@ class _Segment:
         self.ends[self.n:] = self.n + 1
         starts = np.flatnonzero(self.b[:self.n] == RECTANGLE)
         end, ok, _ = self._fields(starts, False)
-        self.next = np.full(self.n + 1, -1, np.int64)
-        self.next[starts[ok]] = end[ok]
-        self._next = self.next.tolist()
+        self.starts = starts[ok]  # every byte that could start a fast-form record
+        follows = np.searchsorted(self.starts, end[ok])  # the candidate at each one's end, if any
+        at = np.minimum(follows, max(self.starts.size - 1, 0))
+        self.follows = np.where((follows < self.starts.size) & (self.starts[at] == end[ok]), follows,
+                                self.starts.size)
 
     def _end(self, q: np.ndarray) -> np.ndarray:
         """Where the integer starting at each ``q`` ends (``n + 1``: it does not end in the segment)."""
@@ -355,23 +357,36 @@ class _Segment:
         ok &= q <= self.n
         return q, ok, out
 
+    def _chain(self, p: int) -> np.ndarray:
+        """The fast-form records that follow one another from ``p`` (at most :data:`RUN`): each
+        candidate's successor is the candidate at its end, and the chain is followed by pointer
+        doubling over a window of candidates that grows until the chain ends inside it."""
+        first = int(np.searchsorted(self.starts, p))
+        if first == self.starts.size or self.starts[first] != p:
+            return self.starts[:0]
+        window = 4 * MIN_RUN
+        while True:
+            follows = self.follows[first:first + window] - first
+            n = follows.size
+            jump = np.append(np.minimum(follows, n), n)  # n: the chain's end, or beyond the window
+            path = np.zeros(1, np.int64)
+            while path.size < RUN and path[-1] != n:
+                path = np.concatenate([path, jump[path]])
+                jump = jump[jump]
+            path = path[:np.searchsorted(path, n)][:RUN]  # path rises, so n comes after every record
+            ended = self.follows[first + path[-1]] == self.starts.size
+            if path.size == RUN or ended or first + n == self.starts.size:
+                return self.starts[first + path]
+            window *= 4
+
     def run(self, p: int, m: Modal, cap: int) -> tuple[int, Batch | None]:
         """The fast-form RECTANGLE records from ``p`` (at most :data:`RUN`) as one batch, ``m`` moved
         past them; ``(p, None)`` where fewer than :data:`MIN_RUN` records from ``p`` are of the fast form."""
-        chain: list[int] = []
-        nxt = self._next
-        add = chain.append
-        start = p
-        for _ in range(RUN):
-            q = nxt[p]
-            if q < 0:
-                break
-            add(p)
-            p = q
-        if len(chain) < MIN_RUN:
-            return start, None
-        r = np.array(chain, np.int64)
-        _, _, f = self._fields(r, True)
+        r = self._chain(p)
+        if r.size < MIN_RUN:
+            return p, None
+        end, _, f = self._fields(r, True)
+        p = int(end[-1])
         info, n = f["info"], r.size
         at = np.arange(n)
 
