@@ -299,11 +299,13 @@ class _Segment:
         self.ends[:self.n] = np.minimum.accumulate(last[::-1])[::-1] + 1
         self.ends[self.n:] = self.n + 1
         starts = np.flatnonzero(self.b[:self.n] == RECTANGLE)
-        end, ok, _ = self._fields(starts, False)
+        end, ok, fields = self._fields(starts)
         self.starts = starts[ok]  # every byte that could start a fast-form record
-        follows = np.searchsorted(self.starts, end[ok])  # the candidate at each one's end, if any
+        self.end = end[ok]
+        self.fields = {k: v[ok] for k, v in fields.items()}  # decoded once, taken by each run
+        follows = np.searchsorted(self.starts, self.end)  # the candidate at each one's end, if any
         at = np.minimum(follows, max(self.starts.size - 1, 0))
-        self.follows = np.where((follows < self.starts.size) & (self.starts[at] == end[ok]), follows,
+        self.follows = np.where((follows < self.starts.size) & (self.starts[at] == self.end), follows,
                                 self.starts.size)
 
     def _end(self, q: np.ndarray) -> np.ndarray:
@@ -311,16 +313,17 @@ class _Segment:
         return self.ends[np.minimum(q, self.n)]
 
     def _value(self, q: np.ndarray, e: np.ndarray) -> np.ndarray:
-        """The unsigned integers at ``q`` ending before ``e`` (at most :data:`MAX_INT_BYTES` long)."""
+        """The unsigned integers at ``q`` ending before ``e`` (their first :data:`MAX_INT_BYTES` bytes:
+        a longer one is no fast-form record's)."""
         v = np.zeros(q.size, np.int64)
-        n = e - q
+        n = np.minimum(e - q, MAX_INT_BYTES)
         for k in range(int(n.max(initial=0))):
             v |= np.where(n > k, self.b[np.minimum(q + k, self.n)] & 0x7F, 0).astype(np.int64) << 7 * k
         return v
 
-    def _fields(self, p: np.ndarray, values: bool) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    def _fields(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
         """For RECTANGLE records at ``p``: their ends, whether each is of the fast form (complete,
-        short integers, a lattice repetition), and (``values``) their fields."""
+        short integers, a lattice repetition), and their fields."""
         b = self.b
         info = b[np.minimum(p + 1, self.n)].astype(np.int64)
         q = p + 2
@@ -334,8 +337,7 @@ class _Segment:
                 return
             e = self._end(q)
             ok &= ~has | (e - q <= MAX_INT_BYTES)
-            if values:
-                out[name] = self._value(q, np.where(has, e, q))
+            out[name] = self._value(q, np.where(has, e, q))
             q = np.where(has, e, q)
 
         for bit, name in ((_L, "layer"), (_D, "datatype"), (_W, "w"), (_H, "h"), (_X, "x"), (_Y, "y")):
@@ -358,12 +360,13 @@ class _Segment:
         return q, ok, out
 
     def _chain(self, p: int) -> np.ndarray:
-        """The fast-form records that follow one another from ``p`` (at most :data:`RUN`): each
-        candidate's successor is the candidate at its end, and the chain is followed by pointer
-        doubling over a window of candidates that grows until the chain ends inside it."""
+        """The fast-form records that follow one another from ``p`` (at most :data:`RUN`), as indices
+        into the candidate starts: each candidate's successor is the candidate at its end, and the
+        chain is followed by pointer doubling over a window of candidates that grows until the chain
+        ends inside it."""
         first = int(np.searchsorted(self.starts, p))
         if first == self.starts.size or self.starts[first] != p:
-            return self.starts[:0]
+            return np.zeros(0, np.int64)
         window = 4 * MIN_RUN
         while True:
             follows = self.follows[first:first + window] - first
@@ -376,7 +379,7 @@ class _Segment:
             path = path[:np.searchsorted(path, n)][:RUN]  # path rises, so n comes after every record
             ended = self.follows[first + path[-1]] == self.starts.size
             if path.size == RUN or ended or first + n == self.starts.size:
-                return self.starts[first + path]
+                return first + path
             window *= 4
 
     def run(self, p: int, m: Modal, cap: int) -> tuple[int, Batch | None]:
@@ -385,8 +388,8 @@ class _Segment:
         r = self._chain(p)
         if r.size < MIN_RUN:
             return p, None
-        end, _, f = self._fields(r, True)
-        p = int(end[-1])
+        f = {k: v[r] for k, v in self.fields.items()}
+        p = int(self.end[r[-1]])
         info, n = f["info"], r.size
         at = np.arange(n)
 
@@ -425,46 +428,50 @@ class _Segment:
         has_r = info & _R != 0
         given = has_r & (kind > 0)
 
-        def delta(s: int) -> tuple[np.ndarray, np.ndarray]:
-            g, hh, form2 = f[f"g{s}"], f[f"h{s}"], f[f"f{s}"]
-            d, mag = (g >> 1) & 7, g >> 4
-            return (np.where(form2, np.where(g & 2, -(g >> 2), g >> 2), _DX[d] * mag),
-                    np.where(form2, signed(hh), _DY[d] * mag))
+        if not has_r.any():  # no record of the run repeats: one copy each
+            reps = [np.full(n, v, np.int64) for v in (1, 1, 0, 0, 0, 0, -1)]
+            table = np.zeros((0, 2), np.int64)
+        else:
+            def delta(s: int) -> tuple[np.ndarray, np.ndarray]:
+                g, hh, form2 = f[f"g{s}"], f[f"h{s}"], f[f"f{s}"]
+                d, mag = (g >> 1) & 7, g >> 4
+                return (np.where(form2, np.where(g & 2, -(g >> 2), g >> 2), _DX[d] * mag),
+                        np.where(form2, signed(hh), _DY[d] * mag))
 
-        u0, u1, u2, u3 = (f[f"u{s}"] for s in range(4))
-        g1, g2, g3 = delta(1), delta(2), delta(3)
-        zero = np.zeros(n, np.int64)
-        nx = np.select([kind == 3, kind > 0], [1, u0 + 2], 1)
-        ny = np.select([kind == 3, (kind == 1) | (kind == 8)], [u0 + 2, u1 + 2], 1)
-        ax = np.select([(kind == 1) | (kind == 2), kind == 8, kind == 9], [np.where(kind == 1, u2, u1), g2[0],
-                                                                           g1[0]], 0)
-        ay = np.select([kind == 8, kind == 9], [g2[1], g1[1]], 0)
-        bx = np.where(kind == 8, g3[0], 0)
-        by = np.select([kind == 1, kind == 3, kind == 8], [u3, u1, g3[1]], 0)
-        if (nx.astype(float) * ny > cap).any():
-            raise _Bad(f"a repetition of more than {cap} copies")
-        reach = (nx - 1).astype(float) * (np.abs(ax) + np.abs(ay)) + (ny - 1).astype(float) * (
-            np.abs(bx) + np.abs(by))
-        _checked(int(reach.max(initial=0)), "a repetition reaching")
-        reps = [nx, ny, ax, ay, bx, by, zero - 1]
-        table = np.zeros((0, 2), np.int64)
-        last = np.maximum.accumulate(np.where(given, at, -1))
-        reuse = has_r & (kind == 0)
-        if (reuse & (last < 0)).any():
-            before = m.repetition
-            if before is None:
-                raise _Bad("a RECTANGLE reuses the modal repetition before any record gives one")
-            if before.offsets is not None:
-                table = before.offsets
-            listed = before.offsets is not None
-            cv = [before.count if listed else before.nx, 1 if listed else before.ny, *before.a, *before.b,
-                  0 if listed else -1]
-        src = np.maximum(last, 0)
-        for k, v in enumerate(reps):
-            filled = np.where(reuse, v[src], v)
+            u0, u1, u2, u3 = (f[f"u{s}"] for s in range(4))
+            g1, g2, g3 = delta(1), delta(2), delta(3)
+            zero = np.zeros(n, np.int64)
+            nx = np.select([kind == 3, kind > 0], [1, u0 + 2], 1)
+            ny = np.select([kind == 3, (kind == 1) | (kind == 8)], [u0 + 2, u1 + 2], 1)
+            ax = np.select([(kind == 1) | (kind == 2), kind == 8, kind == 9],
+                           [np.where(kind == 1, u2, u1), g2[0], g1[0]], 0)
+            ay = np.select([kind == 8, kind == 9], [g2[1], g1[1]], 0)
+            bx = np.where(kind == 8, g3[0], 0)
+            by = np.select([kind == 1, kind == 3, kind == 8], [u3, u1, g3[1]], 0)
+            if (nx.astype(float) * ny > cap).any():
+                raise _Bad(f"a repetition of more than {cap} copies")
+            reach = (nx - 1).astype(float) * (np.abs(ax) + np.abs(ay)) + (ny - 1).astype(float) * (
+                np.abs(bx) + np.abs(by))
+            _checked(int(reach.max(initial=0)), "a repetition reaching")
+            reps = [nx, ny, ax, ay, bx, by, zero - 1]
+            table = np.zeros((0, 2), np.int64)
+            last = np.maximum.accumulate(np.where(given, at, -1))
+            reuse = has_r & (kind == 0)
             if (reuse & (last < 0)).any():
-                filled[reuse & (last < 0)] = cv[k]
-            reps[k] = np.where(has_r, filled, [1, 1, 0, 0, 0, 0, -1][k])
+                before = m.repetition
+                if before is None:
+                    raise _Bad("a RECTANGLE reuses the modal repetition before any record gives one")
+                if before.offsets is not None:
+                    table = before.offsets
+                listed = before.offsets is not None
+                cv = [before.count if listed else before.nx, 1 if listed else before.ny, *before.a, *before.b,
+                      0 if listed else -1]
+            src = np.maximum(last, 0)
+            for k, v in enumerate(reps):
+                filled = np.where(reuse, v[src], v)
+                if (reuse & (last < 0)).any():
+                    filled[reuse & (last < 0)] = cv[k]
+                reps[k] = np.where(has_r, filled, [1, 1, 0, 0, 0, 0, -1][k])
         batch = _batch(m.cell, [layer, datatype, xy[0], xy[1], w, h, *reps], table)
         m.layer, m.datatype, m.width, m.height = (int(a[-1]) for a in (layer, datatype, w, h))
         m.x, m.y = int(xy[0][-1]), int(xy[1][-1])
