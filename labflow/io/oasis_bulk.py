@@ -299,14 +299,15 @@ class _Segment:
         self.ends[:self.n] = np.minimum.accumulate(last[::-1])[::-1] + 1
         self.ends[self.n:] = self.n + 1
         starts = np.flatnonzero(self.b[:self.n] == RECTANGLE)
-        end, ok, fields = self._fields(starts)
-        self.starts = starts[ok]  # every byte that could start a fast-form record
-        self.end = end[ok]
-        self.fields = {k: v[ok] for k, v in fields.items()}  # decoded once, taken by each run
-        follows = np.searchsorted(self.starts, self.end)  # the candidate at each one's end, if any
-        at = np.minimum(follows, max(self.starts.size - 1, 0))
-        self.follows = np.where((follows < self.starts.size) & (self.starts[at] == self.end), follows,
-                                self.starts.size)
+        self.end, ok, fields = self._fields(starts)
+        self.starts = starts  # every byte that could start a record, ``ok`` where of the fast form
+        self.names = list(fields)
+        self.fields = np.stack([fields[k] for k in self.names])  # decoded once, taken by each run
+        follows = np.searchsorted(starts, self.end)  # the fast-form candidate at each one's end, if any
+        at = np.minimum(follows, max(starts.size - 1, 0))
+        nodes = ok & (follows < starts.size) & (starts[at] == self.end) & ok[at]
+        self.follows = np.where(nodes, follows, starts.size)
+        self.ok = ok
 
     def _end(self, q: np.ndarray) -> np.ndarray:
         """Where the integer starting at each ``q`` ends (``n + 1``: it does not end in the segment)."""
@@ -365,7 +366,7 @@ class _Segment:
         chain is followed by pointer doubling over a window of candidates that grows until the chain
         ends inside it."""
         first = int(np.searchsorted(self.starts, p))
-        if first == self.starts.size or self.starts[first] != p:
+        if first == self.starts.size or self.starts[first] != p or not self.ok[first]:
             return np.zeros(0, np.int64)
         window = 4 * MIN_RUN
         while True:
@@ -388,7 +389,7 @@ class _Segment:
         r = self._chain(p)
         if r.size < MIN_RUN:
             return p, None
-        f = {k: v[r] for k, v in self.fields.items()}
+        f = dict(zip(self.names, self.fields[:, r]))
         p = int(self.end[r[-1]])
         info, n = f["info"], r.size
         at = np.arange(n)
