@@ -14,7 +14,9 @@ Memory: per job, one band (about :data:`BAND_PIXELS` pixels, 40 bytes each at th
 :data:`CORNERS` rectangle corners (24 bytes each) and one piece of rectangles being read, and
 the gray (2 bytes a pixel) of up to two bands per job painted ahead, whatever the layout's size.
 Time: each piece of rectangles is read once for the counts and once more per band it reaches
-(bands hold whole tiles where they can); pieces and bands are shared among the jobs.
+(bands hold whole tiles where they can); pieces and bands are shared among the jobs. An OASIS
+file's scan tallies each piece as it decodes it (:class:`_Tally`: counts, box, offset from the
+grid; 8 bytes a level per piece), so a clean piece is read only for its bands.
 """
 
 from __future__ import annotations
@@ -140,6 +142,7 @@ class _Reader:
     pieces: Callable[[str], list[Any]]
     read: Callable[[Any, str], Iterator[tuple[np.ndarray, ...]]]
     unit_problem: str | None
+    tallied: Callable[[Any, str], _Tally | None] = lambda piece, name: None
 
 
 def _gds_reader(path: Path, cap: int) -> _Reader:
@@ -152,11 +155,17 @@ def _gds_reader(path: Path, cap: int) -> _Reader:
                    lambda piece, name: iter([sc.read(*piece)]), units)
 
 
-def _oasis_reader(path: Path, cap: int) -> _Reader:
-    sc = oasis_bulk.scan(path, cap)
+def _oasis_reader(path: Path, cap: int, lay: _Layout) -> _Reader:
+    tallies: dict[tuple[int, Any], _Tally] = {}
+
+    def tally(piece: int, key: Any, rects: tuple[np.ndarray, ...]) -> None:
+        tallies.setdefault((piece, key), _Tally()).add(rects, lay)
+
+    sc = oasis_bulk.scan(path, cap, tally)
     units = None if np.isclose(sc.precision_m, 1e-9) else f"database unit is {sc.precision_m:g} m, not 1 nm"
     return _Reader(sc.top, len(sc.cells), sc.references, lambda name: sc.cells[name].refs,
-                   lambda name: sc.cells[name].pieces, sc.read, units)
+                   lambda name: sc.cells[name].pieces, sc.read, units,
+                   lambda piece, name: tallies.get((piece[0], sc.keys[name])))
 
 
 def _placed(rd: _Reader) -> list[tuple[str, int, int]]:
@@ -196,8 +205,64 @@ class _Checked:
     problem: str | None = None
 
 
+@dataclass
+class _Tally:
+    """One cell's rectangles in one piece as the scan decoded them, before placement: whether they are
+    clean (every layer in the level table, every rectangle with area, every corner at one offset
+    (nm) from the pixel grid) and, while they are, their count per level, bounding box (nm) and that
+    offset. A clean piece placed so that the offset vanishes and the box stays inside the layout
+    passes every check of :func:`_check_piece` with these counts and box, so it need not be read
+    again; any other is read again and checked rectangle by rectangle."""
+
+    clean: bool = True
+    counts: np.ndarray | None = None
+    lo: np.ndarray | None = None
+    hi: np.ndarray | None = None
+    offset: tuple[int, int] | None = None
+
+    def add(self, rects: tuple[np.ndarray, ...], lay: _Layout) -> None:
+        x0, y0, x1, y1, layer, datatype = rects
+        if not self.clean or not x0.size:
+            return
+        key = layer * 65536 + datatype
+        pos = np.clip(np.searchsorted(lay.lut, key), 0, max(lay.lut.size - 1, 0))
+        rx, ry = x0 % lay.px, y0 % lay.py
+        off = (int(rx[0]), int(ry[0]))
+        if (not lay.lut.size or not (lay.lut[pos] == key).all() or ((x1 <= x0) | (y1 <= y0)).any()
+                or (rx != off[0]).any() or (ry != off[1]).any() or (x1 % lay.px != off[0]).any()
+                or (y1 % lay.py != off[1]).any() or self.offset not in (None, off)):
+            self.clean, self.counts = False, None
+            return
+        self.offset = off
+        counts = np.bincount(lay.grays[pos], minlength=lay.levels)
+        lo, hi = np.array([x0.min(), y0.min()]), np.array([x1.max(), y1.max()])
+        if self.counts is None or self.lo is None or self.hi is None:
+            self.counts, self.lo, self.hi = counts, lo, hi
+        else:
+            self.counts += counts
+            self.lo, self.hi = np.minimum(self.lo, lo), np.maximum(self.hi, hi)
+
+    def placed(self, lay: _Layout, dx: int, dy: int) -> _Checked | None:
+        """The check of these rectangles placed at ``(dx, dy)`` nm, where it passes without a read."""
+        if not self.clean or self.counts is None or self.offset is None or self.lo is None or self.hi is None:
+            return None
+        if (self.offset[0] + dx) % lay.px or (self.offset[1] + dy) % lay.py:
+            return None
+        lo, hi = self.lo + (dx, dy), self.hi + (dx, dy)
+        if max(np.abs(lo).max(), np.abs(hi).max()) > round(MAX_EXTENT_M * 1e9):
+            return None
+        if lo[0] < 0 or lo[1] < 0 or hi[0] > lay.w * lay.px or hi[1] > lay.h * lay.py:
+            return None
+        return _Checked([self.counts], lo, hi)
+
+
 def _check_piece(rd: _Reader, lay: _Layout, piece: Any, name: str, dx: int, dy: int) -> _Checked:
-    """The rectangles of cell ``name``'s ``piece`` placed at ``(dx, dy)`` nm, checked against ``lay``."""
+    """The rectangles of cell ``name``'s ``piece`` placed at ``(dx, dy)`` nm, checked against ``lay``
+    (from the scan's :class:`_Tally` where that suffices, else read again)."""
+    tally = rd.tallied(piece, name)
+    done = tally.placed(lay, dx, dy) if tally is not None else None
+    if done is not None:
+        return done
     out = _Checked()
     py, px, limit = lay.py, lay.px, round(MAX_EXTENT_M * 1e9)
     try:
@@ -284,8 +349,11 @@ def vector_bands(path, fmt: str, manifest: dict[str, Any], table: dict[tuple[int
     h, w = (int(v) for v in manifest["size_px"])
     grid = Grid.from_layout((h, w), tuple(manifest["pitch_m"]))
     py, px = grid.pitch
+    keys = sorted(table)
+    lay = _Layout(h, w, py, px, np.array([a * 65536 + b for a, b in keys], np.int64),
+                  np.array([table[k] for k in keys], np.int64), max(table.values(), default=0) + 1)
     try:
-        rd = (_gds_reader if fmt == "gds" else _oasis_reader)(Path(path), h * w)
+        rd = _gds_reader(Path(path), h * w) if fmt == "gds" else _oasis_reader(Path(path), h * w, lay)
     except InputError as e:
         problems.append(str(e).split(": ", 1)[-1])
         return
@@ -297,9 +365,6 @@ def vector_bands(path, fmt: str, manifest: dict[str, Any], table: dict[tuple[int
                         f"{MAX_CELLS_AND_REFS}")
     if problems:
         return
-    keys = sorted(table)
-    lay = _Layout(h, w, py, px, np.array([a * 65536 + b for a, b in keys], np.int64),
-                  np.array([table[k] for k in keys], np.int64), max(table.values(), default=0) + 1)
     per_level = np.zeros(lay.levels, np.int64)
     units = []  # (piece, cell, dx, dy, first row, last row + 1) of each piece as placed
     lo, hi = np.full(2, np.iinfo(np.int64).max), np.full(2, np.iinfo(np.int64).min)

@@ -39,7 +39,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -651,9 +651,12 @@ class Cell:
     refs: list[tuple[Any, int, int]] = field(default_factory=list)
 
 
+Tally = Callable[[int, Any, tuple[np.ndarray, ...]], None]
+
+
 class _Structure(_Sink):
-    def __init__(self, cap: int) -> None:
-        self.cap = cap
+    def __init__(self, cap: int, tally: Tally | None = None) -> None:
+        self.cap, self.tally = cap, tally
         self.cells: dict[Any, Cell] = {}
         self.piece = -1
         self.names: list[tuple[int, bytes, int | None, int]] = []
@@ -677,9 +680,13 @@ class _Structure(_Sink):
         cell = self.cells[batch.cell]
         if not cell.pieces or cell.pieces[-1][0] != self.piece:
             cell.pieces.append([self.piece, self.began[1] if self.began[0] == self.piece else 0, -1])
-        cell.rectangles += int(batch.counts.sum())
+        total = int(batch.counts.sum())
+        cell.rectangles += total
         if cell.rectangles > self.cap:
             raise _Bad(f"cell {batch.cell!r} holds more rectangles than the layout's {self.cap} pixels")
+        if self.tally is not None:
+            for lo in range(0, total, RUN):
+                self.tally(self.piece, batch.cell, batch.rectangles(lo, min(lo + RUN, total)))
 
     def placement(self, cell: Any, target: Any, x: int, y: int, rep: Repetition | None) -> None:
         refs = self.cells[cell].refs
@@ -854,7 +861,7 @@ def _head(path: Path, size: int) -> tuple[int, float, list[tuple[int, int]]]:
     return start, 1e-6 / unit, tables
 
 
-def scan(path: Path | str, cap: int) -> Scanned:
+def scan(path: Path | str, cap: int, tally: Tally | None = None) -> Scanned:
     """The cells, placements and database unit of an OASIS file of rectangles, every declared size,
     offset and signature checked.
 
@@ -862,6 +869,13 @@ def scan(path: Path | str, cap: int) -> Scanned:
     ----------
     cap
         The most rectangles (or copies in one repetition) a cell may hold: the layout's pixels.
+    tally
+        Called with ``(piece index, cell key, rectangles)`` for the rectangles as they are decoded, in
+        the batches :meth:`Scanned.read` yields for that piece and cell (``(x0, y0, x1, y1, layer,
+        datatype)``, int64, nm; the key is :attr:`Scanned.keys`' of the cell's name), so that a caller
+        can learn from the one decode what it would otherwise read again. A rectangle is tallied
+        only once the scan has checked its record; a file the scan refuses may have been tallied
+        in part.
 
     Raises
     ------
@@ -871,20 +885,20 @@ def scan(path: Path | str, cap: int) -> Scanned:
     """
     path = Path(path)
     try:
-        return _scan(path, cap)
+        return _scan(path, cap, tally)
     except _Bad as e:
         raise InputError(f"{path}: {e}") from None
     except OSError as e:
         raise InputError(f"{path}: cannot be read ({e})") from None
 
 
-def _scan(path: Path, cap: int) -> Scanned:
+def _scan(path: Path, cap: int, tally: Tally | None) -> Scanned:
     size = path.stat().st_size
     if size < len(MAGIC) + 8 + END_BYTES:
         raise _Bad(f"is {size} bytes, too few for an OASIS file (truncated?)")
     start, precision, tables = _head(path, size)
     body_end = size - END_BYTES
-    s = _Structure(cap)
+    s = _Structure(cap, tally)
     pieces: list[Piece] = []
     m = Modal()
     at = start
