@@ -155,13 +155,13 @@ def _gds_reader(path: Path, cap: int) -> _Reader:
                    lambda piece, name: iter([sc.read(*piece)]), units)
 
 
-def _oasis_reader(path: Path, cap: int, lay: _Layout) -> _Reader:
+def _oasis_reader(path: Path, cap: int, lay: _Layout, jobs: int) -> _Reader:
     tallies: dict[tuple[int, Any], _Tally] = {}
 
     def tally(piece: int, key: Any, rects: tuple[np.ndarray, ...]) -> None:
         tallies.setdefault((piece, key), _Tally()).add(rects, lay)
 
-    sc = oasis_bulk.scan(path, cap, tally)
+    sc = oasis_bulk.scan(path, cap, tally, jobs)
     units = None if np.isclose(sc.precision_m, 1e-9) else f"database unit is {sc.precision_m:g} m, not 1 nm"
     return _Reader(sc.top, len(sc.cells), sc.references, lambda name: sc.cells[name].refs,
                    lambda name: sc.cells[name].pieces, sc.read, units,
@@ -353,7 +353,7 @@ def vector_bands(path, fmt: str, manifest: dict[str, Any], table: dict[tuple[int
     lay = _Layout(h, w, py, px, np.array([a * 65536 + b for a, b in keys], np.int64),
                   np.array([table[k] for k in keys], np.int64), max(table.values(), default=0) + 1)
     try:
-        rd = _gds_reader(Path(path), h * w) if fmt == "gds" else _oasis_reader(Path(path), h * w, lay)
+        rd = _gds_reader(Path(path), h * w) if fmt == "gds" else _oasis_reader(Path(path), h * w, lay, jobs)
     except InputError as e:
         problems.append(str(e).split(": ", 1)[-1])
         return

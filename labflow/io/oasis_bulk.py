@@ -40,6 +40,8 @@ import dataclasses
 import os
 import zlib
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -149,6 +151,10 @@ class Batch:
     def rectangles(self, lo: int, hi: int) -> tuple[np.ndarray, ...]:
         """``(x0, y0, x1, y1, layer, datatype)`` of this batch's rectangles ``lo..hi`` (copies in
         record order)."""
+        if hi <= self.nx.size and not (self.nx[:hi] * self.ny[:hi] - 1).any():
+            s = slice(lo, hi)  # one copy of each record up to ``hi``: rectangle k is record k
+            return (self.x[s], self.y[s], self.x[s] + self.w[s], self.y[s] + self.h[s], self.layer[s],
+                    self.datatype[s])
         ends = np.cumsum(self.counts)
         k = np.arange(lo, hi, dtype=np.int64)
         r = np.searchsorted(ends, k, side="right")
@@ -861,7 +867,7 @@ def _head(path: Path, size: int) -> tuple[int, float, list[tuple[int, int]]]:
     return start, 1e-6 / unit, tables
 
 
-def scan(path: Path | str, cap: int, tally: Tally | None = None) -> Scanned:
+def scan(path: Path | str, cap: int, tally: Tally | None = None, jobs: int = 1) -> Scanned:
     """The cells, placements and database unit of an OASIS file of rectangles, every declared size,
     offset and signature checked.
 
@@ -876,6 +882,9 @@ def scan(path: Path | str, cap: int, tally: Tally | None = None) -> Scanned:
         can learn from the one decode what it would otherwise read again. A rectangle is tallied
         only once the scan has checked its record; a file the scan refuses may have been tallied
         in part.
+    jobs
+        Above 1, a second thread inflates and indexes the next CBLOCK while one is walked (the
+        walk itself, and every check, stay in file order).
 
     Raises
     ------
@@ -885,14 +894,14 @@ def scan(path: Path | str, cap: int, tally: Tally | None = None) -> Scanned:
     """
     path = Path(path)
     try:
-        return _scan(path, cap, tally)
+        return _scan(path, cap, tally, jobs)
     except _Bad as e:
         raise InputError(f"{path}: {e}") from None
     except OSError as e:
         raise InputError(f"{path}: cannot be read ({e})") from None
 
 
-def _scan(path: Path, cap: int, tally: Tally | None) -> Scanned:
+def _scan(path: Path, cap: int, tally: Tally | None, jobs: int) -> Scanned:
     size = path.stat().st_size
     if size < len(MAGIC) + 8 + END_BYTES:
         raise _Bad(f"is {size} bytes, too few for an OASIS file (truncated?)")
@@ -902,7 +911,8 @@ def _scan(path: Path, cap: int, tally: Tally | None) -> Scanned:
     pieces: list[Piece] = []
     m = Modal()
     at = start
-    with open(path, "rb") as f:
+    ahead: dict[tuple[int, int, int], Future[_Segment]] = {}
+    with open(path, "rb") as f, ThreadPoolExecutor(1) if jobs > 1 else nullcontext() as pool:
         fd = f.fileno()
         while at < body_end:
             raw = os.pread(fd, min(SEGMENT, body_end - at), at)
@@ -934,7 +944,13 @@ def _scan(path: Path, cap: int, tally: Tally | None) -> Scanned:
                 s.piece = len(pieces)
                 pieces.append(pc)
                 s.record(CBLOCK, at + p)
-                inner = _Segment(_piece_bytes(path, pc))
+                job = ahead.pop((data, packed, inflated), None)
+                if pool is not None:  # the next CBLOCK inflated and indexed while this one is walked
+                    ahead.clear()
+                    nxt = _cblock_at(fd, data + packed, body_end)
+                    if nxt is not None:
+                        ahead[nxt] = pool.submit(_segment_of, path, *nxt)
+                inner = job.result() if job is not None else _segment_of(path, data, packed, inflated)
                 try:
                     q, _ = _walk(inner, m, _Located(s, at + p), cap, -1, True)
                 except _Bad as e:
@@ -949,6 +965,26 @@ def _scan(path: Path, cap: int, tally: Tally | None) -> Scanned:
             else:
                 at += p
     return _resolve(path, s, tables, precision, pieces, cap)
+
+
+def _segment_of(path: Path, data: int, packed: int, inflated: int) -> _Segment:
+    return _Segment(_piece_bytes(path, Piece(data, packed, inflated, Modal())))
+
+
+def _cblock_at(fd: int, at: int, body_end: int) -> tuple[int, int, int] | None:
+    """``(data offset, compressed, inflated bytes)`` of a CBLOCK at ``at`` worth reading ahead (its
+    header whole and within the declared limits, at most :data:`SEGMENT` bytes inflated), else
+    ``None``; the scan checks it again when it gets there."""
+    c = _Cursor(os.pread(fd, min(32, max(body_end - at, 0)), at))
+    try:
+        if c.byte() != CBLOCK:
+            return None
+        kind, inflated, packed = c.uint(), c.uint(), c.uint()
+    except (_Short, _Bad):
+        return None
+    data = at + c.pos
+    worth = kind == 0 and inflated <= SEGMENT and packed <= body_end - data
+    return (data, packed, inflated) if worth else None
 
 
 class _Located(_Sink):

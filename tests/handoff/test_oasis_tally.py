@@ -115,3 +115,35 @@ def test_the_band_check_module_keeps_no_tally_for_a_gds(tmp_path):
     path = Path(_write(tmp_path, "gds"))
     rd = band_check._gds_reader(path, GRAY.size)
     assert all(rd.tallied(p, rd.top) is None for p in rd.pieces(rd.top))
+
+
+def _scanned(path: Path, jobs: int) -> object:
+    """What the scan makes of ``path`` with ``jobs``: its refusal, or its cells, pieces and tallies."""
+    seen: list[tuple[int, object, bytes]] = []
+    try:
+        sc = oasis_bulk.scan(path, GRAY.size, lambda p, k, r: seen.append((p, k, np.stack(r).tobytes())),
+                             jobs)
+    except oasis_bulk.InputError as e:
+        return str(e)
+    return ({n: (c.pieces, c.rectangles, c.refs) for n, c in sc.cells.items()},
+            [(p.offset, p.size, p.inflated) for p in sc.pieces], seen)
+
+
+def test_reading_the_next_cblock_ahead_changes_nothing_the_scan_finds(tmp_path, monkeypatch):
+    monkeypatch.setattr(oasis_bulk, "SEGMENT", 1 << 12)  # CBLOCKs read ahead are at most a segment
+    path = _write(tmp_path, "oasis", compress=True)
+    data = path.read_bytes()
+    assert data.count(bytes([oasis_bulk.CBLOCK])) > 1
+    good = _scanned(path, 1)
+    assert not isinstance(good, str) and _scanned(path, 2) == good
+    rng = random.Random(SEED + 2)
+    bad_path = tmp_path / "x.oas"
+    refused = 0
+    for _ in range(40):
+        bad = bytearray(data)
+        bad[rng.randrange(len(data) - 4)] ^= rng.randrange(1, 256)
+        bad_path.write_bytes(bad[:-4] + zlib.crc32(bad[:-4]).to_bytes(4, "little"))
+        one = _scanned(bad_path, 1)
+        assert _scanned(bad_path, 2) == one
+        refused += isinstance(one, str)
+    assert refused > 10
