@@ -10,7 +10,8 @@ declared sizes, at most :data:`MAX_CBLOCK` bytes). Each segment is a *piece*: it
 file and the modal variables at its start, so that :meth:`Scanned.read` can decode it again
 alone (only the bytes of the one cell asked for, from its CELL record or the piece's start to the
 next CELL record), and expand its rectangles' repetitions :data:`RUN` rectangles at a time.
-Memory is one segment and one run of rectangles, whatever the file's size.
+Memory is one segment (two where the scan reads the next CBLOCK ahead) and one run of rectangles,
+whatever the file's size.
 
 What is read: CELL (by number or name) with the modal variables reset, XYABSOLUTE/XYRELATIVE,
 RECTANGLE (every field modal, squares too) with any of the twelve repetition types of the format,
