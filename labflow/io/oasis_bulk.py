@@ -396,7 +396,8 @@ class _Segment:
         r = self._chain(p)
         if r.size < MIN_RUN:
             return p, None
-        f = dict(zip(self.names, self.fields[:, r]))
+        whole = r[-1] - r[0] + 1 == r.size  # no candidate inside the run's records: a view will do
+        f = dict(zip(self.names, self.fields[:, r[0]:r[-1] + 1] if whole else self.fields[:, r]))
         p = int(self.end[r[-1]])
         info, n = f["info"], r.size
         at = np.arange(n)
