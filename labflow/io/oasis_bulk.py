@@ -10,7 +10,8 @@ declared sizes, at most :data:`MAX_CBLOCK` bytes). Each segment is a *piece*: it
 file and the modal variables at its start, so that :meth:`Scanned.read` can decode it again
 alone (only the bytes of the one cell asked for, from its CELL record or the piece's start to the
 next CELL record), and expand its rectangles' repetitions :data:`RUN` rectangles at a time.
-Memory is one segment and one run of rectangles, whatever the file's size.
+Memory is one segment (two where the scan reads the next CBLOCK ahead) and one run of rectangles,
+whatever the file's size.
 
 What is read: CELL (by number or name) with the modal variables reset, XYABSOLUTE/XYRELATIVE,
 RECTANGLE (every field modal, squares too) with any of the twelve repetition types of the format,
@@ -22,10 +23,10 @@ naming the record and its byte, never misread and never handed to another reader
 
 Runs of plain RECTANGLE records are decoded without a Python step per field: every byte that
 could start one gets its record's end computed at once, the chain of records is followed through
-those ends, and the fields of the run are decoded and their modal values carried forward with
-array operations; any record outside that form (a repetition with a list of spacings, an
-over-long integer, a record cut short) goes to the record-by-record reader, which is the
-definition the fast path must agree with.
+those ends by pointer doubling (array gathers, no Python step per record), and the fields of the
+run are decoded and their modal values carried forward with array operations; any record
+outside that form (a repetition with a list of spacings, an over-long integer, a record cut
+short) goes to the record-by-record reader, which is the definition the fast path must agree with.
 
 This reader is independent of the writer (:mod:`labflow.io.oasis`): it shares no code with it,
 decodes each field from the format's grammar rather than from the writer's tables, and accepts
@@ -39,7 +40,9 @@ from __future__ import annotations
 import dataclasses
 import os
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -149,6 +152,10 @@ class Batch:
     def rectangles(self, lo: int, hi: int) -> tuple[np.ndarray, ...]:
         """``(x0, y0, x1, y1, layer, datatype)`` of this batch's rectangles ``lo..hi`` (copies in
         record order)."""
+        if hi <= self.nx.size and not (self.nx[:hi] * self.ny[:hi] - 1).any():
+            s = slice(lo, hi)  # one copy of each record up to ``hi``: rectangle k is record k
+            return (self.x[s], self.y[s], self.x[s] + self.w[s], self.y[s] + self.h[s], self.layer[s],
+                    self.datatype[s])
         ends = np.cumsum(self.counts)
         k = np.arange(lo, hi, dtype=np.int64)
         r = np.searchsorted(ends, k, side="right")
@@ -299,26 +306,32 @@ class _Segment:
         self.ends[:self.n] = np.minimum.accumulate(last[::-1])[::-1] + 1
         self.ends[self.n:] = self.n + 1
         starts = np.flatnonzero(self.b[:self.n] == RECTANGLE)
-        end, ok, _ = self._fields(starts, False)
-        self.next = np.full(self.n + 1, -1, np.int64)
-        self.next[starts[ok]] = end[ok]
-        self._next = self.next.tolist()
+        self.end, ok, fields = self._fields(starts)
+        self.starts = starts  # every byte that could start a record, ``ok`` where of the fast form
+        self.names = list(fields)
+        self.fields = np.stack([fields[k] for k in self.names])  # decoded once, taken by each run
+        follows = np.searchsorted(starts, self.end)  # the fast-form candidate at each one's end, if any
+        at = np.minimum(follows, max(starts.size - 1, 0))
+        nodes = ok & (follows < starts.size) & (starts[at] == self.end) & ok[at]
+        self.follows = np.where(nodes, follows, starts.size)
+        self.ok = ok
 
     def _end(self, q: np.ndarray) -> np.ndarray:
         """Where the integer starting at each ``q`` ends (``n + 1``: it does not end in the segment)."""
         return self.ends[np.minimum(q, self.n)]
 
     def _value(self, q: np.ndarray, e: np.ndarray) -> np.ndarray:
-        """The unsigned integers at ``q`` ending before ``e`` (at most :data:`MAX_INT_BYTES` long)."""
+        """The unsigned integers at ``q`` ending before ``e`` (their first :data:`MAX_INT_BYTES` bytes:
+        a longer one is no fast-form record's)."""
         v = np.zeros(q.size, np.int64)
-        n = e - q
+        n = np.minimum(e - q, MAX_INT_BYTES)
         for k in range(int(n.max(initial=0))):
             v |= np.where(n > k, self.b[np.minimum(q + k, self.n)] & 0x7F, 0).astype(np.int64) << 7 * k
         return v
 
-    def _fields(self, p: np.ndarray, values: bool) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    def _fields(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
         """For RECTANGLE records at ``p``: their ends, whether each is of the fast form (complete,
-        short integers, a lattice repetition), and (``values``) their fields."""
+        short integers, a lattice repetition), and their fields."""
         b = self.b
         info = b[np.minimum(p + 1, self.n)].astype(np.int64)
         q = p + 2
@@ -332,8 +345,7 @@ class _Segment:
                 return
             e = self._end(q)
             ok &= ~has | (e - q <= MAX_INT_BYTES)
-            if values:
-                out[name] = self._value(q, np.where(has, e, q))
+            out[name] = self._value(q, np.where(has, e, q))
             q = np.where(has, e, q)
 
         for bit, name in ((_L, "layer"), (_D, "datatype"), (_W, "w"), (_H, "h"), (_X, "x"), (_Y, "y")):
@@ -355,23 +367,38 @@ class _Segment:
         ok &= q <= self.n
         return q, ok, out
 
+    def _chain(self, p: int) -> np.ndarray:
+        """The fast-form records that follow one another from ``p`` (at most :data:`RUN`), as indices
+        into the candidate starts: each candidate's successor is the candidate at its end, and the
+        chain is followed by pointer doubling over a window of candidates that grows until the chain
+        ends inside it."""
+        first = int(np.searchsorted(self.starts, p))
+        if first == self.starts.size or self.starts[first] != p or not self.ok[first]:
+            return np.zeros(0, np.int64)
+        window = 4 * MIN_RUN
+        while True:
+            follows = self.follows[first:first + window] - first
+            n = follows.size
+            jump = np.append(np.minimum(follows, n), n)  # n: the chain's end, or beyond the window
+            path = np.zeros(1, np.int64)
+            while path.size < RUN and path[-1] != n:
+                path = np.concatenate([path, jump[path]])
+                jump = jump[jump]
+            path = path[:np.searchsorted(path, n)][:RUN]  # path rises, so n comes after every record
+            ended = self.follows[first + path[-1]] == self.starts.size
+            if path.size == RUN or ended or first + n == self.starts.size:
+                return first + path
+            window *= 4
+
     def run(self, p: int, m: Modal, cap: int) -> tuple[int, Batch | None]:
         """The fast-form RECTANGLE records from ``p`` (at most :data:`RUN`) as one batch, ``m`` moved
         past them; ``(p, None)`` where fewer than :data:`MIN_RUN` records from ``p`` are of the fast form."""
-        chain: list[int] = []
-        nxt = self._next
-        add = chain.append
-        start = p
-        for _ in range(RUN):
-            q = nxt[p]
-            if q < 0:
-                break
-            add(p)
-            p = q
-        if len(chain) < MIN_RUN:
-            return start, None
-        r = np.array(chain, np.int64)
-        _, _, f = self._fields(r, True)
+        r = self._chain(p)
+        if r.size < MIN_RUN:
+            return p, None
+        whole = r[-1] - r[0] + 1 == r.size  # no candidate inside the run's records: a view will do
+        f = dict(zip(self.names, self.fields[:, r[0]:r[-1] + 1] if whole else self.fields[:, r]))
+        p = int(self.end[r[-1]])
         info, n = f["info"], r.size
         at = np.arange(n)
 
@@ -410,46 +437,50 @@ class _Segment:
         has_r = info & _R != 0
         given = has_r & (kind > 0)
 
-        def delta(s: int) -> tuple[np.ndarray, np.ndarray]:
-            g, hh, form2 = f[f"g{s}"], f[f"h{s}"], f[f"f{s}"]
-            d, mag = (g >> 1) & 7, g >> 4
-            return (np.where(form2, np.where(g & 2, -(g >> 2), g >> 2), _DX[d] * mag),
-                    np.where(form2, signed(hh), _DY[d] * mag))
+        if not has_r.any():  # no record of the run repeats: one copy each
+            reps = [np.full(n, v, np.int64) for v in (1, 1, 0, 0, 0, 0, -1)]
+            table = np.zeros((0, 2), np.int64)
+        else:
+            def delta(s: int) -> tuple[np.ndarray, np.ndarray]:
+                g, hh, form2 = f[f"g{s}"], f[f"h{s}"], f[f"f{s}"]
+                d, mag = (g >> 1) & 7, g >> 4
+                return (np.where(form2, np.where(g & 2, -(g >> 2), g >> 2), _DX[d] * mag),
+                        np.where(form2, signed(hh), _DY[d] * mag))
 
-        u0, u1, u2, u3 = (f[f"u{s}"] for s in range(4))
-        g1, g2, g3 = delta(1), delta(2), delta(3)
-        zero = np.zeros(n, np.int64)
-        nx = np.select([kind == 3, kind > 0], [1, u0 + 2], 1)
-        ny = np.select([kind == 3, (kind == 1) | (kind == 8)], [u0 + 2, u1 + 2], 1)
-        ax = np.select([(kind == 1) | (kind == 2), kind == 8, kind == 9], [np.where(kind == 1, u2, u1), g2[0],
-                                                                           g1[0]], 0)
-        ay = np.select([kind == 8, kind == 9], [g2[1], g1[1]], 0)
-        bx = np.where(kind == 8, g3[0], 0)
-        by = np.select([kind == 1, kind == 3, kind == 8], [u3, u1, g3[1]], 0)
-        if (nx.astype(float) * ny > cap).any():
-            raise _Bad(f"a repetition of more than {cap} copies")
-        reach = (nx - 1).astype(float) * (np.abs(ax) + np.abs(ay)) + (ny - 1).astype(float) * (
-            np.abs(bx) + np.abs(by))
-        _checked(int(reach.max(initial=0)), "a repetition reaching")
-        reps = [nx, ny, ax, ay, bx, by, zero - 1]
-        table = np.zeros((0, 2), np.int64)
-        last = np.maximum.accumulate(np.where(given, at, -1))
-        reuse = has_r & (kind == 0)
-        if (reuse & (last < 0)).any():
-            before = m.repetition
-            if before is None:
-                raise _Bad("a RECTANGLE reuses the modal repetition before any record gives one")
-            if before.offsets is not None:
-                table = before.offsets
-            listed = before.offsets is not None
-            cv = [before.count if listed else before.nx, 1 if listed else before.ny, *before.a, *before.b,
-                  0 if listed else -1]
-        src = np.maximum(last, 0)
-        for k, v in enumerate(reps):
-            filled = np.where(reuse, v[src], v)
+            u0, u1, u2, u3 = (f[f"u{s}"] for s in range(4))
+            g1, g2, g3 = delta(1), delta(2), delta(3)
+            zero = np.zeros(n, np.int64)
+            nx = np.select([kind == 3, kind > 0], [1, u0 + 2], 1)
+            ny = np.select([kind == 3, (kind == 1) | (kind == 8)], [u0 + 2, u1 + 2], 1)
+            ax = np.select([(kind == 1) | (kind == 2), kind == 8, kind == 9],
+                           [np.where(kind == 1, u2, u1), g2[0], g1[0]], 0)
+            ay = np.select([kind == 8, kind == 9], [g2[1], g1[1]], 0)
+            bx = np.where(kind == 8, g3[0], 0)
+            by = np.select([kind == 1, kind == 3, kind == 8], [u3, u1, g3[1]], 0)
+            if (nx.astype(float) * ny > cap).any():
+                raise _Bad(f"a repetition of more than {cap} copies")
+            reach = (nx - 1).astype(float) * (np.abs(ax) + np.abs(ay)) + (ny - 1).astype(float) * (
+                np.abs(bx) + np.abs(by))
+            _checked(int(reach.max(initial=0)), "a repetition reaching")
+            reps = [nx, ny, ax, ay, bx, by, zero - 1]
+            table = np.zeros((0, 2), np.int64)
+            last = np.maximum.accumulate(np.where(given, at, -1))
+            reuse = has_r & (kind == 0)
             if (reuse & (last < 0)).any():
-                filled[reuse & (last < 0)] = cv[k]
-            reps[k] = np.where(has_r, filled, [1, 1, 0, 0, 0, 0, -1][k])
+                before = m.repetition
+                if before is None:
+                    raise _Bad("a RECTANGLE reuses the modal repetition before any record gives one")
+                if before.offsets is not None:
+                    table = before.offsets
+                listed = before.offsets is not None
+                cv = [before.count if listed else before.nx, 1 if listed else before.ny, *before.a, *before.b,
+                      0 if listed else -1]
+            src = np.maximum(last, 0)
+            for k, v in enumerate(reps):
+                filled = np.where(reuse, v[src], v)
+                if (reuse & (last < 0)).any():
+                    filled[reuse & (last < 0)] = cv[k]
+                reps[k] = np.where(has_r, filled, [1, 1, 0, 0, 0, 0, -1][k])
         batch = _batch(m.cell, [layer, datatype, xy[0], xy[1], w, h, *reps], table)
         m.layer, m.datatype, m.width, m.height = (int(a[-1]) for a in (layer, datatype, w, h))
         m.x, m.y = int(xy[0][-1]), int(xy[1][-1])
@@ -628,9 +659,12 @@ class Cell:
     refs: list[tuple[Any, int, int]] = field(default_factory=list)
 
 
+Tally = Callable[[int, Any, tuple[np.ndarray, ...]], None]
+
+
 class _Structure(_Sink):
-    def __init__(self, cap: int) -> None:
-        self.cap = cap
+    def __init__(self, cap: int, tally: Tally | None = None) -> None:
+        self.cap, self.tally = cap, tally
         self.cells: dict[Any, Cell] = {}
         self.piece = -1
         self.names: list[tuple[int, bytes, int | None, int]] = []
@@ -654,9 +688,13 @@ class _Structure(_Sink):
         cell = self.cells[batch.cell]
         if not cell.pieces or cell.pieces[-1][0] != self.piece:
             cell.pieces.append([self.piece, self.began[1] if self.began[0] == self.piece else 0, -1])
-        cell.rectangles += int(batch.counts.sum())
+        total = int(batch.counts.sum())
+        cell.rectangles += total
         if cell.rectangles > self.cap:
             raise _Bad(f"cell {batch.cell!r} holds more rectangles than the layout's {self.cap} pixels")
+        if self.tally is not None:
+            for lo in range(0, total, RUN):
+                self.tally(self.piece, batch.cell, batch.rectangles(lo, min(lo + RUN, total)))
 
     def placement(self, cell: Any, target: Any, x: int, y: int, rep: Repetition | None) -> None:
         refs = self.cells[cell].refs
@@ -831,7 +869,7 @@ def _head(path: Path, size: int) -> tuple[int, float, list[tuple[int, int]]]:
     return start, 1e-6 / unit, tables
 
 
-def scan(path: Path | str, cap: int) -> Scanned:
+def scan(path: Path | str, cap: int, tally: Tally | None = None, jobs: int = 1) -> Scanned:
     """The cells, placements and database unit of an OASIS file of rectangles, every declared size,
     offset and signature checked.
 
@@ -839,6 +877,16 @@ def scan(path: Path | str, cap: int) -> Scanned:
     ----------
     cap
         The most rectangles (or copies in one repetition) a cell may hold: the layout's pixels.
+    tally
+        Called with ``(piece index, cell key, rectangles)`` for the rectangles as they are decoded, in
+        the batches :meth:`Scanned.read` yields for that piece and cell (``(x0, y0, x1, y1, layer,
+        datatype)``, int64, nm; the key is :attr:`Scanned.keys`' of the cell's name), so that a caller
+        can learn from the one decode what it would otherwise read again. A rectangle is tallied
+        only once the scan has checked its record; a file the scan refuses may have been tallied
+        in part.
+    jobs
+        Above 1, a second thread inflates and indexes the next CBLOCK while one is walked (the
+        walk itself, and every check, stay in file order).
 
     Raises
     ------
@@ -848,24 +896,25 @@ def scan(path: Path | str, cap: int) -> Scanned:
     """
     path = Path(path)
     try:
-        return _scan(path, cap)
+        return _scan(path, cap, tally, jobs)
     except _Bad as e:
         raise InputError(f"{path}: {e}") from None
     except OSError as e:
         raise InputError(f"{path}: cannot be read ({e})") from None
 
 
-def _scan(path: Path, cap: int) -> Scanned:
+def _scan(path: Path, cap: int, tally: Tally | None, jobs: int) -> Scanned:
     size = path.stat().st_size
     if size < len(MAGIC) + 8 + END_BYTES:
         raise _Bad(f"is {size} bytes, too few for an OASIS file (truncated?)")
     start, precision, tables = _head(path, size)
     body_end = size - END_BYTES
-    s = _Structure(cap)
+    s = _Structure(cap, tally)
     pieces: list[Piece] = []
     m = Modal()
     at = start
-    with open(path, "rb") as f:
+    ahead: dict[tuple[int, int, int], Future[_Segment]] = {}
+    with open(path, "rb") as f, ThreadPoolExecutor(1) if jobs > 1 else nullcontext() as pool:
         fd = f.fileno()
         while at < body_end:
             raw = os.pread(fd, min(SEGMENT, body_end - at), at)
@@ -897,7 +946,13 @@ def _scan(path: Path, cap: int) -> Scanned:
                 s.piece = len(pieces)
                 pieces.append(pc)
                 s.record(CBLOCK, at + p)
-                inner = _Segment(_piece_bytes(path, pc))
+                job = ahead.pop((data, packed, inflated), None)
+                if pool is not None:  # the next CBLOCK inflated and indexed while this one is walked
+                    ahead.clear()
+                    nxt = _cblock_at(fd, data + packed, body_end)
+                    if nxt is not None:
+                        ahead[nxt] = pool.submit(_segment_of, path, *nxt)
+                inner = job.result() if job is not None else _segment_of(path, data, packed, inflated)
                 try:
                     q, _ = _walk(inner, m, _Located(s, at + p), cap, -1, True)
                 except _Bad as e:
@@ -912,6 +967,26 @@ def _scan(path: Path, cap: int) -> Scanned:
             else:
                 at += p
     return _resolve(path, s, tables, precision, pieces, cap)
+
+
+def _segment_of(path: Path, data: int, packed: int, inflated: int) -> _Segment:
+    return _Segment(_piece_bytes(path, Piece(data, packed, inflated, Modal())))
+
+
+def _cblock_at(fd: int, at: int, body_end: int) -> tuple[int, int, int] | None:
+    """``(data offset, compressed, inflated bytes)`` of a CBLOCK at ``at`` worth reading ahead (its
+    header whole and within the declared limits, at most :data:`SEGMENT` bytes inflated), else
+    ``None``; the scan checks it again when it gets there."""
+    c = _Cursor(os.pread(fd, min(32, max(body_end - at, 0)), at))
+    try:
+        if c.byte() != CBLOCK:
+            return None
+        kind, inflated, packed = c.uint(), c.uint(), c.uint()
+    except (_Short, _Bad):
+        return None
+    data = at + c.pos
+    worth = kind == 0 and inflated <= SEGMENT and packed <= body_end - data
+    return (data, packed, inflated) if worth else None
 
 
 class _Located(_Sink):
