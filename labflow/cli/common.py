@@ -133,7 +133,9 @@ def _version(value: bool) -> None:
 @app.callback()
 def _main(version: Annotated[bool, typer.Option("--version", is_eager=True, callback=_version,
                                                 help="Print labflow's version and exit.")] = False) -> None:
-    pass  # the group's own options; its help is the app's
+    """The group's own options: ``--version`` acts in its eager callback; the help is the app's."""
+
+
 StoreOpt = Annotated[Path, typer.Option("--store", envvar="LABFLOW_STORE", show_envvar=True,
                                         help="Store folder.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")]

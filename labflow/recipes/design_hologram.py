@@ -9,7 +9,12 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from labflow.choices import HologramMethod
 from labflow.errors import InputError, NotFoundError
-from labflow.recipes._runtime.checkpoints import checkpoint_name, load_checkpoint, save_checkpoint
+from labflow.recipes._runtime.checkpoints import (
+    checkpoint_name,
+    load_checkpoint,
+    resume_settings,
+    save_checkpoint,
+)
 from labflow.recipes._runtime.inputs import litho_stage, resolve_material, writer_levels
 from labflow.recipes._runtime.params import require_memory
 from labflow.recipes._runtime.runner import RunContext
@@ -186,10 +191,7 @@ def design_arrays(heights: torch.Tensor | None, intensity: torch.Tensor, losses:
 
 def resume_config(ctx: RunContext, p: Params, tgt: Target) -> dict[str, Any]:
     """The settings a checkpoint of this design is made and resumed under."""
-    from labflow.recipes._runtime.params import as_config
-
-    return {k: v for k, v in as_config(p).items() if k not in RESUME_FREE} | {
-        "target_sha256": tgt.sha256, "litho": ctx.store.resolve(p.litho) if p.litho else "conventional"}
+    return resume_settings(ctx, p, RESUME_FREE, p.litho, target_sha256=tgt.sha256)
 
 
 def _design_on_ranks(ctx: RunContext, p: Params, tgt: Target, target: torch.Tensor, base: str,

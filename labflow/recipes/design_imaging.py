@@ -17,9 +17,8 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from labflow.design import lens_zones
 from labflow.errors import InputError
-from labflow.recipes._runtime.checkpoints import load_checkpoint, save_checkpoint
+from labflow.recipes._runtime.checkpoints import load_checkpoint, resume_settings, save_checkpoint
 from labflow.recipes._runtime.inputs import litho_stage, resolve_material, writer_levels
-from labflow.recipes._runtime.params import as_config
 from labflow.recipes._runtime.runner import RunContext
 from labflow.recipes._runtime.sharded import save_checkpoint_rows, sharded_config
 from labflow.records import Design, ImagingSettings
@@ -280,10 +279,7 @@ def _on_ranks(ctx: RunContext, p: Params, aware: ImagingForward,
 
 def resume_config(ctx: RunContext, p: Params) -> dict[str, Any]:
     """The settings a checkpoint of this design is made and resumed under, as a checkpoint reads them back."""
-    import json
-
-    return json.loads(json.dumps({k: v for k, v in as_config(p).items() if k not in RESUME_FREE} | {
-        "litho": ctx.store.resolve(p.litho) if p.litho else "conventional"}))
+    return resume_settings(ctx, p, RESUME_FREE, p.litho)
 
 
 def run(ctx: RunContext, p: Params) -> None:

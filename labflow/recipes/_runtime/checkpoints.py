@@ -22,6 +22,19 @@ if TYPE_CHECKING:
     from labflow.design.adam import Checkpoint
 
 
+def resume_settings(ctx: RunContext, params: Any, free: tuple[str, ...], litho: str, **extra: Any
+                    ) -> dict[str, Any]:
+    """The settings a design's checkpoints are made and resumed under, as a checkpoint reads them back
+    (through JSON): its parameters but ``free`` (those a resume may change), then ``extra``, then the
+    litho model by record id (``"conventional"`` where ``litho`` is empty)."""
+    import json
+
+    from labflow.recipes._runtime.params import as_config
+
+    settings = {k: v for k, v in as_config(params).items() if k not in free} | extra
+    return json.loads(json.dumps(settings | {"litho": ctx.store.resolve(litho) if litho else "conventional"}))
+
+
 def checkpoint_name(base: str) -> str:
     """The record name of a design's checkpoints (a design name is cut to fit the name limit)."""
     return f"{base[:117]}.checkpoint"
