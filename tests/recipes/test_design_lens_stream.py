@@ -106,7 +106,9 @@ CHILD = textwrap.dedent("""
     # a worker thread a pool starts only when the machine is busy reserves its stack (8 MiB by default)
     # in the address space; small stacks keep that from counting as the recipe's memory
     threading.stack_size(256 << 10)
-    writer.BAND_BYTES = headroom // 4  # the store's read-back band (64 MiB) scaled with the limit
+    # the store's read-back band (64 MiB) scaled with the limit: an eighth of it, so that the band the
+    # seal reads for its digest (a fresh buffer each) fits beside what the run's tiles left mapped
+    writer.BAND_BYTES = headroom // 8
     design_lens.TILE_PX = design_lens.CHUNK_PX = 128  # tiles of ~0.9 MB of float64 planes
     store = Store.open(root)
     params = {"focal_length_m": 0.05, "pitch_m": 1e-6}
