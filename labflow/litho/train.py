@@ -29,6 +29,15 @@ def epoch_fraction(epoch: int, max_epochs: int) -> float:
     return (epoch + 1) / max_epochs
 
 
+def epoch_line(epoch: int, train_loss: float, val_loss: float, unit: float) -> str:
+    """The progress line of epoch ``epoch`` (counted from 0), its losses shown in µm².
+
+    ``train_loss`` and ``val_loss`` are in ``unit``² (what :func:`train` reports), ``unit`` in m.
+    """
+    um2 = (unit / 1e-6) ** 2
+    return f"epoch {epoch + 1}: loss {train_loss * um2:.4g}, validation {val_loss * um2:.4g} µm²"
+
+
 def check_pair_stacks(inputs_shape: tuple[int, ...], targets_shape: tuple[int, ...], n_pairs: int, r: int,
                       where: str) -> None:
     """Check a dataset's stacks of pairs: inputs (N, H, W), targets (N, r·H, r·W), ``n_pairs`` = N.

@@ -106,6 +106,7 @@ def run(ctx: RunContext, p: Params) -> None:
         TrainResult,
         check_pair_stacks,
         epoch_fraction,
+        epoch_line,
         held_out_metrics,
         split_by_scan,
         split_pairs,
@@ -128,7 +129,7 @@ def run(ctx: RunContext, p: Params) -> None:
     model_config = _model_config(p, r, pin, inputs, targets)
 
     def progress(epoch: int, train_loss: float, val_loss: float) -> None:
-        ctx.progress(f"epoch {epoch + 1}: loss {train_loss:.4g}, validation {val_loss:.4g} µm²",
+        ctx.progress(epoch_line(epoch, train_loss, val_loss, config.unit),
                      epoch_fraction(epoch, p.max_epochs))
 
     if p.model in FIXED:

@@ -14,6 +14,7 @@ from labflow.litho.registry import build_model
 from labflow.litho.train import (
     TrainConfig,
     _symmetry,
+    epoch_line,
     evaluate,
     mean_residual,
     piston_free_rmse,
@@ -92,6 +93,12 @@ def test_training_is_deterministic_reports_progress_and_learns():
         f"trained {first.val_rmse_nm:.1f} nm vs nearest {nearest * 1e9:.1f} nm"
     )
     assert np.isfinite(first.val_psnr) and first.config["crop"] == 16
+
+
+def test_the_epoch_line_shows_the_loss_in_square_micrometres_whatever_the_unit():
+    """A loss of 4 in nm² (a 2 nm residual) is 4e-6 µm²; in µm² it stays 4."""
+    assert epoch_line(0, 4.0, 9.0, 1e-9) == "epoch 1: loss 4e-06, validation 9e-06 µm²"
+    assert epoch_line(2, 4.0, 9.0, 1e-6) == "epoch 3: loss 4, validation 9 µm²"
 
 
 def test_early_stopping_keeps_the_best_epoch():
