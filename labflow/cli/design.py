@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Annotated, Any, Optional
 
@@ -79,13 +80,14 @@ RanksOpt = Annotated[int, typer.Option(
                     "holding a slab of rows; 1: one process. Under torchrun leave it out.")]
 
 
-def _design_rank(rank: int, world: int, request: Any) -> dict[str, Any]:
-    """One rank of ``--ranks P`` (a spawned or forked process): rank 0 shows the progress."""
+def _design_rank(rank: int, world: int, request: Any, quiet: bool = False) -> dict[str, Any]:
+    """One rank of ``--ranks P`` (a spawned or forked process): rank 0 shows the progress, unless ``quiet``
+    (``--json``)."""
     from labflow.recipes._runtime.sharded import run_rank
 
     if rank:
         return run_rank(rank, world, request)
-    with progress_bar(request.recipe) as progress:
+    with progress_bar(request.recipe, quiet=quiet) as progress:
         return run_rank(rank, world, request, progress)
 
 
@@ -108,7 +110,7 @@ def _run_design(recipe: str, store: Path, layers: list[dict[str, Any]], ranks: i
         return result.run, result.outputs
     request = ShardRequest(str(store), recipe, tuple(layers))
     if launched is None:
-        ids = run_sharded(request, ranks, rank_fn=_design_rank)
+        ids = run_sharded(request, ranks, rank_fn=functools.partial(_design_rank, quiet=as_json))
     else:
         rank, world = launched
         if ranks not in (1, world):

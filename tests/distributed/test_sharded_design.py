@@ -225,3 +225,43 @@ def test_more_ranks_than_a_lens_has_rows_is_refused_in_one_line(lab):
     assert out.stderr.strip() == ("labflow: error: 3 ranks for a grid of 2 rows: every rank needs at least "
                                   "one row of the field; use at most 2 ranks")
     assert [r.id for r in store.log()] == before
+
+
+def _on_a_terminal(args: list[str]) -> tuple[int, str, str]:
+    """``python -m labflow ARGS``, stderr on a pseudo-terminal: exit code, stdout, what the terminal got."""
+    import os
+    import pty
+    import subprocess
+    import sys
+
+    master, terminal = pty.openpty()
+    child = subprocess.Popen([sys.executable, "-m", "labflow", *args], stdin=subprocess.DEVNULL,
+                             stdout=subprocess.PIPE, stderr=terminal,
+                             env={**os.environ, "TERM": "xterm-256color", "COLUMNS": "120"})
+    os.close(terminal)
+    drawn = b""
+    while True:
+        try:
+            chunk = os.read(master, 65536)
+        except OSError:  # the child closed the terminal
+            break
+        if not chunk:
+            break
+        drawn += chunk
+    os.close(master)
+    stdout = child.communicate(timeout=300)[0].decode()
+    return child.returncode, stdout, drawn.decode(errors="replace")
+
+
+def test_local_ranks_draw_progress_on_a_terminal_but_not_with_json(lab):
+    """Rank 0 of ``--ranks 2`` draws the bar on a terminal; with --json stderr holds errors only."""
+    import json
+
+    cli = ["design", "hologram", "--litho", lab["litho"], "--target", lab["target"], "--steps", "2",
+           "--ranks", "2", "--set", "design_px=7", "--store", str(lab["store"].root)]
+    code, stdout, drawn = _on_a_terminal([*cli, "--name", "with-bar"])
+    assert code == 0 and "PSNR" in stdout, (stdout, drawn)
+    assert "design.hologram" in drawn and "━" in drawn, drawn
+    code, stdout, drawn = _on_a_terminal([*cli, "--name", "quiet", "--json"])
+    assert code == 0, (stdout, drawn)
+    assert json.loads(stdout)["outputs"] and drawn.strip() == "", drawn
