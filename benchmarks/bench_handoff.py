@@ -1,8 +1,9 @@
 """Handoff export of a 10 mm x 10 mm, 1 µm pitch, 1024-level Fresnel lens (10^8 px) against floors.
 
-Run from the project root:  python benchmarks/bench_handoff.py [--side 10000]
-Writes benchmarks/results/handoff.json. Each case runs in its own subprocess, so its wall time and
-peak memory (ru_maxrss) are its own:
+Run from the project root:  python benchmarks/bench_handoff.py [--side 10000 | --shape ROWSxCOLS]
+Writes benchmarks/results/handoff.json (``--out`` another). ``--side N`` is the square N x N layout,
+``--shape 32160x21440`` (rows x cols) any other. Each case runs in its own subprocess, so its wall
+time and peak memory (ru_maxrss) are its own:
 
 * ``export-gds``, ``export-tiff``: the ``handoff.export`` recipe from the store record (1 mm tile
   cells), each including the read-back verification every export ends with; ``quadrant-gds``,
@@ -20,9 +21,27 @@ peak memory (ru_maxrss) are its own:
   encoded by 1 and by 2 threads, written in order), best of 3 each in alternation, the files'
   sha256 (the same for any jobs), and how much 2 threads gained on plain zlib in the same rounds.
 
-The lens: depth levels of a wrapped paraboloid, level = floor(L frac(r^2 / (2 lambda f))) at
-lambda = 550 nm with f chosen so that the level changes by one per pixel at r = 5 mm: the outer
-zones change level every pixel or two (runs of 1-2 px), the centre has long runs.
+The set ``--cases paper`` is the paper's largest element as a user hands it off (run it as
+``python benchmarks/bench_handoff.py --shape 32160x21440 --cases paper --out ...``): ``paper-plan``,
+``labflow handoff export --plan --json`` with GDS, OASIS and 16-bit TIFF (each format's predicted size
+and time, and the free space of the package's disk its refusal compares them with); ``paper-export``,
+one ``labflow handoff export --format gds --format oasis --format tiff`` process (GDS and OASIS from
+one pass over the tiles, the TIFF from one pass over row bands, then the read-back of all three, as
+every export ends), the CLI process timed whole (wall, CPU, peak RSS of the process), each file's
+bytes and B/px beside its predicted size, and whether the TIFF is classic or BigTIFF;
+``paper-verify``, ``labflow handoff verify`` of that package against the store. The summary's
+``paper`` adds export and verify against 600 s and the larger peak against 4 GB, each met or not,
+and their times scaled linearly by pixels to 32,160 x 21,440 where the run was smaller. When the
+plan refuses (the files would not fit on the disk) the export and verify are not run.
+``paper-export-{gds,oasis,tiff}`` export one format each, in the same way (not in the set).
+
+The layout is written into the store in row bands of about 4 Mpx (``make``), so its memory stays
+bounded at any size; the quadrant and the worst case are made only when a case reads them.
+
+The lens: depth levels of a wrapped paraboloid centred on the layout, level =
+floor(L frac(r^2 / (2 lambda f))) at lambda = 550 nm with f chosen so that the level changes by one
+per pixel at the rim of the larger half-width, r = max(rows, cols) / 2 pixels (5 mm on the 10,000²
+layout): the outer zones change level every pixel or two (runs of 1-2 px), the centre has long runs.
 """
 
 from __future__ import annotations
@@ -51,45 +70,56 @@ OASIS_NOTE = ("OASIS is written by labflow's streamed writer (labflow/io/oasis.p
               "not the worst an OASIS file can be")
 
 
-def lens_band(side: int, rows: slice, cols: slice = slice(None)) -> np.ndarray:
-    """Rows ``rows`` of the side x side lens layout (uint16 gray levels)."""
-    f = LEVELS * (side / 2 * PITCH) * PITCH / LAMBDA  # one level per pixel at r = side/2
-    c = np.arange(side)[cols]
-    y = (np.arange(rows.start, rows.stop) + 0.5 - side / 2) * PITCH
-    x = (c + 0.5 - side / 2) * PITCH
+PAPER_SHAPE = (32_160, 21_440)  # the paper's largest element at 1 µm, rows x cols
+PAPER_FORMATS = ("gds", "oasis", "tiff")
+BAND_PX = 1 << 22  # pixels per row band the layouts are made in
+
+
+def lens_band(shape: tuple[int, int], rows: slice, cols: slice = slice(None)) -> np.ndarray:
+    """Rows ``rows`` (columns ``cols``) of the lens layout of ``shape`` (uint16 gray levels)."""
+    h, w = shape
+    f = LEVELS * (max(h, w) / 2 * PITCH) * PITCH / LAMBDA  # one level per pixel at the larger half-width
+    c = np.arange(w)[cols]
+    y = (np.arange(rows.start, rows.stop) + 0.5 - h / 2) * PITCH
+    x = (c + 0.5 - w / 2) * PITCH
     frac = ((y[:, None] ** 2 + x[None, :] ** 2) / (2 * LAMBDA * f)) % 1.0
     return np.minimum(np.floor(frac * LEVELS), LEVELS - 1).astype(np.uint16)
 
 
-def worst_band(side: int, rows: slice, cols: slice = slice(None)) -> np.ndarray:
+def worst_band(shape: tuple[int, int], rows: slice, cols: slice = slice(None)) -> np.ndarray:
     """Rows of the worst case: every pixel differs from its left and upper neighbours (levels 1..1023),
     so every pixel is its own rectangle."""
     r = np.arange(rows.start, rows.stop)[:, None]
-    c = np.arange(side)[cols][None, :]
+    c = np.arange(shape[1])[cols][None, :]
     return ((r + 2 * c) % (LEVELS - 1) + 1).astype(np.uint16)
 
 
-def make(root: Path, side: int) -> dict:
+def _banded(store, name: str, shape: tuple[int, int], meta: dict, band) -> None:
+    """Layout record ``name`` of ``shape``, written ``BAND_PX`` pixels of rows at a time by ``band(rows)``."""
+    step = max(1, BAND_PX // shape[1])
+    with store.writer("layout", name, meta) as w:
+        sink = w.create_array("gray", shape, np.uint16, "1", pitch=(PITCH, PITCH))
+        for r in range(0, shape[0], step):
+            sink[r:r + step, :] = band(slice(r, min(r + step, shape[0])))
+
+
+def make(root: Path, shape: tuple[int, int], cases: list[str]) -> dict:
     from labflow.store import Store
 
     store = Store.create(root / "labstore")
+    h, w = shape
     meta = {"pitch_m": [PITCH, PITCH], "levels": LEVELS, "polarity": "depth", "writer": "DWL 66+",
-            "description": f"{side} x {side} px Fresnel lens, 1 level/px at the edge"}
-    with store.writer("layout", "bench-lens", meta) as w:
-        sink = w.create_array("gray", (side, side), np.uint16, "1", pitch=(PITCH, PITCH))
-        for r in range(0, side, 1000):
-            sink[r:r + 1000, :] = lens_band(side, slice(r, min(r + 1000, side)))
-    sub = lens_band(side, slice(0, 1000), slice(0, 1000))
-    with store.writer("layout", "bench-corner", meta) as w:
-        w.add_array("gray", sub, "1", pitch=(PITCH, PITCH))
-    if os.environ.get("BENCH_WORST"):
-        with store.writer("layout", "bench-worst", meta) as w:
-            sink = w.create_array("gray", (side, side), np.uint16, "1", pitch=(PITCH, PITCH))
-            for r in range(0, side, 1000):
-                sink[r:r + 1000, :] = worst_band(side, slice(r, min(r + 1000, side)))
-    half = side // 2  # one quadrant, corner to centre: by symmetry the lens's bytes per pixel
-    with store.writer("layout", "bench-quadrant", meta) as w:
-        w.add_array("gray", lens_band(side, slice(0, half), slice(0, half)), "1", pitch=(PITCH, PITCH))
+            "description": f"{h} x {w} px Fresnel lens, 1 level/px at the edge"}
+    _banded(store, "bench-lens", shape, meta, lambda rows: lens_band(shape, rows))
+    with store.writer("layout", "bench-corner", meta) as wr:
+        wr.add_array("gray", lens_band(shape, slice(0, min(h, 1000)), slice(0, min(w, 1000))), "1",
+                     pitch=(PITCH, PITCH))
+    if os.environ.get("BENCH_WORST") or any(c.startswith("worst") for c in cases):
+        _banded(store, "bench-worst", shape, meta, lambda rows: worst_band(shape, rows))
+    if any(c.startswith("quadrant") for c in cases):  # corner to centre: by symmetry the lens's B/px
+        quarter = (h // 2, w // 2)
+        _banded(store, "bench-quadrant", quarter, meta,
+                lambda rows: lens_band(shape, rows, slice(0, quarter[1])))
     return {"store": str(store.root)}
 
 
@@ -120,6 +150,74 @@ def verify(root: Path) -> dict:
     t = time.perf_counter()
     report = verify_against_store(root / "pkg-gds-bench-lens-j0", root / "labstore")
     return {"wall_s": time.perf_counter() - t, "ok": report.ok, "verdict": report.verdict}
+
+
+def _cli(*args: str) -> tuple[subprocess.CompletedProcess, dict]:
+    """``labflow ARGS`` as its own process, timed whole: wall, CPU and peak RSS of that process."""
+    t = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "labflow", *args], capture_output=True, text=True)
+    wall = time.perf_counter() - t
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)  # the one child this case process ran
+    return proc, {"wall_s": wall, "process_cpu_s": usage.ru_utime + usage.ru_stime,
+                  "peak_rss_bytes": usage.ru_maxrss * 1024, "exit_code": proc.returncode}
+
+
+def _format_args(formats: tuple[str, ...]) -> list[str]:
+    return [a for f in formats for a in ("--format", f)]
+
+
+def paper_plan(root: Path) -> dict:
+    """``labflow handoff export --plan`` of the lens as GDS, OASIS and TIFF: predicted sizes and times,
+    and the free space of the package's disk the plan's refusal compares them with."""
+    from labflow.handoff.plan import MARGIN, free_bytes
+
+    out = root / "pkg-paper"
+    proc, run = _cli("handoff", "export", "layout:bench-lens", "-o", str(out), *_format_args(PAPER_FORMATS),
+                     "--plan", "--json", "--store", str(root / "labstore"))
+    free = free_bytes(out)
+    if proc.returncode:
+        return {**run, "refused": proc.stderr.strip().splitlines()[-1:], "free_bytes": free}
+    predicted = {p["format"]: {"bytes": p["bytes"], "seconds": p["seconds"]} for p in json.loads(proc.stdout)}
+    total = sum(p["bytes"] for p in predicted.values())
+    return {**run, "predicted": predicted, "predicted_total_bytes": total, "free_bytes": free,
+            "refused_above_bytes": free / MARGIN, "fits": total * MARGIN <= free}
+
+
+def _tiff_kind(path: Path) -> dict:
+    """Whether a TIFF is BigTIFF, and its strips, read from its header by tifffile."""
+    import tifffile
+
+    with tifffile.TiffFile(path) as tif:
+        page = tif.pages[0]
+        return {"bigtiff": tif.is_bigtiff, "strips": len(page.dataoffsets), "rowsperstrip": page.rowsperstrip,
+                "dtype": str(page.dtype), "shape": list(page.shape)}
+
+
+def paper_export(root: Path, formats: tuple[str, ...] = PAPER_FORMATS) -> dict:
+    """One ``labflow handoff export`` process writing ``formats`` (each read back, as every export is)."""
+    out = root / ("pkg-paper" if formats == PAPER_FORMATS else f"pkg-paper-{'-'.join(formats)}")
+    proc, run = _cli("handoff", "export", "layout:bench-lens", "-o", str(out), *_format_args(formats),
+                     "--json", "--store", str(root / "labstore"))
+    if proc.returncode:
+        raise SystemExit(proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "export failed")
+    manifest = json.loads(proc.stdout)["manifest"]
+    h, w = manifest["size_px"]
+    files = {f["format"]: {"bytes": f["bytes"], "bytes_per_px": f["bytes"] / (h * w), "path": f["path"]}
+             for f in manifest["files"] if f["format"] != "preview"}
+    if "tiff" in files:
+        files["tiff"].update(_tiff_kind(out / files["tiff"]["path"]))
+    timing = manifest["timing_s"]
+    return {**run, "formats": list(formats), "write_s": timing["write"], "verify_s": timing["verify"],
+            "write_cpu_s": timing["write_cpu"], "verify_cpu_s": timing["verify_cpu"], "files": files,
+            "verified": manifest["verification"]["ok"], "package": str(out)}
+
+
+def paper_verify(root: Path) -> dict:
+    """``labflow handoff verify`` of the ``paper-export`` package against the store."""
+    proc, run = _cli("handoff", "verify", str(root / "pkg-paper"), "--json",
+                     "--store", str(root / "labstore"))
+    report = json.loads(proc.stdout) if proc.stdout.strip() else {}
+    return {**run, "ok": report.get("ok"), "verdict": report.get("verdict")}
 
 
 HEAD = (struct.pack(">HBBh", 6, 0, 2, 600) + struct.pack(">HBB", 28, 1, 2) + bytes(24)
@@ -262,7 +360,12 @@ CASES = {"export-gds": lambda root: export(root, "gds"), "verify-gds": verify,
          "worst-gds": lambda root: export(root, "gds", "layout:bench-worst"),
          "worst-oasis": lambda root: export(root, "oasis", "layout:bench-worst"),
          "worst-bare": lambda root: bare(root, "layout:bench-worst"),
-         "labflow-sub": lambda root: export(root, "gds", "layout:bench-corner"), "labflow-gds-sub": gds_sub}
+         "labflow-sub": lambda root: export(root, "gds", "layout:bench-corner"), "labflow-gds-sub": gds_sub,
+         "paper-plan": paper_plan, "paper-export": paper_export, "paper-verify": paper_verify,
+         **{f"paper-export-{fmt}": (lambda root, fmt=fmt: paper_export(root, (fmt,)))
+            for fmt in PAPER_FORMATS}}
+CASE_SETS = {"paper": ["paper-plan", "paper-export", "paper-verify"]}
+DEFAULT_CASES = [c for c in CASES if not c.startswith("paper")]
 
 
 def _targets(results: dict, px: int) -> dict:
@@ -308,30 +411,90 @@ def _jobs_ratio(results: dict, fmt: str) -> dict:
             "export_write_jobs_2_s": e2}
 
 
-def child(case: str, root: Path, side: int) -> None:
+def _paper(results: dict, shape: tuple[int, int]) -> dict | None:
+    """The paper-size targets of issue 24 this run measured, each met or not, and (below that size) the
+    times scaled linearly by pixels to 32,160 x 21,440."""
+    exp, ver, plan = (results.get(k, {}) for k in ("paper-export", "paper-verify", "paper-plan"))
+    if not (exp or ver or plan):
+        return None
+    px, paper_px = shape[0] * shape[1], PAPER_SHAPE[0] * PAPER_SHAPE[1]
+    ok = [r for r in (exp, ver) if r and "failed" not in r and "skipped" not in r]
+    total = sum(r["wall_s"] for r in ok) if len(ok) == 2 else None
+    peak = max(r["peak_rss_bytes"] for r in ok) / 1e9 if len(ok) == 2 else None
+    predicted = plan.get("predicted", {})
+    files = {f: {**v, "predicted_bytes": predicted.get(f, {}).get("bytes"),
+                 "predicted_encode_s": predicted.get(f, {}).get("seconds")}
+             for f, v in exp.get("files", {}).items()}
+
+    def item(value, limit, unit):
+        return {"value": value, "limit": limit, "unit": unit,
+                "met": None if value is None else bool(value <= limit)}
+
+    out = {"measured": "one `labflow handoff export --format gds --format oasis --format tiff` process "
+                       "(GDS and OASIS from one pass over the tiles, then the TIFF, then the read-back of "
+                       "all three) and one `labflow handoff verify` process of that package",
+           "shape_px": list(shape), "pixels": px, "at_paper_size": px >= paper_px,
+           "export_wall_s": exp.get("wall_s"), "export_write_s": exp.get("write_s"),
+           "export_verify_s": exp.get("verify_s"), "verify_wall_s": ver.get("wall_s"),
+           "export_peak_rss_gb": exp.get("peak_rss_bytes", 0) / 1e9 or None,
+           "verify_peak_rss_gb": ver.get("peak_rss_bytes", 0) / 1e9 or None,
+           "make_peak_rss_gb": results.get("make", {}).get("peak_rss_bytes", 0) / 1e9 or None,
+           "plan_wall_s": plan.get("wall_s"), "plan_fits_on_disk": plan.get("fits"), "files": files,
+           "targets": {"export_and_verify_le_600_s": item(total, 600, "s"),
+                       "peak_rss_le_4_gb": item(peak, 4, "GB")}}
+    if px < paper_px and total is not None:
+        k = paper_px / px
+        out["scaled_to_paper_size"] = {
+            "note": f"linear in pixels (x{k:.1f}), an estimate, not a measurement", "pixels": paper_px,
+            "export_wall_s": exp["wall_s"] * k, "verify_wall_s": ver["wall_s"] * k, "total_wall_s": total * k,
+            "bytes": {f: v["bytes"] * k for f, v in files.items()}}
+    return out
+
+
+def child(case: str, root: Path, shape: tuple[int, int], cases: list[str]) -> None:
     resource.setrlimit(resource.RLIMIT_AS, (10 << 30, 10 << 30))  # a shared machine: stop at 10 GiB
-    out = make(root, side) if case == "make" else CASES[case](root)
+    out = make(root, shape, cases) if case == "make" else CASES[case](root)
     usage = resource.getrusage(resource.RUSAGE_SELF)
-    out["peak_rss_bytes"] = usage.ru_maxrss * 1024
-    out["process_cpu_s"] = usage.ru_utime + usage.ru_stime
+    out.setdefault("peak_rss_bytes", usage.ru_maxrss * 1024)  # a case that ran labflow's CLI gave its own
+    out.setdefault("process_cpu_s", usage.ru_utime + usage.ru_stime)
     print(json.dumps(out))
+
+
+def _shape(args: argparse.Namespace) -> tuple[int, int]:
+    """(rows, cols) from ``--shape RxC``, else the square ``--side``."""
+    if not args.shape:
+        return args.side, args.side
+    try:
+        h, w = (int(v) for v in args.shape.lower().split("x"))
+    except ValueError:
+        raise SystemExit(f"--shape {args.shape!r}: give rows x cols, e.g. --shape 32160x21440") from None
+    if h < 1 or w < 1:
+        raise SystemExit(f"--shape {args.shape!r}: rows and cols must be positive")
+    return h, w
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--side", type=int, default=10_000)
+    ap.add_argument("--side", type=int, default=10_000, help="A square side x side layout.")
+    ap.add_argument("--shape", help="ROWSxCOLS, e.g. 32160x21440 (the paper's size); overrides --side.")
     ap.add_argument("--case")
     ap.add_argument("--root")
-    ap.add_argument("--cases", help="Comma-separated cases to re-run; the others are kept from the JSON.")
+    ap.add_argument("--cases", help="Comma-separated cases (or 'paper') to re-run; the others are kept from "
+                                    "the JSON.")
     ap.add_argument("--out", default=str(OUT), help="The JSON to write (and to keep other cases from).")
     args = ap.parse_args()
+    shape = _shape(args)
     out_path = Path(args.out)
+    todo = ([c for name in args.cases.split(",") for c in CASE_SETS.get(name, [name])] if args.cases
+            else DEFAULT_CASES)
     if args.case:
-        child(args.case, Path(args.root), args.side)
+        child(args.case, Path(args.root), shape, todo)
         return
+    unknown = [c for c in todo if c not in CASES]
+    if unknown:
+        raise SystemExit(f"unknown case {unknown[0]!r}; known: {', '.join([*CASE_SETS, *CASES])}")
     old = json.loads(out_path.read_text()) if args.cases and out_path.exists() else {}
     results = dict(old.get("cases", {}))
-    todo = args.cases.split(",") if args.cases else list(CASES)
     started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     command = " ".join(["python benchmarks/bench_handoff.py", *sys.argv[1:]])
     uptime = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
@@ -339,9 +502,14 @@ def main() -> None:
                                    "load_at_start": os.getloadavg(), "uptime_at_start": uptime}]
     with tempfile.TemporaryDirectory(dir=os.environ.get("BENCH_TMP")) as tmp:
         for case in ["make", *todo]:
+            refused = "refused" in results.get("paper-plan", {}) and "paper-plan" in todo
+            if case.startswith("paper-") and case != "paper-plan" and refused:
+                results[case] = {"skipped": "the plan refused: the files would not fit on the disk"}
+                continue
             t = time.perf_counter()
-            proc = subprocess.run([sys.executable, __file__, "--case", case, "--root", tmp, "--side",
-                                   str(args.side)], capture_output=True, text=True)
+            proc = subprocess.run([sys.executable, __file__, "--case", case, "--root", tmp, "--shape",
+                                   f"{shape[0]}x{shape[1]}", "--cases", ",".join(todo)],
+                                  capture_output=True, text=True)
             if proc.returncode:
                 results[case] = {"failed": proc.stderr.strip().splitlines()[-1:], "wall_s":
                                  time.perf_counter() - t}
@@ -351,7 +519,7 @@ def main() -> None:
     runs[-1]["uptime_at_end"] = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
     g, b, n, sub = (results.get(k, {}) for k in ("export-gds", "bare", "naive-gdstk", "labflow-sub"))
     gsub = results.get("labflow-gds-sub", {})
-    px = args.side ** 2
+    px = shape[0] * shape[1]
 
     def ratio(x, y):
         return x / y if x is not None and y else None
@@ -384,13 +552,17 @@ def main() -> None:
         "issue_24_targets": _targets(results, px),
         "oasis_note": OASIS_NOTE,
     }
+    paper = _paper(results, shape)
+    if paper is not None:
+        summary["paper"] = paper
     doc = {"command": " ; ".join(r.get("command", "python benchmarks/bench_handoff.py") for r in runs),
            "runs": runs,
            "machine": {"platform": platform.platform(), "python": platform.python_version(),
                        "cpus": os.cpu_count(), "load_average_at_end": os.getloadavg(),
                        "note": "shared machine: 2 cores used by several other jobs at the same time, "
                                "so absolute times are pessimistic; the ratios are from the same run"},
-           "layout": {"side_px": args.side, "pitch_m": PITCH, "levels": LEVELS, "pixels": px,
+           "layout": {"shape_px": list(shape), "side_px": shape[0] if shape[0] == shape[1] else None,
+                      "pitch_m": PITCH, "levels": LEVELS, "pixels": px,
                       "rectangles": b.get("rectangles")},
            "summary": summary, "cases": results}
     out_path.write_text(json.dumps(doc, indent=2) + "\n")
