@@ -28,6 +28,8 @@ InOrder = Callable[[Callable[..., Any], Iterable[tuple[Any, ...]]], Iterable[Any
 """``in_order(fn, calls)``: ``fn(*args)`` for each ``args`` of ``calls``, yielded in that order."""
 
 ADLER_BASE = 65521  # RFC 1950: the largest prime below 2**16
+CLASSIC_TIFF_BYTES = 2**32 - 2**25  # pixel bytes above which a TIFF is BigTIFF (64-bit offsets), as
+# tifffile decides for a whole array: a classic TIFF's 32-bit offsets end at 4 GiB, less room for tags
 
 
 def one_by_one(fn: Callable[..., Any], calls: Iterable[tuple[Any, ...]]) -> Iterator[Any]:
@@ -57,12 +59,13 @@ def write_tiff(path: Path, shape: tuple[int, int], bands: Iterable[np.ndarray], 
     """16-bit grayscale TIFF (uncompressed strips of ``band_rows`` rows, min-is-black).
 
     Each band is encoded by :func:`tiff_strip` through ``in_order``; tifffile writes them in order,
-    back to back, and the strips' offset and byte-count tables.
+    back to back, and the strips' offset and byte-count tables. A classic TIFF while its pixels
+    take at most :data:`CLASSIC_TIFF_BYTES`, a BigTIFF above.
     """
     import tifffile
 
     strips = in_order(tiff_strip, ((b,) for b in _bands(bands, shape)))
-    with tifffile.TiffWriter(path) as tw:
+    with tifffile.TiffWriter(path, bigtiff=2 * shape[0] * shape[1] > CLASSIC_TIFF_BYTES) as tw:
         tw.write(iter(strips), shape=shape, dtype=np.uint16, rowsperstrip=band_rows,
                  photometric="minisblack", metadata=None)
 
