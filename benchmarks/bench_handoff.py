@@ -106,6 +106,7 @@ def _banded(store, name: str, shape: tuple[int, int], meta: dict, band) -> None:
 def make(root: Path, shape: tuple[int, int], cases: list[str]) -> dict:
     from labflow.store import Store
 
+    t = time.perf_counter()
     store = Store.create(root / "labstore")
     h, w = shape
     meta = {"pitch_m": [PITCH, PITCH], "levels": LEVELS, "polarity": "depth", "writer": "DWL 66+",
@@ -120,7 +121,7 @@ def make(root: Path, shape: tuple[int, int], cases: list[str]) -> dict:
         quarter = (h // 2, w // 2)
         _banded(store, "bench-quadrant", quarter, meta,
                 lambda rows: lens_band(shape, rows, slice(0, quarter[1])))
-    return {"store": str(store.root)}
+    return {"store": str(store.root), "wall_s": time.perf_counter() - t}
 
 
 def export(root: Path, fmt: str, layout: str = "layout:bench-lens", jobs: int = 0) -> dict:
@@ -426,9 +427,9 @@ def _paper(results: dict, shape: tuple[int, int]) -> dict | None:
                  "predicted_encode_s": predicted.get(f, {}).get("seconds")}
              for f, v in exp.get("files", {}).items()}
 
-    def item(value, limit, unit):
+    def item(value, limit, unit):  # judged only at the paper's size: a smaller layout is not the target
         return {"value": value, "limit": limit, "unit": unit,
-                "met": None if value is None else bool(value <= limit)}
+                "met": None if value is None or px < paper_px else bool(value <= limit)}
 
     out = {"measured": "one `labflow handoff export --format gds --format oasis --format tiff` process "
                        "(GDS and OASIS from one pass over the tiles, then the TIFF, then the read-back of "
@@ -447,7 +448,10 @@ def _paper(results: dict, shape: tuple[int, int]) -> dict | None:
         out["scaled_to_paper_size"] = {
             "note": f"linear in pixels (x{k:.1f}), an estimate, not a measurement", "pixels": paper_px,
             "export_wall_s": exp["wall_s"] * k, "verify_wall_s": ver["wall_s"] * k, "total_wall_s": total * k,
-            "bytes": {f: v["bytes"] * k for f, v in files.items()}}
+            "total_wall_le_600_s": bool(total * k <= 600),
+            "bytes": {f: v["bytes"] * k for f, v in files.items()},
+            "peak_rss": "not scaled: the GDS/OASIS read-back holds bands of a fixed pixel count whatever the "
+                        "layout; the TIFF read-back holds the image, 2 B/px (1.38 GB at the paper's size)"}
     return out
 
 
