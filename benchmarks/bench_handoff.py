@@ -30,8 +30,9 @@ one pass over the tiles, the TIFF from one pass over row bands, then the read-ba
 every export ends), the CLI process timed whole (wall, CPU, peak RSS of the process), each file's
 bytes and B/px beside its predicted size, and whether the TIFF is classic or BigTIFF;
 ``paper-verify``, ``labflow handoff verify`` of that package against the store. The summary's
-``paper`` adds export and verify against 600 s and the larger peak against 4 GB, each met or not,
-and their times scaled linearly by pixels to 32,160 x 21,440 where the run was smaller. When the
+``paper`` adds export and verify against 600 s and the larger peak against 4 GB, each met or not
+at the paper's size (null below it), and, where the run was smaller, their times scaled linearly by
+pixels to 32,160 x 21,440 (an estimate). When the
 plan refuses (the files would not fit on the disk) the export and verify are not run.
 ``paper-export-{gds,oasis,tiff}`` export one format each, in the same way (not in the set).
 
