@@ -355,3 +355,57 @@ def test_a_report_written_after_a_recipe_is_the_one_it_made():
                 assert ref.group(1) == f"{name}.report", f"{line!r} after {before!r} (it makes {name}.report)"
                 checked += 1
     assert checked
+
+
+def test_the_loop_says_to_run_from_the_folder_its_first_line_starts_in():
+    """The loop's first line runs a script by its path from the project root, and the README says to
+    run the loop there (it said "in a new folder next to recipes/", where that path is not)."""
+    readme = (ROOT / "README.md").read_text()
+    intro = readme.split("<!-- ci:loop -->")[0].rsplit("\n\n", 2)[-2]
+    words = shlex.split(readme_block("loop")[0], comments=True)
+    assert words[0] == "python" and (ROOT / words[1]).is_file()
+    assert "from the project root" in intro and "new folder" not in intro, intro
+
+
+def test_every_store_a_tutorial_block_uses_is_made_by_the_blocks_before_it():
+    """The tutorial's blocks run in order in one folder (the README says so), and each ``labflow``
+    command finds the store it uses (``--store``, else ``$LABFLOW_STORE``, else ``./labstore``) made
+    by a command before it: the Table S2 block runs in the loop's store."""
+    readme = (ROOT / "README.md").read_text()
+    assert "a tutorial that runs as written, in order, from the\nproject root" in readme
+    made, env, checked = set(), {}, []
+    for block in readme_bash_blocks():
+        if block.not_run:
+            continue
+        for line in block.commands:
+            words = shlex.split(line.rstrip(" &"), comments=True)
+            if words[0] == "export":
+                env.update(word.split("=", 1) for word in words[1:])
+            if words[0] != "labflow" or words[1] in ("recipes", "-h", "--help", "--version"):
+                continue
+            store = words[words.index("--store") + 1] if "--store" in words else env.get(
+                "LABFLOW_STORE", "labstore")
+            if words[1] in ("init", "demo", "import-bundle"):
+                made.add(store)
+            else:
+                assert store in made, f"README line {block.line}: {line!r} uses {store}, never made"
+                checked.append(words[1])
+    assert "design" in checked and len(checked) > 20
+
+
+def test_the_readme_says_what_labflow_is_and_for_whom_before_how_to_install_it():
+    readme = (ROOT / "README.md").read_text()
+    opening = readme.split("\n## ", 1)[0]
+    assert "```" not in opening, "a command block before the README says what labflow is"
+    assert "labflow is software for" in opening and "It is for" in opening, opening
+
+
+def test_every_benchmark_has_one_row_in_the_readme_and_its_detail_in_benchmarks_readme():
+    """The README gives each benchmark script one summary row; the detail is in benchmarks/README.md."""
+    readme = (ROOT / "README.md").read_text()
+    scripts = sorted(p.name for p in (ROOT / "benchmarks").iterdir()
+                     if re.fullmatch(r"(bench|train)_\w+\.(py|sh)", p.name))
+    rows = re.findall(r"^\| `((?:bench|train)_\w+\.(?:py|sh))` \|", readme, re.M)
+    assert sorted(rows) == scripts
+    assert "`benchmarks/README.md`" in readme.split("## Benchmarks", 1)[1].split("\n|", 1)[0]
+    assert (ROOT / "benchmarks" / "README.md").stat().st_size > 5_000

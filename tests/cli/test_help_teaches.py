@@ -32,6 +32,11 @@ def test_version_and_short_help():
         invoke("show", "-h").stdout
 
 
+def test_dash_h_is_the_help():
+    out = invoke("-h")
+    assert out.exit_code == 0 and out.stderr == "" and out.stdout == invoke("--help").stdout, out.output
+
+
 @pytest.mark.parametrize("path", [(), ("show",), ("run",), ("handoff", "export"), ("afm", "level"),
                                   ("design", "imaging"), ("verify",)])
 def test_help_shows_a_flag_as_a_flag_and_a_repeatable_option_by_name(path):

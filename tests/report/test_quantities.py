@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 from labflow.report.imaging_report import build
-from labflow.report.quantities import length_text, setting_text
 
 
 def test_lengths_and_reals_read_as_a_person_writes_them():
+    from labflow.report.quantities import length_text, setting_text
+
     assert length_text(1.4237682489411132e-06) == "1.424 µm"
     assert length_text(2.5e-3) == "2.5 mm" and length_text(633e-9) == "633 nm" and length_text(0.0) == "0 m"
     assert setting_text("aperture_m", 256e-6) == "256 µm"
