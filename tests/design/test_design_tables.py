@@ -7,7 +7,9 @@ trained on design-like layouts it "fabricates", and the designs are also evaluat
 
 from __future__ import annotations
 
+import html
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -68,6 +70,28 @@ def test_table_s2_recipe_reproduces_the_papers_pattern(store: Store, tmp_path: P
     assert {neural.id, physical.id, store.get("target:frame-16@latest").id} == set(rec.parents)
     html = rec.read("html").tobytes().decode()
     assert page.read_text() == html and "<table>" in html and html.count("*</td>") == 4
+
+
+@pytest.mark.slow
+def test_the_table_s2_page_shows_each_image_with_its_scale_beside_the_target_and_lengths_with_units(
+        store: Store, tmp_path: Path):
+    """What a reader of ``-o table_s2.html`` sees: every image a figure with a scale bar and a colour
+    bar, the target beside the reconstructions, the light in the window said in words where a
+    reconstruction is dim, pitches as a person writes them (they were bare 16² images, ``2e-06 m``)."""
+    out = invoke("design", "table-s2", S2, "-o", tmp_path / "s2.html", "--store", store.root)
+    assert out.exit_code == 0, out.output
+    page = (tmp_path / "s2.html").read_text()
+    figures = re.findall(r"<img [^>]*>", page)
+    for tag in figures:
+        panels = re.search(r"data-panels='([^']*)'", tag)
+        assert panels, f"an image without its scale: {tag[:120]}"
+        assert all(p["scale_bar"] and p["colour_key"] for p in json.loads(html.unescape(panels.group(1))))
+    assert len(figures) == 2, f"{len(figures)} figures, not the heights and the far fields on one scale each"
+    alts = [html.unescape(a) for a in re.findall(r'alt="([^"]*)"', page)]
+    assert any("the target, then each design" in alt for alt in alts), alts
+    text = html.unescape(re.sub(r"<img [^>]*>", "", page))
+    assert "light in the target's window" in text
+    assert "Design pitch 2 µm, simulation pitch 250 nm" in text and "e-06" not in text and "e-07" not in text
 
 
 @pytest.mark.slow
