@@ -35,7 +35,7 @@ from labflow.errors import InputError
 from labflow.litho.base import UPSAMPLE_RATIOS, LithoModel
 from labflow.litho.neural import Conventional, NearestUpsample
 from labflow.litho.physical import PhysicalLitho, fit_physical
-from labflow.litho.train import Pair, TrainConfig, evaluate, train
+from labflow.litho.train import Pair, TrainConfig, epoch_fraction, evaluate, train
 from labflow.optics.materials import Material
 
 S2_COLUMNS = ("conventional", "nearest", "physical", "neural")
@@ -307,9 +307,17 @@ def _frozen(model: M) -> M:
     return model.eval()
 
 
-def train_neural(pairs: Sequence[Pair], r: int, training: Training, input_pitch: float) -> Trained:
-    """A Table S1 neural model at ratio ``r`` trained on ``pairs`` (early stopping on held-out layouts)."""
-    result = train(pairs, {"name": "neural", **training.neural, "r": r}, training.config)
+def train_neural(pairs: Sequence[Pair], r: int, training: Training, input_pitch: float,
+                 progress: Progress | None = None) -> Trained:
+    """A Table S1 neural model at ratio ``r`` trained on ``pairs`` (early stopping on held-out layouts);
+    ``progress(message, share of the epoch budget spent)`` after each epoch."""
+    epochs = training.config.max_epochs
+
+    def epoch_done(epoch: int, train_loss: float, val_loss: float) -> None:
+        if progress:
+            progress(f"epoch {epoch + 1} of at most {epochs}", epoch_fraction(epoch, epochs))
+
+    result = train(pairs, {"name": "neural", **training.neural, "r": r}, training.config, epoch_done)
     model = _frozen(result.model())
     metrics = {"val_rmse_nm": result.val_rmse * 1e9, "val_psnr_db": result.val_psnr,
                "best_epoch": result.best_epoch}
@@ -333,6 +341,15 @@ def fit_physical_model(pairs: Sequence[Pair], r: int, training: Training, input_
     return Trained(model, input_pitch, input_pitch / r, metrics,
                    {"train_scans": [p[0] for p in few], "val_scans": [p[0] for p in rest],
                     "steps": training.physical_steps})
+
+
+def _within(progress: Progress | None, start: float, share: float, what: str = "") -> Progress | None:
+    """``progress`` for one part of a run: the part's fraction 0..1 told as ``start .. start + share``
+    of the whole, its message after ``what``."""
+    if progress is None:
+        return None
+    say = progress
+    return lambda message, fraction: say(f"{what}{message}", start + share * fraction)
 
 
 # ----------------------------------------------------------------------------------------- designs
@@ -397,20 +414,26 @@ def table_s2(setup: Setup, truth: LithoModel, target: torch.Tensor, training: Tr
     conventional = setup.forward(LithoStage(Conventional(), setup.design_pitch, setup.design_pitch,
                                             "conventional"))
     target = _check(target, conventional, designing.design_px)
+    designs_from = 0.0
     if neural is None or physical is None:
         if progress:
             progress("training litho models on the true process", 0.0)
         layouts = design_like_layouts(training.layouts, training.layout_px, setup.factor, setup.level_table,
                                       training.seed)
         pairs = true_pairs(truth, layouts)
-        neural = neural or train_neural(pairs, setup.r, training, setup.input_pitch)
+        neural = neural or train_neural(pairs, setup.r, training, setup.input_pitch,
+                                        _within(progress, 0.0, 0.5, "training the neural model: "))
+        if physical is None and progress:
+            progress("fitting the physical model", 0.5)
         physical = physical or fit_physical_model(pairs, setup.r, training, setup.input_pitch,
                                                   setup.height_range)
+        designs_from = 0.6
     models = {"physical": physical, "neural": neural}
     stages = {"nearest": setup.stage(NearestUpsample(r=setup.r), "nearest")}
     stages |= {k: LithoStage(m.model, m.input_pitch, m.output_pitch, k) for k, m in models.items()}
     forwards = {"conventional": conventional} | {k: setup.forward(stages[k]) for k in S2_COLUMNS[1:]}
-    designs = design_each(forwards, target, designing, setup.height_range, progress)
+    designs = design_each(forwards, target, designing, setup.height_range,
+                          _within(progress, designs_from, 1.0 - designs_from))
     true_forward = setup.forward(setup.stage(truth, TRUE))
     table = cross_evaluate(designs, forwards | {TRUE: true_forward}, target)
     return TableResult(table, designs, _intensities(designs, true_forward, target), models)
@@ -454,19 +477,21 @@ def table_s3(setup: Setup, truth: Callable[[int], LithoModel], target: torch.Ten
     target = _check(target, base, designing.design_px)
     models = dict(neural or {})
     layouts = None
+    share = 0.5 / len(ratios)                 # of the run, each model's training; the designs the rest
     for i, q in enumerate(ratios):
         if q in models:
             continue
         if progress:
-            progress(f"training the r = {q} neural model on the true process", i / (2 * len(ratios)))
+            progress(f"training the r = {q} neural model on the true process", i * share)
         if layouts is None:
             layouts = design_like_layouts(training.layouts, training.layout_px, setup.factor,
                                           setup.level_table, training.seed)
-        models[q] = train_neural(true_pairs(truth(q), layouts), q, training, setup.input_pitch)
+        models[q] = train_neural(true_pairs(truth(q), layouts), q, training, setup.input_pitch,
+                                 _within(progress, i * share, share, f"training the r = {q} neural model: "))
     forwards = {q: setup.forward(LithoStage(models[q].model, models[q].input_pitch, models[q].output_pitch,
                                             f"neural-r{q}"), r=q) for q in ratios}
     designs = design_each({f"{q}x": forwards[q] for q in ratios}, target, designing, setup.height_range,
-                          progress)
+                          _within(progress, 0.5, 0.5))
     true_forward = setup.forward(setup.stage(truth(standard), TRUE), r=standard)
     rows: list[list[float]] = [[], [], []]
     for q in ratios:

@@ -95,6 +95,23 @@ def test_the_table_s2_page_shows_each_image_with_its_scale_beside_the_target_and
 
 
 @pytest.mark.slow
+def test_table_s2_tells_its_progress_epoch_by_epoch_and_never_back(store: Store):
+    """The training, two thirds of a Table S2 run, tells each epoch (it told one line at its start,
+    so the small table sat some 14 s on "training litho models" and looked hung)."""
+    from labflow.recipes._runtime.runner import load_recipe_file, run_recipe
+
+    recipe, params = load_recipe_file(S2)
+    told: list[tuple[str, float]] = []
+    run_recipe(store, recipe, params, progress=lambda message, fraction: told.append((message, fraction)))
+    epochs = [m for m, _ in told if re.fullmatch(r"training the neural model: epoch \d+ of at most \d+", m)]
+    assert len(epochs) >= 5, told
+    designing = next(i for i, (m, _) in enumerate(told) if m.startswith("designing through"))
+    assert designing > len(epochs) and "fitting the physical model" in dict(told)
+    fractions = [f for _, f in told]
+    assert fractions == sorted(fractions) and 0.0 <= fractions[0] and fractions[-1] <= 1.0, told
+
+
+@pytest.mark.slow
 def test_table_s3_recipe_reproduces_the_papers_pattern(store: Store):
     t = table_json(invoke("design", "table-s3", S3, "--json", "--store", store.root), "table_s3")
     assert t["rows"] == ["same", "10x", "true"] and t["columns"] == ["2x", "4x", "8x", "10x"]
