@@ -1,7 +1,5 @@
 """The ``capture`` command group: camera RAW files into records, slanted-edge MTF."""
 
-from __future__ import annotations
-
 from pathlib import Path
 from typing import Annotated, Optional, get_args
 

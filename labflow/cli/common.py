@@ -1,7 +1,5 @@
 """What every command shares: the app, its error handling, options, output and running recipes."""
 
-from __future__ import annotations
-
 import json
 import sys
 import warnings

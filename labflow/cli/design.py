@@ -1,7 +1,5 @@
 """The design command group: DOEs optimised through a litho model."""
 
-from __future__ import annotations
-
 from pathlib import Path
 from typing import Annotated, Any, Optional
 
@@ -23,6 +21,14 @@ from labflow.validate import choices_text
 
 design_app = typer.Typer(no_args_is_help=True, help="Designs: holograms optimised through a litho model.")
 app.add_typer(design_app, name="design")
+
+PlanOpt = Annotated[str, typer.Option(
+    "--plan", help="Only print the memory per rank of a sharded run on ROWSxCOLS simulation samples "
+                   "(e.g. 128640x85760) for P = 1, 2, 4, ... and the smallest P that fits; start nothing.")]
+DeviceMemoryOpt = Annotated[str, typer.Option(help="Memory of one device (GPU) for --plan, e.g. 80GB.")]
+RanksOpt = Annotated[int, typer.Option(
+    "--ranks", help="Shard the design over P local ranks (processes; Gloo on CPUs, NCCL on GPUs), each "
+                    "holding a slab of rows; 1: one process. Under torchrun leave it out.")]
 
 
 @design_app.command("hologram")
@@ -72,11 +78,6 @@ def design_hologram(
         return
     typer.echo(f"{design.ref}  {design.short_id}  PSNR {metrics['psnr_db']:.2f} dB  "
                f"loss {metrics['loss']:.4g}  ({Run.from_record(run).wall_time_s:.1f} s)")
-
-
-RanksOpt = Annotated[int, typer.Option(
-    "--ranks", help="Shard the design over P local ranks (processes; Gloo on CPUs, NCCL on GPUs), each "
-                    "holding a slab of rows; 1: one process. Under torchrun leave it out.")]
 
 
 def _design_rank(rank: int, world: int, request: Any) -> dict[str, Any]:
@@ -161,12 +162,6 @@ def _cross_table(recipe_file: Path, recipe: str, key: str, set_: list[str] | Non
     typer.echo(" " * width + "".join(f"{c:>14}" for c in columns))
     for row, values in zip(rows, psnr):
         typer.echo(f"{row:<{width}}" + "".join(f"{v:14.1f}" for v in values))
-
-
-PlanOpt = Annotated[str, typer.Option(
-    "--plan", help="Only print the memory per rank of a sharded run on ROWSxCOLS simulation samples "
-                   "(e.g. 128640x85760) for P = 1, 2, 4, ... and the smallest P that fits; start nothing.")]
-DeviceMemoryOpt = Annotated[str, typer.Option(help="Memory of one device (GPU) for --plan, e.g. 80GB.")]
 
 
 def _print_plan(kind: str, grid: str, device_memory: str, as_json: bool) -> None:

@@ -3,8 +3,6 @@
 Exit codes: 0 success; 1 ``verify`` found a file that does not write the layout; 2 a user error.
 """
 
-from __future__ import annotations
-
 import json
 from pathlib import Path
 from typing import Annotated, Optional

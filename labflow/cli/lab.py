@@ -1,7 +1,5 @@
 """The lab's steps: afm, layout, dataset, litho and calibrate command groups."""
 
-from __future__ import annotations
-
 import json
 from pathlib import Path
 from typing import Annotated, Any, Optional, get_args

@@ -1,7 +1,5 @@
 """Commands on the store and its records: init, log, show, lineage, verify, rebuild, bundles."""
 
-from __future__ import annotations
-
 import datetime as dt
 import json
 from pathlib import Path

@@ -1,7 +1,5 @@
 """``labflow remote``, ``labflow push`` and ``labflow pull``: records between stores through a server."""
 
-from __future__ import annotations
-
 import contextlib
 from collections.abc import Callable
 from pathlib import Path

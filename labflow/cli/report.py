@@ -1,7 +1,5 @@
 """The ``report`` command group: reports made from records, stored as records, written as HTML."""
 
-from __future__ import annotations
-
 from pathlib import Path
 from typing import Annotated
 

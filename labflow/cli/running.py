@@ -1,7 +1,5 @@
 """Commands that run recipes: recipes, run, demo."""
 
-from __future__ import annotations
-
 from pathlib import Path
 from typing import Annotated, Any, Optional
 

@@ -1,7 +1,5 @@
 """``labflow serve``: run the store's server; ``labflow serve token``: its access tokens."""
 
-from __future__ import annotations
-
 from typing import Annotated, Optional
 
 import typer
