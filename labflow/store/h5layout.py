@@ -34,24 +34,24 @@ import h5py  # noqa: E402
 import hdf5plugin  # noqa: E402,F401  (registers the Blosc2 filter with HDF5 for every file opened here)
 import numpy as np  # noqa: E402
 
-from labflow.errors import InputError, IntegrityError, reason  # noqa: E402
+from labflow.errors import IntegrityError, reason  # noqa: E402
+from labflow.store.files import (  # noqa: E402,F401  (the names without HDF5, here as before)
+    CODEC_NAMES,
+    DEFAULT_CODEC,
+    ENTRY,
+    FORMAT_VERSION,
+    check_codec,
+    fsync_dir,
+    fsync_file,
+)
 
-FORMAT_VERSION = 1
-ENTRY = "entry"  # the NeXus entry group that holds a record's header and arrays
 CODECS = {
     "blosc2-lz4": lambda: {**hdf5plugin.Blosc2("lz4", 5, hdf5plugin.Blosc2.SHUFFLE), "fletcher32": True},
     "gzip": lambda: {"compression": "gzip", "compression_opts": 4, "shuffle": True, "fletcher32": True},
 }
-DEFAULT_CODEC = "blosc2-lz4"
+assert tuple(CODECS) == CODEC_NAMES
 COMPRESSION = CODECS["gzip"]()  # the portable filters (what stores made before Blosc2 hold)
 CHUNK_BYTES = 1 << 20
-
-
-def check_codec(name: Any, where: str) -> str:
-    """``name`` if it is a known codec, else an error listing the known ones."""
-    if name not in CODECS:
-        raise InputError(f"{where}: codec {name!r} is unknown; use one of {', '.join(CODECS)}")
-    return name
 
 
 def filters(codec: str) -> dict[str, Any]:
@@ -152,21 +152,3 @@ def header_from_attrs(attrs: h5py.AttributeManager) -> dict[str, Any]:
     for key in HEADER_JSON:
         header[key] = json.loads(attrs[key])
     return header
-
-
-def fsync_file(path: Path) -> None:
-    """Force the file's bytes to disk."""
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def fsync_dir(path: Path) -> None:
-    """Force a folder's entries (a rename into it) to disk."""
-    fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

@@ -1,4 +1,7 @@
-"""A stored record as seen by a reader: its header, and its arrays read whole or in tiles."""
+"""A stored record as seen by a reader: its header, and its arrays read whole or in tiles.
+
+The header comes from the catalog; h5py and numpy are imported only when an array is read.
+"""
 
 from __future__ import annotations
 
@@ -8,14 +11,14 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import h5py
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from labflow.errors import IntegrityError, NotFoundError, reason
-from labflow.store import parallel_read
-from labflow.store.h5layout import ENTRY
+from labflow.store.files import ENTRY
+
+if TYPE_CHECKING:
+    import h5py
+    import numpy as np
 
 
 @dataclass(frozen=True)
@@ -105,6 +108,8 @@ class Record:
     def open(self, name: str) -> Iterator[h5py.Dataset]:
         """The HDF5 dataset of array ``name``, open for reading while the context lasts."""
         self._info(name)
+        from labflow.store.h5layout import h5py  # with the Blosc2 filter registered
+
         try:
             with h5py.File(self.path, "r", locking=False) as f:
                 yield f[ENTRY][name]["data"]
@@ -118,6 +123,10 @@ class Record:
         Arrays of the default codec from 8 MiB up are decoded chunk by chunk in parallel threads
         (:mod:`labflow.store.parallel_read`); anything else through h5py's filter pipeline.
         """
+        import numpy as np
+
+        from labflow.store import parallel_read
+
         info = self._info(name)
         out = np.empty(info.shape, dtype=np.dtype(info.dtype))
         with self.open(name) as ds:
@@ -150,4 +159,6 @@ class Record:
 
     def nbytes(self) -> int:
         """Uncompressed size of all arrays, bytes."""
+        import numpy as np
+
         return sum(math.prod(a.shape) * np.dtype(a.dtype).itemsize for a in self.arrays.values())

@@ -7,21 +7,23 @@ refused; ``array_named_by`` (``{"field": "quantity", "default": "height"}``) req
 array to be named by a metadata field. The highest version is the one new records are written
 with; a record of an older version is brought up to date on read by the migrations registered
 for its kind (:mod:`labflow.store.migrations` unless others are given to the registry).
+``jsonschema`` is imported when metadata is first validated, not to read records.
 """
 
 from __future__ import annotations
 
-import importlib.resources
+import importlib.util
 import json
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
-
-import jsonschema
+from typing import TYPE_CHECKING, Any
 
 from labflow.errors import SchemaError
+
+if TYPE_CHECKING:
+    import jsonschema
 
 _FILE = re.compile(r"^(?P<kind>[a-z_]+)\.v(?P<version>\d+)\.json$")
 
@@ -83,6 +85,13 @@ def _path_text(path: Any) -> str:
     return out
 
 
+def _shipped() -> Path:
+    """The folder of the JSON Schemas installed with labflow (the package ``labflow.data_schema``)."""
+    spec = importlib.util.find_spec("labflow.data_schema")
+    assert spec is not None and spec.origin is not None, "labflow.data_schema is part of labflow"
+    return Path(spec.origin).parent
+
+
 def _migrations() -> dict[tuple[str, int], Migration]:
     from labflow.store.migrations import MIGRATIONS
 
@@ -99,7 +108,7 @@ class SchemaRegistry:
 
     def __post_init__(self) -> None:
         if not self.folders:
-            self.folders = (Path(str(importlib.resources.files("labflow.data_schema"))),)
+            self.folders = (_shipped(),)
         for folder in self.folders:
             for path in sorted(Path(folder).glob("*.json")):
                 m = _FILE.match(path.name)
@@ -152,6 +161,8 @@ class SchemaRegistry:
         SchemaError
             Naming the kind, the field path and what is wrong.
         """
+        import jsonschema
+
         schema = self.current(kind) if version is None else self.get(kind, version)
         error = jsonschema.exceptions.best_match(
             jsonschema.Draft202012Validator(schema.metadata).iter_errors(metadata))

@@ -12,6 +12,10 @@ Crash safety: a record is written to ``tmp/``, fsync'd, and renamed into ``recor
 is it entered into the catalog. A process killed at any moment leaves at worst a temporary file
 (deleted by the next writer) or a renamed file the catalog does not know yet (the catalog's
 ``pending`` note makes the next writer enter it). Records committed before are never touched.
+
+Opening a store, resolving references and listing records read only ``labflow-store.json`` and
+the catalog (``sqlite3``, ``json``); h5py and numpy are imported where a record file is written,
+verified or rebuilt from.
 """
 
 from __future__ import annotations
@@ -21,27 +25,27 @@ import datetime as dt
 import difflib
 import json
 import os
-import secrets
 import sqlite3
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
-
-import h5py
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from labflow import __version__, interrupt
 from labflow.errors import IntegrityError, NotFoundError, SchemaError, StoreError, article, reason
 from labflow.machine import pid_alive
-from labflow.store import audit, h5layout
+from labflow.store import files
 from labflow.store.catalog import Catalog
-from labflow.store.hashing import content_id, digest_blocks, row_bands
 from labflow.store.lock import DEFAULT_TIMEOUT_S, writer_lock
-from labflow.store.record import ENTRY, Record
+from labflow.store.record import Record
 from labflow.store.refs import parse_ref
 from labflow.store.schema import SchemaRegistry
-from labflow.store.writer import BAND_BYTES, RecordWriter
+
+if TYPE_CHECKING:
+    import h5py
+    import numpy as np
+
+    from labflow.store.writer import RecordWriter
 
 MARKER = "labflow-store.json"
 # Files of a batch commit being renamed into place, each with the batch's last file.
@@ -119,6 +123,9 @@ def recompute_id(entry: h5py.Group, header: Mapping[str, Any]) -> tuple[str, dic
     IntegrityError
         When an array cannot be read back (failed checksum, truncated file).
     """
+    from labflow.store.hashing import content_id, digest_blocks, row_bands
+    from labflow.store.writer import BAND_BYTES
+
     digests = {}
     for name in header["arrays"]:
         try:
@@ -156,10 +163,10 @@ class Store:
                                                            or os.access(catalog, os.W_OK))
         self.catalog = Catalog(catalog, self.root, self.writable)
         try:
-            codec = json.loads((self.root / MARKER).read_text()).get("codec", h5layout.DEFAULT_CODEC)
+            codec = json.loads((self.root / MARKER).read_text()).get("codec", files.DEFAULT_CODEC)
         except (OSError, ValueError, AttributeError):
-            codec = h5layout.DEFAULT_CODEC
-        self.codec = h5layout.check_codec(codec, f"store {self.root}")
+            codec = files.DEFAULT_CODEC
+        self.codec = files.check_codec(codec, f"store {self.root}")
 
     # -- opening ------------------------------------------------------------------------------
     @classmethod
@@ -180,7 +187,7 @@ class Store:
             When ``root`` already holds a store or other files, or cannot be written.
         """
         root = Path(root)
-        codec = h5layout.check_codec(codec or h5layout.DEFAULT_CODEC, "--codec")
+        codec = files.check_codec(codec or files.DEFAULT_CODEC, "--codec")
         if (root / MARKER).exists():
             raise StoreError(f"{root} is already a labflow store; use it as it is")
         if root.exists() and (not root.is_dir() or any(root.iterdir())):
@@ -194,9 +201,9 @@ class Store:
                       "created": now_utc(), "labflow_version": __version__, "codec": codec}
             tmp = root / f"{MARKER}.tmp"
             tmp.write_text(json.dumps(marker, indent=2) + "\n")
-            h5layout.fsync_file(tmp)
+            files.fsync_file(tmp)
             os.replace(tmp, root / MARKER)
-            h5layout.fsync_dir(root)
+            files.fsync_dir(root)
         except OSError as e:
             raise StoreError(f"cannot create a store at {root}: {reason(e)}") from e
         return cls(root, **kwargs)
@@ -261,6 +268,8 @@ class Store:
         parents
             References of the records this one was made from.
         """
+        from labflow.store.writer import RecordWriter
+
         self._require_writable(f"write {kind}:{name}")
         parent_ids = [self.resolve(p) for p in parents]
         return RecordWriter(self, kind, name, metadata, parent_ids)
@@ -285,7 +294,7 @@ class Store:
         :meth:`commit_files` moves it into place.
         """
         self.tmp_dir.mkdir(exist_ok=True)
-        return self.tmp_dir / f"{self.tmp_prefix}{secrets.token_hex(8)}.part"
+        return self.tmp_dir / f"{self.tmp_prefix}{os.urandom(8).hex()}.part"
 
     def _final_path(self, kind: str, rid: str) -> Path:
         return self.records_dir / kind / rid[:2] / f"{rid}.h5"
@@ -325,6 +334,10 @@ class Store:
         store already holds are returned as they are; the ids of those this call stored are appended
         to ``stored`` (decided under the lock, so a record another writer stored first is not among them).
         """
+        import h5py
+
+        from labflow.store import h5layout
+
         placed: list[Path] = []
         try:
             with writer_lock(self.root / "writer.lock", self.lock_timeout_s):
@@ -407,6 +420,8 @@ class Store:
         Files of a batch (:meth:`commit_all`) whose last file never reached its place are
         deleted instead: they were never catalogued, and the batch did not happen.
         """
+        from labflow.store import h5layout
+
         with self.catalog.connect() as con:
             con.execute(_BATCH_TABLE)
             for rel, last in con.execute("SELECT path, last FROM pending_batch").fetchall():
@@ -583,6 +598,10 @@ class Store:
         return report
 
     def _verify_one(self, rec: Record) -> None:
+        import h5py
+
+        from labflow.store import audit, h5layout
+
         if not rec.path.is_file():
             raise IntegrityError(f"file {rec.path} is missing")
         header = h5layout.read_header(rec.path)
@@ -590,7 +609,7 @@ class Store:
             raise IntegrityError(f"file holds record {str(header['id'])[:12]}, not {rec.short_id}")
         with h5py.File(rec.path, "r", locking=False) as f:
             audit.check_file(f, header)
-            rid, digests = recompute_id(f[ENTRY], header)
+            rid, digests = recompute_id(f[files.ENTRY], header)
         bad = [n for n, d in digests.items() if d != header["arrays"][n]["sha256"]]
         if bad:
             raise IntegrityError(f"array(s) {', '.join(bad)} changed since they were stored")
@@ -607,6 +626,8 @@ class Store:
 
         Unusable files are reported and left where they are; nothing is deleted.
         """
+        from labflow.store import h5layout
+
         self._require_writable("rebuild the catalog")
         problems: list[Problem] = []
         with writer_lock(self.root / "writer.lock", self.lock_timeout_s):

@@ -9,9 +9,11 @@ from __future__ import annotations
 import sys
 import zlib
 
+import jsonschema  # noqa: F401  (with the writer below: loaded before "ready", as in a writer at work)
 import numpy as np
 
 from labflow.store import Array, Store
+from labflow.store import writer as _writer  # noqa: F401  (h5py, hdf5plugin)
 
 
 def content(tag: str, i: int) -> np.ndarray:

@@ -11,13 +11,12 @@ written leaves no record and no run (:mod:`labflow.outputs`).
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from labflow import __version__
 from labflow.compat import tomllib
@@ -30,7 +29,9 @@ from labflow.records import Run
 from labflow.store import Array, Record, Store
 from labflow.store.record import ArrayInfo
 from labflow.store.store import now_utc
-from labflow.store.writer import RecordWriter
+
+if TYPE_CHECKING:
+    from labflow.store.writer import RecordWriter  # loaded (with numpy and h5py) to write
 
 
 @dataclass
@@ -102,6 +103,8 @@ class RunContext:
                     w.metadata.update(fill(w) or {})
             rid = w.record.id
         else:
+            from labflow.store.writer import RecordWriter
+
             self.store._require_writable(f"write {kind}:{name}")
             staged = set(self.outputs)
             writer = RecordWriter(self.store, kind, name, metadata,
@@ -153,6 +156,8 @@ def run_recipe(store: Store, name: str, *layers: Mapping[str, Any],
     ``shard``: rank 0's :class:`~labflow.recipes._runtime.sharded.Shard` where the recipe runs on
     several ranks (:mod:`labflow.recipes._runtime.sharded`); the run record then states the ranks.
     """
+    import socket
+
     module = load_recipe(name)
     params = build_params(name, module.Params, *layers, share=shard.share if shard is not None else 1.0)
     store._require_writable(f"run recipe {name}")
