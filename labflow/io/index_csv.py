@@ -1,18 +1,21 @@
 """Measured refractive-index tables (CSV): ``wavelength_nm`` (or ``_um``, ``_m``) and ``n`` columns.
 
-numpy only (no torch): a file is read and checked before any optics is imported, so a bad file
-is refused at once.
+No torch: a file is read and checked before any optics is imported, so a bad file is refused at
+once; numpy is imported only for a table whose text has parsed.
 """
 
 from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Sequence
 from pathlib import Path
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from labflow.errors import InputError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 _WAVELENGTH_UNITS = {"m": 1.0, "um": 1e-6, "µm": 1e-6, "nm": 1e-9}
 _OPTICAL = (100e-9, 30e-6)
@@ -123,10 +126,11 @@ def parse_index_csv(text: str) -> tuple[np.ndarray, np.ndarray]:
             raise InputError(f"index CSV lines {first_line[lam[-1]]} and {number} both give "
                              f"{row[lam_index]} {unit}; a table holds one index per wavelength")
         first_line[lam[-1]] = number
-    return checked_index_table(np.array(lam), np.array(n))
+    return checked_index_table(lam, n)
 
 
-def checked_index_table(wavelength: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def checked_index_table(wavelength: np.ndarray | Sequence[float],
+                        n: np.ndarray | Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
     """Wavelengths (metres) and indices as flat float64 arrays, checked to pair up and be physical.
 
     Raises
@@ -134,6 +138,8 @@ def checked_index_table(wavelength: np.ndarray, n: np.ndarray) -> tuple[np.ndarr
     InputError
         On unequal lengths, wavelengths outside (0, 1 mm) or indices below 1 or not finite.
     """
+    import numpy as np
+
     lam = np.asarray(wavelength, dtype=np.float64).ravel()
     n = np.asarray(n, dtype=np.float64).ravel()
     if lam.shape != n.shape:

@@ -67,20 +67,22 @@ def _chosen(afm, path: Path, channel: str) -> list:
 
 def run(ctx: RunContext, p: Params) -> None:
     """Read each file, keep the chosen channels, and store one record per channel."""
+    if len(p.pitch_m) not in (0, 2):
+        raise InputError(f"afm.ingest: pitch_m = {list(p.pitch_m)} must be empty or [dy, dx] in metres")
+    for path in map(Path, p.files):  # every file is there before numpy and the readers are imported
+        if not path.is_file():
+            raise InputError(f"AFM file {path} does not exist")
+
     import numpy as np
 
     from labflow.afm.precision import storage_precision
     from labflow.io.afm import file_bytes, read_afm_bytes
 
-    if len(p.pitch_m) not in (0, 2):
-        raise InputError(f"afm.ingest: pitch_m = {list(p.pitch_m)} must be empty or [dy, dx] in metres")
     pitch = (p.pitch_m[0], p.pitch_m[1]) if p.pitch_m else None
     wanted = None if p.channel in ("", "all") else p.channel
     read = []
     for i, name in enumerate(p.files):
         path = Path(name)
-        if not path.is_file():
-            raise InputError(f"AFM file {path} does not exist")
         raw = file_bytes(path)
         afm = read_afm_bytes(raw, path.name, channel=wanted, pitch=pitch, z_unit=p.z_unit or None)
         read.append((path, raw, afm, _chosen(afm, path, p.channel)))

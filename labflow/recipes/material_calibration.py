@@ -29,12 +29,12 @@ class Params:
 
 def run(ctx: RunContext, p: Params) -> None:
     """Fit a measured refractive-index table and store the material as a calibration record."""
-    import numpy as np
-
     from labflow.io.index_csv import read_index_csv
 
     path = Path(p.file)
-    wavelength, n = read_index_csv(path)  # checked before torch is imported (through optics)
+    wavelength, n = read_index_csv(path)  # checked before numpy or torch (through optics) is imported
+
+    import numpy as np
 
     from labflow.optics import fit_cauchy, fit_sellmeier
     from labflow.optics.materials import material_to_dict
