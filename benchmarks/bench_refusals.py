@@ -13,7 +13,10 @@ under ``python -X importtime``, each mistake's modules are counted and their imp
 (``import_time_s``): the part of the latency that does not depend on how loaded the machine is
 as much (it is CPU time of one thread, still slower on a busy machine, but not a queue of waits).
 ``tests/cli/test_refusal_imports.py`` runs the same mistakes and checks that none imports torch,
-cv2, scipy or matplotlib.
+cv2, scipy or matplotlib, nor (each alone, as here) numpy, h5py, jsonschema or pydantic.
+Where ``PYTHONDONTWRITEBYTECODE`` is set and no ``__pycache__`` was written before, every run
+compiles labflow's modules anew: 0.03-0.1 s of each median on this machine that an installed
+labflow (its bytecode compiled once) does not spend.
 """
 
 from __future__ import annotations

@@ -1,11 +1,13 @@
 """A refusal is quick because it comes before the heavy imports: no refusal path imports torch, cv2,
-scipy or matplotlib.
+scipy or matplotlib, and none of the ten common mistakes imports numpy, h5py, jsonschema or pydantic.
 
 The ten mistakes of ``benchmarks/bench_refusals.py``, and a missing input record for each recipe
 that computes with those libraries (and a broken image for ``layout import``), run one after
 another in one new interpreter (as the CLI runs them); after each, the modules it brought in are
 compared with the heavy ones. The check is by import sets, not by time, so it holds on a loaded
-machine.
+machine. Each of the ten mistakes is also run alone, in a new interpreter of its own, as the console
+script runs it: the store opens, finds no record and refuses with ``sqlite3`` and ``json`` alone,
+every input check runs before numpy is imported, and the command line is parsed without pydantic.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 HEAVY = ("torch", "cv2", "scipy", "matplotlib")
+NOT_FOR_A_COMMON_MISTAKE = (*HEAVY, "numpy", "h5py", "hdf5plugin", "jsonschema", "pydantic")
 RECIPES = ROOT / "recipes"
 # a missing input record, refused by each recipe that imports the heavy libraries to compute, and a
 # file that is no image, refused by layout import before OpenCV reads it
@@ -67,10 +70,10 @@ def bench_refusals():
     return module
 
 
-def refusals(mistakes: dict[str, list[str]], folder: Path) -> dict[str, dict]:
-    """Each mistake's exit code, stderr and the heavy modules loaded after it, in one new interpreter
-    run in ``folder`` (which ``bench_refusals.prepare`` made: an empty store, a broken PNG)."""
-    done = subprocess.run([sys.executable, "-c", f"HEAVY = {HEAVY!r}\n{PROBE}", json.dumps(mistakes)],
+def refusals(mistakes: dict[str, list[str]], folder: Path, heavy: tuple[str, ...] = HEAVY) -> dict[str, dict]:
+    """Each mistake's exit code, stderr and the ``heavy`` modules loaded after it, in one new
+    interpreter run in ``folder`` (which ``bench_refusals.prepare`` made: an empty store, a broken PNG)."""
+    done = subprocess.run([sys.executable, "-c", f"HEAVY = {heavy!r}\n{PROBE}", json.dumps(mistakes)],
                           cwd=folder, capture_output=True, text=True, check=True, timeout=600,
                           env={k: v for k, v in os.environ.items() if k != "LABFLOW_STORE"})
     result = json.loads(done.stdout)
@@ -94,4 +97,13 @@ def test_a_missing_input_record_or_a_broken_image_is_refused_before_torch_cv2_or
     for mistake, seen in found.items():
         assert seen["exit"] == 2 and seen["stderr"].count("\n") == 1, (mistake, seen)
         assert REFUSED_INPUTS[mistake][1] in seen["stderr"], (mistake, seen)
+        assert seen["heavy"] == [], f"{mistake}: {seen['stderr'].strip()} -- imported {seen['heavy']}"
+
+
+def test_each_common_mistake_alone_imports_no_numpy_h5py_jsonschema_or_pydantic(tmp_path):
+    bench = bench_refusals()
+    bench.prepare(tmp_path)
+    for mistake, words in bench.MISTAKES.items():
+        (seen,) = refusals({mistake: words}, tmp_path, NOT_FOR_A_COMMON_MISTAKE).values()
+        assert seen["exit"] == 2 and seen["stderr"].count("\n") == 1, (mistake, seen)
         assert seen["heavy"] == [], f"{mistake}: {seen['stderr'].strip()} -- imported {seen['heavy']}"
