@@ -109,6 +109,7 @@ def main() -> None:
                           "python": platform.python_version()},
               "command": " ".join(["python", "benchmarks/bench_refusals.py", *sys.argv[1:]]),
               "repeats": args.repeats, "target_s": 0.3,
+              "bytecode_cached": not os.environ.get("PYTHONDONTWRITEBYTECODE"),
               "load_average_1min": {"min": min(load_average), "max": max(load_average)},
               "uptime": subprocess.run(["uptime"], capture_output=True, text=True,
                                        check=False).stdout.strip(),
