@@ -35,6 +35,7 @@ from labflow.errors import InputError
 from labflow.handoff.grid import MAX_EXTENT_M, Grid
 from labflow.handoff.manifest import PREVIEW_PX, LayoutSource
 from labflow.handoff.ordered import in_order
+from labflow.handoff.paint import Fill
 from labflow.io import oasis_bulk
 from labflow.io.gds_bulk import NotBulk, scan
 
@@ -152,7 +153,7 @@ def _gds_reader(path: Path, cap: int) -> _Reader:
         units = (f"units are {sc.unit_m:g} m user / {sc.precision_m:g} m database; the manifest says "
                  f"1 µm / 1 nm")
     return _Reader(sc.top, len(sc.cells), sc.references, lambda name: sc.cells[name].refs, sc.pieces,
-                   lambda piece, name: iter([sc.read(*piece)]), units)
+                   lambda piece, name: sc.batches(*piece), units)
 
 
 def _oasis_reader(path: Path, cap: int, lay: _Layout, jobs: int) -> _Reader:
@@ -303,23 +304,31 @@ def _check_piece(rd: _Reader, lay: _Layout, piece: Any, name: str, dx: int, dy: 
 
 def _paint_band(rd: _Reader, lay: _Layout, units: list[tuple], written_all: bool, r0: int, r1: int
                 ) -> tuple[np.ndarray | None, str | None]:
-    """The gray of rows ``r0..r1`` from the placed pieces ``units`` that reach them, or the problem."""
-    paint = _Painter((r0, r1), (lay.h, lay.w), (lay.py, lay.px), lay.lut, lay.grays)
-    try:
+    """The gray of rows ``r0..r1`` from the placed pieces ``units`` that reach them, or the problem:
+    filled (:class:`labflow.handoff.paint.Fill`), and painted again by cover counts where two
+    rectangles cover one pixel, to name the first."""
+    def painted(painter):
         for piece, name, dx, dy, top, bottom in units:
             if top < r1 and bottom > r0:
                 for rects in rd.read(piece, name):
-                    paint.add(rects, dx, dy)
+                    painter.add(rects, dx, dy)
+        return painter.result()
+
+    try:
+        filled = painted(Fill((r0, r1), (lay.h, lay.w), (lay.py, lay.px), lay.lut, lay.grays))
+        if filled is None:
+            count, _ = painted(_Painter((r0, r1), (lay.h, lay.w), (lay.py, lay.px), lay.lut, lay.grays))
+            over = count > 1
+            if not over.any():
+                return None, "the file changed while it was read"
+            r, c = np.argwhere(over)[0]
+            return None, (f"{int(over.sum())} pixel(s) covered by more than one polygon, first at (row "
+                          f"{r0 + r}, col {c}): overlapping or nested polygons")
     except InputError as e:
         return None, str(e).split(": ", 1)[-1]
-    count, gray = paint.result()
-    over = count > 1
-    if over.any():
-        r, c = np.argwhere(over)[0]
-        return None, (f"{int(over.sum())} pixel(s) covered by more than one polygon, first at (row {r0 + r}, "
-                      f"col {c}): overlapping or nested polygons")
-    if written_all and (count == 0).any():
-        r, c = np.argwhere(count == 0)[0]
+    gray, covered = filled
+    if written_all and not covered.all():
+        r, c = np.argwhere(~covered)[0]
         return None, f"pixel (row {r0 + r}, col {c}) is covered by no polygon"
     return gray, None
 

@@ -18,20 +18,28 @@ so a fault in the writer's template or packing shows as a mismatch here rather t
 from __future__ import annotations
 
 import os
+import threading
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from labflow.errors import InputError
-from labflow.io.gds_records import BOUNDARIES, _records, check_records
+from labflow.io.gds_records import BOUNDARIES, checked_records
 
 ELEMENT = 64  # bytes of a plain BOUNDARY of 5 points: 16 words
 RUN = 1 << 16  # elements read at a time
+BATCH = 1 << 13  # elements decoded at a time (their arrays stay in the cache)
+_buffers = threading.local()  # each thread's read buffer
 
 
 class NotBulk(Exception):
     """The file holds something the bulk reader leaves to the general reader; ``args[0]`` says what."""
+
+
+class _Refusal(InputError):
+    """A well-formed stream whose cells no writer can take: refused, not handed to the general reader."""
 
 
 @dataclass
@@ -76,27 +84,47 @@ class Scanned:
         NotBulk
             For a 5-point BOUNDARY that is not an axis-aligned, closed rectangle with area.
         """
+        parts = list(self.batches(offset, n))
+        return tuple(np.concatenate([p[k] for p in parts]) for k in range(6))
+
+    def batches(self, offset: int, n: int) -> Iterator[tuple[np.ndarray, ...]]:
+        """:meth:`read` in batches of at most :data:`BATCH` rectangles, each decoded as it is taken.
+
+        The bytes are read into one buffer per thread, reused from piece to piece, and decoded a
+        batch at a time, so that the decoding works on bytes still in the cache.
+        """
+        buf = getattr(_buffers, "buf", None)
+        if buf is None:
+            buf = _buffers.buf = bytearray(RUN * ELEMENT)
+        view = memoryview(buf)[:n * ELEMENT]
         with open(self.path, "rb") as f:
-            raw = os.pread(f.fileno(), n * ELEMENT, offset)
-        if len(raw) != n * ELEMENT:
+            got = os.preadv(f.fileno(), [view], offset)
+        if got != n * ELEMENT:
             raise InputError(f"{self.path}: byte {offset}: the file changed while it was read")
-        return _rectangles(np.frombuffer(raw, ">i4").reshape(n, 16).astype(np.int32))
+        for i in range(0, n, BATCH):
+            yield _rectangles(view[i * ELEMENT:min(i + BATCH, n) * ELEMENT])
 
 
-def _rectangles(words: np.ndarray) -> tuple[np.ndarray, ...]:
-    """The rectangles of ``n`` 64-byte BOUNDARY elements given as (n, 16) native int32 words."""
-    layer = words[:, 2] >> 16  # LAYER's int16 payload, then DATATYPE's header length
-    datatype = ((words[:, 3] & 0xFFFF) ^ 0x8000) - 0x8000  # DATATYPE's header, then its int16 payload
-    x, y = words[:, 5:15:2], words[:, 6:15:2]
-    closed = (x[:, 4] == x[:, 0]) & (y[:, 4] == y[:, 0])
-    across = (y[:, 0] == y[:, 1]) & (x[:, 1] == x[:, 2]) & (y[:, 2] == y[:, 3]) & (x[:, 3] == x[:, 0])
-    down = (x[:, 0] == x[:, 1]) & (y[:, 1] == y[:, 2]) & (x[:, 2] == x[:, 3]) & (y[:, 3] == y[:, 0])
-    x0, x1 = np.minimum(x[:, 0], x[:, 2]), np.maximum(x[:, 0], x[:, 2])  # opposite corners of either form
-    y0, y1 = np.minimum(y[:, 0], y[:, 2]), np.maximum(y[:, 0], y[:, 2])
+def _rectangles(raw: bytes | memoryview) -> tuple[np.ndarray, ...]:
+    """The rectangles of ``n`` 64-byte BOUNDARY elements given as their bytes.
+
+    Equal coordinates are found on the words as stored (equal bytes, equal values: no byte swap);
+    only the two opposite corners, the layer and the datatype are converted.
+    """
+    w = np.frombuffer(raw, np.uint32).reshape(-1, 16)  # word k of each element, big-endian as stored
+    closed = (w[:, 13] == w[:, 5]) & (w[:, 14] == w[:, 6])  # the 5th vertex is the 1st
+    across = (w[:, 6] == w[:, 8]) & (w[:, 7] == w[:, 9]) & (w[:, 10] == w[:, 12]) & (w[:, 11] == w[:, 5])
+    down = (w[:, 5] == w[:, 7]) & (w[:, 8] == w[:, 10]) & (w[:, 9] == w[:, 11]) & (w[:, 12] == w[:, 6])
+    be = w.view(">i4")
+    xa, ya, xc, yc = (be[:, k].astype(np.int64) for k in (5, 6, 9, 10))  # vertex 1 and vertex 3
+    x0, x1 = np.minimum(xa, xc), np.maximum(xa, xc)  # opposite corners of either form
+    y0, y1 = np.minimum(ya, yc), np.maximum(ya, yc)
     good = closed & (across | down) & (x0 < x1) & (y0 < y1)
     if not good.all():
         raise NotBulk("a 4-vertex polygon that is not an axis-aligned rectangle")
-    return tuple(a.astype(np.int64) for a in (x0, y0, x1, y1, layer, datatype))
+    layer = be[:, 2].astype(np.int64) >> 16  # LAYER's int16 payload, then DATATYPE's header length
+    datatype = ((be[:, 3].astype(np.int64) & 0xFFFF) ^ 0x8000) - 0x8000  # DATATYPE's header, its payload
+    return x0, y0, x1, y1, layer, datatype
 
 
 def scan(path: Path | str) -> Scanned:
@@ -113,9 +141,24 @@ def scan(path: Path | str) -> Scanned:
     """
     path = Path(path)
     try:
-        check_records(path)
+        return _scan(path)
+    except _Refusal:
+        raise
     except InputError as e:  # a damaged stream: the general reader decides, as for any other file
         raise NotBulk(str(e)) from e
+
+
+def _scan(path: Path) -> Scanned:
+    """:func:`scan` in one walk over the records as :func:`checked_records` checks them; a problem
+    of the elements or cells found on the way is raised once the whole stream is proved well formed.
+
+    Raises
+    ------
+    InputError
+        Where the stream breaks the format's grammar.
+    NotBulk, _Refusal
+        As :func:`scan`.
+    """
     cells: dict[str, Cell] = {}
     cell: Cell | None = None
     units = (0.0, 0.0)
@@ -127,53 +170,62 @@ def scan(path: Path | str) -> Scanned:
 
         ref: list = []
         element = -1  # the offset of a BOUNDARY read record by record (one cut by a read block)
-        for offset, rtype, _, size in _records(path):
-            if element >= 0:  # its records must sit where the 64-byte form has them
-                if (rtype, offset - element, size) not in ((0x0D, 4, 2), (0x0E, 10, 2), (0x10, 16, 40),
-                                                           (0x11, 60, 0)):
-                    raise NotBulk("elements other than plain rectangles and references")
-                if rtype == 0x11:
+        records = checked_records(path)
+        problem: Exception | None = None
+        try:
+            for offset, rtype, _, size in records:
+                if element >= 0:  # its records must sit where the 64-byte form has them
+                    if (rtype, offset - element, size) not in ((0x0D, 4, 2), (0x0E, 10, 2), (0x10, 16, 40),
+                                                               (0x11, 60, 0)):
+                        raise NotBulk("elements other than plain rectangles and references")
+                    if rtype == 0x11:
+                        assert cell is not None
+                        cell.runs.append((element, 1))
+                        element = -1
+                    continue
+                if rtype == 0x08:
+                    element = offset
+                elif rtype == BOUNDARIES:
+                    if int.from_bytes(os.pread(fd, 2, offset + 16), "big") != 44:
+                        raise NotBulk("polygons of more than 4 vertices")
                     assert cell is not None
-                    cell.runs.append((element, 1))
-                    element = -1
-                continue
-            if rtype == 0x08:
-                element = offset
-            elif rtype == BOUNDARIES:
-                if int.from_bytes(os.pread(fd, 2, offset + 16), "big") != 44:
-                    raise NotBulk("polygons of more than 4 vertices")
-                assert cell is not None
-                cell.runs.append((offset, size))
-            elif rtype == 0x03:
-                raw = payload(offset, 16)
-                units = (real8(raw[8:]) / real8(raw[:8]), real8(raw[8:]))
-            elif rtype == 0x06:
-                name = payload(offset, size).rstrip(b"\0").decode("ascii", "replace")
-                if name in cells:
-                    raise InputError(f"{path}: byte {offset}: cell {name!r} is defined twice; the file is "
-                                     f"damaged")
-                cell = cells[name] = Cell()
-            elif rtype == 0x0A:
-                ref = [None, None]
-            elif rtype == 0x12:
-                ref[0] = payload(offset, size).rstrip(b"\0").decode("ascii", "replace")
-            elif rtype == 0x10 and ref:
-                ref[1] = tuple(int(v) for v in np.frombuffer(payload(offset, 8), ">i4"))
-            elif rtype == 0x11 and ref:
-                assert cell is not None
-                cell.refs.append((ref[0], *ref[1]))
-                ref = []
-            elif rtype in (0x1A, 0x1B, 0x1C):
-                raise NotBulk("a reference with a transformation")
-            elif rtype in (0x09, 0x0B, 0x0C, 0x15, 0x2D, 0x26, 0x2F, 0x2B, 0x2C):
-                raise NotBulk("elements other than plain rectangles and references")
+                    cell.runs.append((offset, size))
+                elif rtype == 0x03:
+                    raw = payload(offset, 16)
+                    units = (real8(raw[8:]) / real8(raw[:8]), real8(raw[8:]))
+                elif rtype == 0x06:
+                    name = payload(offset, size).rstrip(b"\0").decode("ascii", "replace")
+                    if name in cells:
+                        raise _Refusal(f"{path}: byte {offset}: cell {name!r} is defined twice; the file is "
+                                       f"damaged")
+                    cell = cells[name] = Cell()
+                elif rtype == 0x0A:
+                    ref = [None, None]
+                elif rtype == 0x12:
+                    ref[0] = payload(offset, size).rstrip(b"\0").decode("ascii", "replace")
+                elif rtype == 0x10 and ref:
+                    ref[1] = tuple(int(v) for v in np.frombuffer(payload(offset, 8), ">i4"))
+                elif rtype == 0x11 and ref:
+                    assert cell is not None
+                    cell.refs.append((ref[0], *ref[1]))
+                    ref = []
+                elif rtype in (0x1A, 0x1B, 0x1C):
+                    raise NotBulk("a reference with a transformation")
+                elif rtype in (0x09, 0x0B, 0x0C, 0x15, 0x2D, 0x26, 0x2F, 0x2B, 0x2C):
+                    raise NotBulk("elements other than plain rectangles and references")
+        except (NotBulk, _Refusal) as e:  # the rest of the stream is still checked first, as ever
+            problem = e
+            for _ in records:
+                pass
+    if problem is not None:
+        raise problem
     named = {r[0] for c in cells.values() for r in c.refs}
     undefined = sorted(named - set(cells))
     if undefined:
-        raise InputError(f"{path}: references undefined cell {undefined[0]!r}")
+        raise _Refusal(f"{path}: references undefined cell {undefined[0]!r}")
     tops = [n for n in cells if n not in named]
     if len(tops) != 1:
-        raise InputError(f"{path}: has {len(tops)} top cells; a writer needs exactly one")
+        raise _Refusal(f"{path}: has {len(tops)} top cells; a writer needs exactly one")
     if any(cells[r[0]].refs for r in cells[tops[0]].refs):
         raise NotBulk("references more than one level deep")
     return Scanned(path, cells, tops[0], units[0], units[1])

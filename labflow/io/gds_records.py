@@ -14,6 +14,7 @@ elements at a time with numpy, other records one by one (a few µs each).
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -55,6 +56,8 @@ ELEMENTS = {
 BLOCK = 1 << 22
 _HEAD = bytes.fromhex("00040800" "00060d02")  # BOUNDARY, then LAYER's header
 _DATATYPE, _ENDEL = bytes.fromhex("00060e02"), bytes.fromhex("00041100")
+_MASK_10_14, _MASK_16_20, _MASK_LAST_4 = np.frombuffer(bytes.fromhex("0000ffffffff0000" "ffffffff00000000"
+                                                                "00000000ffffffff"), np.uint64)
 BOUNDARIES = -2  # record type of a run of plain BOUNDARY elements of one size, each complete and well formed
 
 
@@ -73,11 +76,13 @@ def _boundary_size(buf: bytes, i: int) -> int:
 
 def _run(buf: bytes, i: int, size: int) -> int:
     """How many elements of ``size`` bytes like the one at ``buf[i]`` follow one another from there
-    (up to 65536), comparing their fixed bytes with numpy."""
+    (up to 65536), comparing their fixed bytes (0:8, 10:14, 16:20 and the last 4) with numpy as
+    64-bit words under masks (``size`` is a multiple of 8)."""
     k = min((len(buf) - i) // size, 1 << 16)
-    fixed = np.r_[0:8, 10:14, 16:20, size - 4:size]
-    blocks = np.frombuffer(buf, np.uint8, k * size, i).reshape(k, size)[:, fixed]
-    good = np.all(blocks == blocks[0], axis=1)
+    q = np.frombuffer(buf, np.uint64, k * size // 8, i).reshape(k, size // 8)
+    good = q[:, 0] == q[0, 0]
+    for col, mask in ((1, _MASK_10_14), (2, _MASK_16_20), (size // 8 - 1, _MASK_LAST_4)):
+        good &= ((q[:, col] ^ q[0, col]) & mask) == 0
     return k if good.all() else int(np.argmin(good))
 
 
@@ -142,6 +147,20 @@ def check_records(path: Path | str) -> None:
     InputError
         One line: the offset, the record and what the format requires there.
     """
+    for _ in checked_records(path):
+        pass
+
+
+def checked_records(path: Path | str) -> Iterator[tuple[int, int, int, int]]:
+    """The records of :func:`_records` (runs of plain BOUNDARY elements as one), each yielded once
+    it is checked against the grammar, so that a reader walks the file once with its check; the
+    check of the whole stream is done when the iterator is exhausted.
+
+    Raises
+    ------
+    InputError
+        As :func:`check_records`, at the record that breaks the grammar.
+    """
     path = Path(path)
     state, element, seen = "start", 0, set[int]()
     for offset, rtype, dtype, size in _records(path):
@@ -151,6 +170,7 @@ def check_records(path: Path | str) -> None:
             return
         if rtype == BOUNDARIES:
             if state == "cell":
+                yield offset, rtype, dtype, size
                 continue
             rtype, dtype, size = 0x08, 0, 0  # a BOUNDARY where none may be: refused below
         spec = RECORDS.get(rtype)
@@ -178,6 +198,7 @@ def check_records(path: Path | str) -> None:
                 raise InputError(f"{where} holds {size // 8} points; a {kind} has {least}"
                                  f"{'' if least == most else f' to {most}'}; the file is damaged")
             seen.add(rtype)
+            yield offset, rtype, dtype, size
             continue
         after = STATES.get(state, {})
         if rtype not in after:
@@ -187,4 +208,5 @@ def check_records(path: Path | str) -> None:
         state = after[rtype]
         if state == "element":
             element, seen = rtype, set()
+        yield offset, rtype, dtype, size
     raise InputError(f"{path}: ends without ENDLIB; the file is truncated")
