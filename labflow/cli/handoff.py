@@ -97,7 +97,8 @@ def verify(folder: Annotated[Path, typer.Argument(help="Package folder (or its .
     """
     from labflow.recipes.handoff_export import verify_against_store
 
-    report = verify_against_store(folder, store, jobs)
+    with progress_bar("handoff.verify", quiet=as_json) as progress:
+        report = verify_against_store(folder, store, jobs, progress)
     if as_json:
         print_json(report.to_json())
     else:

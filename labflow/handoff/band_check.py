@@ -468,14 +468,16 @@ class _Painter:
 
 
 def bulk_vector(path, fmt: str, manifest: dict[str, Any], table: dict[tuple[int, int], int], summary: Summary,
-                reply: dict[str, Any], jobs: int = 1) -> bool:
+                reply: dict[str, Any], jobs: int = 1, told: Callable[[int], None] = lambda rows: None
+                ) -> bool:
     """Check a GDSII or OASIS file band by band (``jobs`` threads, :func:`vector_bands`) into ``summary``
-    and ``reply["problems"]``; ``False`` (and nothing checked) where a GDSII file needs the general
-    reader (:class:`~labflow.io.gds_bulk.NotBulk`)."""
+    and ``reply["problems"]``, ``told(rows checked)`` after each band; ``False`` (and nothing checked)
+    where a GDSII file needs the general reader (:class:`~labflow.io.gds_bulk.NotBulk`)."""
     problems: list[str] = reply["problems"]
     try:
         for row0, band in vector_bands(path, fmt, manifest, table, problems, reply, jobs):
             summary.add(row0, band)
+            told(summary.rows_done)
     except NotBulk:
         problems.clear()
         return False

@@ -361,7 +361,8 @@ def export_package(src: LayoutSource, out: Path | str, opt: ExportOptions, name:
         against ``src`` itself, with ``opt.jobs`` threads.
     progress
         ``progress(message, fraction done)``: told after each vector tile written (the fraction of
-        the layout's pixels), at each bitmap file, and when the read-back check starts.
+        the layout's pixels), at each bitmap file, when the read-back check starts and as it checks
+        each band of a vector file but the last (the fraction of the file's rows).
 
     Returns
     -------
@@ -390,9 +391,12 @@ def export_package(src: LayoutSource, out: Path | str, opt: ExportOptions, name:
         t0, c0 = time.perf_counter(), _cpu_s()
         manifest = _write_into(new, src, opt, name, zip_target.name if opt.zip else None, progress)
         t1, c1 = time.perf_counter(), _cpu_s()
-        progress("verifying by read-back", 1.0)
+        progress("verifying by read-back", 0.0)
+        def told(message: str, fraction: float) -> None:
+            progress(f"verifying by read-back, {message}", fraction)
+
         check = (verify or (lambda folder: verify_package(folder, lookup=lambda _: Against(reference=src),
-                                                          jobs=opt.jobs)))(new)
+                                                          jobs=opt.jobs, progress=told)))(new)
         manifest["timing_s"] = {"write": t1 - t0, "verify": time.perf_counter() - t1,
                                 "write_cpu": c1 - c0, "verify_cpu": _cpu_s() - c1}
         if not check.ok:

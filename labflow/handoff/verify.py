@@ -92,6 +92,12 @@ class Against:
 
 
 Lookup = Callable[[dict[str, Any]], Against]
+Progress = Callable[[str, float], None]
+"""``progress(message, fraction done)``: how a verification tells how far it has come."""
+
+
+def _silent(message: str, fraction: float) -> None:
+    """The default :data:`Progress`: tell no one."""
 
 
 @dataclass
@@ -190,13 +196,21 @@ def _take_reply(reply: dict[str, Any], fmt: str, manifest: dict[str, Any], rep: 
 
 
 def _bulk_vector(path: Path, fmt: str, manifest: dict[str, Any], rep: FileReport, summary: Summary,
-                 jobs: int = 1) -> bool:
+                 jobs: int = 1, progress: Progress = _silent) -> bool:
     """A GDS or OASIS file of rectangles checked band by band into ``summary``
     (:mod:`labflow.handoff.band_check`, ``jobs`` threads); ``False`` where a GDS needs the general reader
-    (an OASIS never does: what its bulk reader does not read is refused)."""
+    (an OASIS never does: what its bulk reader does not read is refused). ``progress(f"checking
+    {name}", fraction of its rows checked)`` is told after each band but the file's last (whose end
+    the next file or the verdict tells)."""
     table = {(int(a), int(b)): int(g) for a, b, g in _table(manifest)}
     reply: dict[str, Any] = {"problems": []}
-    if not bulk_vector(path, fmt, manifest, table, summary, reply, jobs):
+    h = summary.shape[0]
+
+    def told(rows: int) -> None:
+        if rows < h:
+            progress(f"checking {path.name}", rows / h)
+
+    if not bulk_vector(path, fmt, manifest, table, summary, reply, jobs, told):
         return False
     _take_reply(reply, fmt, manifest, rep)
     return True
@@ -346,7 +360,8 @@ def _pair(path: Path, raw: bytes, manifest: dict[str, Any], is_zip: bool) -> str
 
 
 def verify_package(folder: Path | str, reference: LayoutSource | None = None,
-                   lookup: Lookup | None = None, jobs: int = 0) -> PackageReport:
+                   lookup: Lookup | None = None, jobs: int = 0,
+                   progress: Progress = _silent) -> PackageReport:
     """Check every file of the package at ``folder`` (a folder or a ``.zip``) against the layout.
 
     Parameters
@@ -360,6 +375,9 @@ def verify_package(folder: Path | str, reference: LayoutSource | None = None,
     jobs
         Threads reading a GDS of rectangles or an OASIS band by band (0: the cores available), at
         most as many as the available memory holds bands for; the verdict is the same for any number.
+    progress
+        ``progress(message, fraction done)``: told as each band of rows of a GDS or OASIS file read
+        by band is checked (``"checking NAME"``, the fraction of the file's rows), but its last.
 
     Raises
     ------
@@ -380,7 +398,7 @@ def verify_package(folder: Path | str, reference: LayoutSource | None = None,
                 report.problems.append(problem)
                 return report
             report.problems += [p for p in [_pair(folder, raw, manifest, True)] if p]
-            _verify_contents(Path(tmp), raw, manifest, reference, lookup, report, jobs)
+            _verify_contents(Path(tmp), raw, manifest, reference, lookup, report, jobs, progress)
         return report
     if folder.is_symlink() or not folder.is_dir():
         raise InputError(f"{folder} is not a package folder or zip")
@@ -396,12 +414,13 @@ def verify_package(folder: Path | str, reference: LayoutSource | None = None,
     manifest = parse_manifest(raw, str(path))
     report = PackageReport(str(folder))
     report.problems += [p for p in [_list_folder(folder, manifest), _pair(folder, raw, manifest, False)] if p]
-    _verify_contents(folder, raw, manifest, reference, lookup, report, jobs)
+    _verify_contents(folder, raw, manifest, reference, lookup, report, jobs, progress)
     return report
 
 
 def _verify_contents(folder: Path, raw: bytes, manifest: dict[str, Any], reference: LayoutSource | None,
-                     lookup: Lookup | None, report: PackageReport, jobs: int = 0) -> None:
+                     lookup: Lookup | None, report: PackageReport, jobs: int = 0,
+                     progress: Progress = _silent) -> None:
     lay = manifest["layout"]
     against = lookup(manifest) if lookup is not None else Against(reference=reference)
     ref = against.reference
@@ -473,7 +492,7 @@ def _verify_contents(folder: Path, raw: bytes, manifest: dict[str, Any], referen
         summary = Summary((h, w), manifest["levels"], lay["dtype"], ref)
         image = None
         if fmt in ("gds", "oasis") and not rep.problems and _bulk_vector(path, fmt, manifest, rep, summary,
-                                                                         jobs):
+                                                                         jobs, progress):
             if rep.problems or summary.rows_done != h:
                 continue
             bands[name] = _vector_bands(path, fmt, manifest, jobs)

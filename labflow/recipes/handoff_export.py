@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
@@ -200,9 +201,11 @@ def store_lookup(store_root: Path | None):
     return lookup
 
 
-def verify_against_store(folder: Path, store_root: Path | None, jobs: int = 0):
+def verify_against_store(folder: Path, store_root: Path | None, jobs: int = 0,
+                         progress: Callable[[str, float], None] = lambda message, fraction: None):
     """Verify a package against the store at ``store_root`` (:func:`store_lookup`), reading its vector
-    files with ``jobs`` threads (0: the cores available).
+    files with ``jobs`` threads (0: the cores available) and telling ``progress(message, fraction)``
+    band by band (:func:`labflow.handoff.verify.verify_package`).
 
     Returns
     -------
@@ -210,4 +213,4 @@ def verify_against_store(folder: Path, store_root: Path | None, jobs: int = 0):
     """
     from labflow.handoff.verify import verify_package
 
-    return verify_package(folder, lookup=store_lookup(store_root), jobs=jobs)
+    return verify_package(folder, lookup=store_lookup(store_root), jobs=jobs, progress=progress)
