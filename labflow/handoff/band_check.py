@@ -149,7 +149,7 @@ class _Reader:
 def _gds_reader(path: Path, cap: int) -> _Reader:
     sc = scan(path)
     units = None
-    if not (np.isclose(sc.unit_m, 1e-6) and np.isclose(sc.precision_m, 1e-9)):
+    if not (math.isclose(sc.unit_m, 1e-6, rel_tol=1e-9) and math.isclose(sc.precision_m, 1e-9, rel_tol=1e-9)):
         units = (f"units are {sc.unit_m:g} m user / {sc.precision_m:g} m database; the manifest says "
                  f"1 µm / 1 nm")
     return _Reader(sc.top, len(sc.cells), sc.references, lambda name: sc.cells[name].refs, sc.pieces,

@@ -16,6 +16,7 @@ polygons (a GDS is read cell by cell; an OASIS file is read whole, about 150 byt
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +41,8 @@ def _structure(path: Path, fmt: str, problems: list[str]):
     except InputError as e:
         problems.append(str(e).split(": ", 1)[-1])
         return None
-    if fmt == "gds" and not (np.isclose(vf.unit_m, 1e-6) and np.isclose(vf.precision_m, 1e-9)):
+    if fmt == "gds" and not (math.isclose(vf.unit_m, 1e-6, rel_tol=1e-9)
+                             and math.isclose(vf.precision_m, 1e-9, rel_tol=1e-9)):
         problems.append(f"units are {vf.unit_m:g} m user / {vf.precision_m:g} m database; the manifest "
                         f"says 1 µm / 1 nm")
     if fmt == "oasis" and not np.isclose(vf.precision_m, 1e-9):
