@@ -20,6 +20,8 @@ import collections
 import contextlib
 import datetime as dt
 import functools
+import hashlib
+import io
 import json
 import math
 import os
@@ -30,7 +32,7 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, get_args
+from typing import TYPE_CHECKING, Any, get_args
 
 import numpy as np
 
@@ -58,6 +60,9 @@ from labflow.handoff.swap import (
     swap,
     transaction_name,
 )
+
+if TYPE_CHECKING:
+    from typing_extensions import Buffer
 
 FORMATS: tuple[str, ...] = get_args(ExportFormat)
 SUFFIX = {"gds": ".gds", "oasis": ".oas", "tiff": ".tif", "png": ".png", "bmp": ".bmp"}
@@ -161,7 +166,7 @@ class _Encoded:
     """One tile's rectangles as file bytes: per-level counts, GDS elements, OASIS records."""
 
     counts: np.ndarray
-    gds: bytes | None
+    gds: memoryview | None
     oasis: bytes | None
     rectangles: int
     records: int
@@ -184,7 +189,7 @@ def _encode_tile(block: np.ndarray, rows: int, cols: int, tile_h: int, pitch: tu
         return _Encoded(counts, gds, oas, 0, 0)
     if "gds" in formats:
         gds = pack_boundaries(rects.c0 * px, (tile_h - rects.r1) * py, rects.c1 * px,
-                              (tile_h - rects.r0) * py, layer[rects.level], datatype[rects.level]).tobytes()
+                              (tile_h - rects.r0) * py, layer[rects.level], datatype[rects.level]).data
     if "oasis" in formats:
         data, starts = rectangle_records(rects.level, rects.c0, tile_h - rects.r1, rects.c1 - rects.c0,
                                          rects.r1 - rects.r0, (py, px), layer, datatype)
@@ -210,6 +215,18 @@ def _encoded_tiles(src: LayoutSource, tile: tuple[int, int], jobs: int, encode: 
             yield ri, ci, shape, job.result()
 
 
+class _Hashed(io.BufferedWriter):
+    """A file opened for writing that keeps the sha256 of every byte written to it."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(io.FileIO(path, "wb"), buffer_size=1 << 20)
+        self.sha256 = hashlib.sha256()
+
+    def write(self, data: Buffer, /) -> int:
+        self.sha256.update(data)
+        return super().write(data)
+
+
 def _write_vector(paths: dict[str, Path], src: LayoutSource, opt: ExportOptions, name: str,
                   layer: np.ndarray, datatype: np.ndarray, now: dt.datetime | None = None,
                   progress: Progress = _silent) -> dict[str, Any]:
@@ -217,7 +234,9 @@ def _write_vector(paths: dict[str, Path], src: LayoutSource, opt: ExportOptions,
 
     Both hold the same cells: one per tile placed once in the top cell, or one flat cell. Tiles
     are encoded by ``opt.jobs`` threads and written in order by this one, so the files are the
-    same bytes for any number of jobs (the GDS's dates are ``now``, default the present).
+    same bytes for any number of jobs (the GDS's dates are ``now``, default the present). The
+    GDS is hashed as it is written (``"sha256"``: file name -> hex digest), while the next tiles
+    are encoded, rather than read again once written.
     ``progress(message, fraction of the layout's pixels written)`` is told after every tile.
     """
     from labflow.io.gds import GdsWriter, cell_name
@@ -239,8 +258,10 @@ def _write_vector(paths: dict[str, Path], src: LayoutSource, opt: ExportOptions,
 
     with contextlib.ExitStack() as stack:
         gds = oas = None
+        hashed = None
         if "gds" in paths:
-            gds = GdsWriter(stack.enter_context(open(paths["gds"], "wb")), "LABFLOW", now)
+            hashed = stack.enter_context(_Hashed(paths["gds"]))
+            gds = GdsWriter(hashed, "LABFLOW", now)
         if "oasis" in paths:
             oas = OasisWriter(stack.enter_context(open(paths["oasis"], "wb")), compress=opt.oasis_compress)
         writers = [w for w in (gds, oas) if w is not None]
@@ -276,7 +297,8 @@ def _write_vector(paths: dict[str, Path], src: LayoutSource, opt: ExportOptions,
             w.close()
     first = writers[0]
     return {"top_cell": top, "tile_px": None if flat else list(tile), "cells": len(first.cells),
-            "references": first.references, "polygons_per_level": polygons}
+            "references": first.references, "polygons_per_level": polygons,
+            "sha256": {} if hashed is None else {paths["gds"].name: hashed.sha256.hexdigest()}}
 
 
 def _write_bitmap(path: Path, fmt: str, src: LayoutSource, jobs: int) -> None:
@@ -432,12 +454,14 @@ def _write_into(tmp: Path, src: LayoutSource, opt: ExportOptions, name: str,
     gds_info: dict[str, Any] = {}
     stem = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name) or "layout"
     files: list[dict[str, Any]] = []
+    digests: dict[str, str] = {}
     if vector:
         layer, datatype = layer_tables(src.levels, opt.layer_map,
                                        used if opt.write_zero else used[used != 0])
         paths: dict[str, Path] = {f: tmp / f"{stem}{SUFFIX[f]}" for f in ("gds", "oasis") if f in opt.formats}
         gds_info = _write_vector(paths, src, opt, name, layer, datatype, progress=progress)
         polygons = gds_info.pop("polygons_per_level")
+        digests = gds_info.pop("sha256")
         files += [{"path": p.name, "format": f} for f, p in paths.items()]
     for fmt in (f for f in opt.formats if f not in ("gds", "oasis")):
         path = tmp / f"{stem}{SUFFIX[fmt]}"
@@ -448,7 +472,7 @@ def _write_into(tmp: Path, src: LayoutSource, opt: ExportOptions, name: str,
     files.append({"path": PREVIEW, "format": "preview"})
     for entry in files:
         p = tmp / entry["path"]
-        entry.update(bytes=p.stat().st_size, sha256=sha256_file(p))
+        entry.update(bytes=p.stat().st_size, sha256=digests.get(p.name) or sha256_file(p))
     h, w = src.shape
     dy, dx = src.pitch_m
     manifest = {

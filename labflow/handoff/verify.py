@@ -9,7 +9,9 @@ What is checked, and against what:
   checked, and the verdict says so and what stayed unchecked. Where the store holds handoff
   records of the layout, the manifest's sha256 must be one of theirs (the manifest labflow wrote).
 - The files: every file of the folder (or member of the zip, :mod:`labflow.handoff.package_zip`)
-  listed in the manifest, every listed file present, exactly once, with its size and sha256.
+  listed in the manifest, every listed file present, exactly once, with its size and sha256. With
+  more than one job a layout file's sha256 is taken by another thread while its pixels are read;
+  where it then differs, the file is checked again as a changed file, so the verdict is the same.
 - The pixels: each layout file re-read by a reader other than the one that wrote it (a GDS of
   rectangles, and every OASIS, in bulk with numpy and band by band, :mod:`labflow.handoff.band_check`
   over :mod:`labflow.io.gds_bulk` and :mod:`labflow.io.oasis_bulk`; any other GDS by gdstk in a
@@ -39,6 +41,7 @@ import sys
 import tempfile
 import zipfile
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -464,51 +467,45 @@ def _verify_contents(folder: Path, raw: bytes, manifest: dict[str, Any], referen
     jobs = max(1, min(jobs or default_jobs(), 1 + (free - need) // band))
     limit = max_file_bytes(manifest)
     changed = set()
-    for entry in manifest["files"]:  # sizes and checksums first: they cost little
-        name = entry["path"]
-        size = (folder / name).stat().st_size
-        if size > limit:
-            report.problems.append(f"{name}: holds {size} bytes, more than a {h} x {w} px layout may need")
-            return
-        if size != entry["bytes"] or sha256_file(folder / name) != entry["sha256"]:
-            if entry["format"] == "preview":
-                report.problems.append(f"{name}: size or sha256 differs from the manifest: the file changed "
-                                       f"after export")
-                return
-            changed.add(name)
+    hashing = ThreadPoolExecutor(max_workers=1) if jobs > 1 else None
+    digests: dict[str, Future[str]] = {}  # layout files hashed while their pixels are checked
     bands: dict[str, Callable[[], Bands]] = {}  # how to read each file's pixels again, band by band
     summaries: dict[str, Summary] = {}
     preview = None
-    for entry in manifest["files"]:
-        name, fmt = entry["path"], entry["format"]
-        path = folder / name
-        if fmt == "preview":
-            preview = entry
-            continue
-        rep = FileReport(name, fmt)
-        if name in changed:
-            rep.problems.append("size or sha256 differs from the manifest: the file changed after export")
-        report.files.append(rep)
-        summary = Summary((h, w), manifest["levels"], lay["dtype"], ref)
-        image = None
-        if fmt in ("gds", "oasis") and not rep.problems and _bulk_vector(path, fmt, manifest, rep, summary,
-                                                                         jobs, progress):
-            if rep.problems or summary.rows_done != h:
+    try:
+        for entry in manifest["files"]:  # sizes and checksums first: they cost little
+            name = entry["path"]
+            size = (folder / name).stat().st_size
+            if size > limit:
+                report.problems.append(f"{name}: holds {size} bytes, more than a {h} x {w} px layout may "
+                                       f"need")
+                return
+            if size == entry["bytes"] and hashing is not None and entry["format"] != "preview":
+                digests[name] = hashing.submit(sha256_file, folder / name)
+            elif size != entry["bytes"] or sha256_file(folder / name) != entry["sha256"]:
+                if entry["format"] == "preview":
+                    report.problems.append(f"{name}: size or sha256 differs from the manifest: the file "
+                                           f"changed after export")
+                    return
+                changed.add(name)
+        for entry in manifest["files"]:
+            name, fmt = entry["path"], entry["format"]
+            if fmt == "preview":
+                preview = entry
                 continue
-            bands[name] = _vector_bands(path, fmt, manifest, jobs)
-        elif fmt in ("gds", "oasis"):
-            image = _check_vector(path, fmt, manifest, rep)
-        else:
-            image, trouble = read_bitmap(path, fmt, (h, w))
-            if trouble:
-                rep.problems.append(trouble)
-        if image is not None:
-            summary.add_image(image)
-            bands[name] = _image_bands(image)
-        elif summary.rows_done != h:
-            continue
-        rep.identical = summary.digest == lay["sha256"]
-        summaries[name] = summary
+            path = folder / name
+            rep, summary, again = _check_file(path, fmt, manifest, ref, jobs, progress, name in changed)
+            if name in digests and digests[name].result() != entry["sha256"]:  # checked again, as changed
+                rep, summary, again = _check_file(path, fmt, manifest, ref, jobs, progress, True)
+            report.files.append(rep)
+            if again is None:
+                continue
+            bands[name] = again
+            rep.identical = summary.digest == lay["sha256"]
+            summaries[name] = summary
+    finally:
+        if hashing is not None:
+            hashing.shutdown(wait=True, cancel_futures=True)
     _compare(report, summaries, bands, ref)
     good = next((summaries[f.path] for f in report.files if f.identical and not f.problems), None)
     if good is not None and report.ok:
@@ -517,6 +514,34 @@ def _verify_contents(folder: Path, raw: bytes, manifest: dict[str, Any], referen
             derived = _check_preview(folder, preview, manifest, good)
         if derived:
             report.problems.append(derived)
+
+
+def _check_file(path: Path, fmt: str, manifest: dict[str, Any], ref: LayoutSource | None, jobs: int,
+                progress: Progress, changed: bool) -> tuple[FileReport, Summary, Callable[[], Bands] | None]:
+    """One layout file's pixels checked (``changed``: its size or sha256 differs from the manifest's):
+    its report, the :class:`Summary` of its pixels and how to read them again band by band, or
+    ``None`` where they could not all be read."""
+    h, w = manifest["size_px"]
+    rep = FileReport(path.name, fmt)
+    if changed:
+        rep.problems.append("size or sha256 differs from the manifest: the file changed after export")
+    summary = Summary((h, w), manifest["levels"], manifest["layout"]["dtype"], ref)
+    image = None
+    if fmt in ("gds", "oasis") and not rep.problems and _bulk_vector(path, fmt, manifest, rep, summary, jobs,
+                                                                     progress):
+        if rep.problems or summary.rows_done != h:
+            return rep, summary, None
+        return rep, summary, _vector_bands(path, fmt, manifest, jobs)
+    if fmt in ("gds", "oasis"):
+        image = _check_vector(path, fmt, manifest, rep)
+    else:
+        image, trouble = read_bitmap(path, fmt, (h, w))
+        if trouble:
+            rep.problems.append(trouble)
+    if image is None:
+        return rep, summary, None
+    summary.add_image(image)
+    return rep, summary, _image_bands(image)
 
 
 def _compare(report: PackageReport, summaries: dict[str, Summary], bands: dict[str, Callable[[], Bands]],

@@ -132,7 +132,7 @@ class GdsWriter:
         self.file.write(pack_boundaries(x0, y0, x1, y1, layer, datatype).data)
         self.elements += int(np.size(x0))
 
-    def packed(self, data: bytes, n: int) -> None:
+    def packed(self, data: bytes | memoryview, n: int) -> None:
         """``n`` BOUNDARY elements already packed (:func:`pack_boundaries`) into the open cell."""
         self.file.write(data)
         self.elements += n
