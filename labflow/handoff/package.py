@@ -166,7 +166,7 @@ class _Encoded:
     """One tile's rectangles as file bytes: per-level counts, GDS elements, OASIS records."""
 
     counts: np.ndarray
-    gds: memoryview | None
+    gds: memoryview | None  # bytes, flat
     oasis: bytes | None
     rectangles: int
     records: int
@@ -188,8 +188,9 @@ def _encode_tile(block: np.ndarray, rows: int, cols: int, tile_h: int, pitch: tu
     if not len(rects):
         return _Encoded(counts, gds, oas, 0, 0)
     if "gds" in formats:
-        gds = pack_boundaries(rects.c0 * px, (tile_h - rects.r1) * py, rects.c1 * px,
-                              (tile_h - rects.r0) * py, layer[rects.level], datatype[rects.level]).data
+        packed = pack_boundaries(rects.c0 * px, (tile_h - rects.r1) * py, rects.c1 * px,
+                                 (tile_h - rects.r0) * py, layer[rects.level], datatype[rects.level])
+        gds = packed.reshape(-1).data  # the elements' bytes, not copied
     if "oasis" in formats:
         data, starts = rectangle_records(rects.level, rects.c0, tile_h - rects.r1, rects.c1 - rects.c0,
                                          rects.r1 - rects.r0, (py, px), layer, datatype)

@@ -55,7 +55,6 @@ def _depth_columns(store: Store, rec: Record, ancestors: list[Record]) -> dict[s
     depth a contrast curve in the lineage predicts."""
     import numpy as np
 
-    from labflow.litho.levels import mean_per_level
     from labflow.litho.written import written_depth
 
     cols: dict[str, Any] = {}
@@ -69,6 +68,8 @@ def _depth_columns(store: Store, rec: Record, ancestors: list[Record]) -> dict[s
         design = designs[0]
 
         def mean_design_depth(g):
+            from labflow.litho.levels import mean_per_level  # scipy's interpolation: a second, only here
+
             tiles = zip(rec.tiles("gray", (1024, 1024)), design.tiles("height", (1024, 1024)))
             return mean_per_level(((gray, height) for (_, gray), (_, height) in tiles), layout.levels)[
                 np.asarray(g)]
