@@ -1,9 +1,11 @@
 """A GDSII file of rectangles read in bulk: numpy over the record stream, never a Python object per polygon.
 
-:func:`scan` walks the records once (:func:`labflow.io.gds_records._records`, after
-:func:`labflow.io.gds_records.check_records` has proved the stream keeps the format's grammar) and
-notes each cell's runs of plain 5-point BOUNDARY elements and its SREFs; :meth:`Scanned.read` then
-reads a piece of a run (at most 2**16 elements) with ``os.pread`` and views it as big-endian words.
+:func:`scan` walks the records once, as :func:`labflow.io.gds_records.checked_records` proves
+each keeps the format's grammar (the whole stream is proved before any finding is acted on), and
+notes each cell's runs of plain 5-point BOUNDARY elements and its SREFs; :meth:`Scanned.batches`
+then reads a piece of a run (at most 2**16 elements) into a buffer its thread reuses and decodes
+it :data:`BATCH` elements at a time, while they are in the cache: equal coordinates are compared
+on the words as stored, and only the corners, layer and datatype are converted from big-endian.
 Only the shapes a pixel layout needs are read this way: rectangles (BOUNDARY of 5 points,
 axis-aligned, closed, with area) in cells placed by plain SREFs (no STRANS, MAG, ANGLE) at most
 one level below one top cell. Anything else (other polygons, paths, arrays, text, deeper

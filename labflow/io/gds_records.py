@@ -6,9 +6,10 @@ byte change can remove a polygon from the layout. :func:`check_records` walks ev
 file (GDSII Stream Format release 6) and refuses, naming the byte offset, any record whose length
 or data type differs from what its type requires, any record where the grammar has none, an
 element without its required records, and anything but zero padding after ENDLIB.
-Cost: one pass over the file in blocks; runs of plain BOUNDARY elements of one size (rectangles,
-as labflow and KLayout write them, or any polygons with one vertex count) are checked a block of
-elements at a time with numpy, other records one by one (a few µs each).
+Cost: one pass over the file in blocks (:func:`checked_records` lets a reader take the records in
+that same pass); runs of plain BOUNDARY elements of one size (rectangles, as labflow and KLayout
+write them, or any polygons with one vertex count) are checked a block of elements at a time with
+numpy (their fixed bytes as masked 64-bit words), other records one by one (a few µs each).
 """
 
 from __future__ import annotations
