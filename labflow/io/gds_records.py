@@ -62,7 +62,7 @@ _MASK_10_14, _MASK_16_20, _MASK_LAST_4 = np.frombuffer(bytes.fromhex("0000ffffff
 BOUNDARIES = -2  # record type of a run of plain BOUNDARY elements of one size, each complete and well formed
 
 
-def _boundary_size(buf: bytes, i: int) -> int:
+def _boundary_size(buf: bytes | memoryview, i: int) -> int:
     """Bytes of the plain BOUNDARY element (BOUNDARY, LAYER, DATATYPE, XY of 4..8191 points, ENDEL)
     that starts at ``buf[i]``, or 0 where none does."""
     if len(buf) - i < 24 or buf[i:i + 8] != _HEAD or buf[i + 10:i + 14] != _DATATYPE \
@@ -75,42 +75,60 @@ def _boundary_size(buf: bytes, i: int) -> int:
     return size
 
 
-def _run(buf: bytes, i: int, size: int) -> int:
+def _run(buf: bytes | memoryview, i: int, size: int) -> int:
     """How many elements of ``size`` bytes like the one at ``buf[i]`` follow one another from there
     (up to 65536), comparing their fixed bytes (0:8, 10:14, 16:20 and the last 4) with numpy as
-    64-bit words under masks (``size`` is a multiple of 8)."""
+    64-bit words under masks (``size`` is a multiple of 8), 8192 elements at a time."""
     k = min((len(buf) - i) // size, 1 << 16)
     q = np.frombuffer(buf, np.uint64, k * size // 8, i).reshape(k, size // 8)
-    good = q[:, 0] == q[0, 0]
-    for col, mask in ((1, _MASK_10_14), (2, _MASK_16_20), (size // 8 - 1, _MASK_LAST_4)):
-        good &= ((q[:, col] ^ q[0, col]) & mask) == 0
-    return k if good.all() else int(np.argmin(good))
+    first = q[0].copy()
+    for lo in range(0, k, 1 << 13):
+        part = q[lo:lo + (1 << 13)]
+        good = part[:, 0] == first[0]
+        for col, mask in ((1, _MASK_10_14), (2, _MASK_16_20), (size // 8 - 1, _MASK_LAST_4)):
+            good &= ((part[:, col] ^ first[col]) & mask) == 0
+        if not good.all():
+            return lo + int(np.argmin(good))
+    return k
 
 
 def _records(path: Path):
-    """(offset, record type, data type, payload length) of each record, read in blocks; after
-    ENDLIB, the offset of the first non-zero byte (or -1) as a final (offset, -1, 0, 0)."""
+    """(offset, record type, data type, payload length) of each record, read in blocks into one
+    reused buffer; after ENDLIB, the offset of the first non-zero byte (or -1) as a final
+    (offset, -1, 0, 0)."""
     with open(path, "rb") as f:
-        buf, base, i = f.read(BLOCK), 0, 0
+        store = bytearray(BLOCK + (1 << 16))  # a block and the start of a record cut by the one before
+        whole = memoryview(store)
+
+        def more(i: int, end: int) -> tuple[int, int]:
+            """The unread bytes ``store[i:end]`` moved to the front and a block read after them: the
+            new end and the bytes read."""
+            rest = end - i
+            store[:rest] = store[i:end]
+            got = f.readinto(whole[rest:rest + BLOCK])
+            return rest + got, got
+
+        end, base, i = f.readinto(whole[:BLOCK]), 0, 0
+        buf = whole[:end]
         while True:
-            if len(buf) - i < 4:
-                more = f.read(BLOCK)
-                buf, base, i = buf[i:] + more, base + i, 0
-                if len(buf) < 4:
-                    if buf:
-                        raise InputError(f"{path}: byte {base}: {len(buf)} bytes where a record header "
+            if end - i < 4:
+                (end, _), base, i = more(i, end), base + i, 0
+                buf = whole[:end]
+                if end < 4:
+                    if end:
+                        raise InputError(f"{path}: byte {base}: {end} bytes where a record header "
                                          f"needs 4; the file is truncated or damaged")
                     raise InputError(f"{path}: ends at byte {base} without ENDLIB; the file is truncated")
             n, rtype, dtype = struct.unpack_from(">HBB", buf, i)
             if n < 4 or n % 2:
                 raise InputError(f"{path}: byte {base + i}: record length {n}; GDSII records are at least 4 "
                                  f"bytes and even; the file is damaged")
-            while len(buf) - i < n:
-                more = f.read(BLOCK)
-                if not more:
-                    raise InputError(f"{path}: byte {base + i}: a {n}-byte record runs past the end of the "
+            while end - i < n:
+                (end, got), base, i = more(i, end), base + i, 0
+                buf = whole[:end]
+                if not got:
+                    raise InputError(f"{path}: byte {base}: a {n}-byte record runs past the end of the "
                                      f"file; the file is truncated")
-                buf, base, i = buf[i:] + more, base + i, 0
             size = _boundary_size(buf, i) if rtype == 0x08 else 0
             if size:  # a run of plain polygons of one size: checked a block of elements at a time
                 run = _run(buf, i, size)
@@ -120,7 +138,7 @@ def _records(path: Path):
             yield base + i, rtype, dtype, n - 4
             i += n
             if rtype == 0x04:  # ENDLIB: only zero padding may follow
-                rest, at = buf[i:], base + i
+                rest, at = bytes(buf[i:]), base + i
                 while rest:
                     if rest.strip(b"\0"):
                         yield at + len(rest) - len(rest.lstrip(b"\0")), -1, 0, 0
