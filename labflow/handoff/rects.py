@@ -94,6 +94,8 @@ def rectangles(gray: np.ndarray, skip_zero: bool = True) -> Rects:
         return Rects.concat([])
     start = np.ones((h, w), dtype=bool)
     np.not_equal(gray[:, 1:], gray[:, :-1], out=start[:, 1:])
+    if start.all() and not (gray[1:] == gray[:-1]).any():
+        return _pixels(gray, skip_zero)
     flat = start.ravel()
     pos = np.flatnonzero(flat)  # run starts in row-major order
     r, c0 = np.divmod(pos, w)
@@ -122,6 +124,18 @@ def rectangles(gray: np.ndarray, skip_zero: bool = True) -> Rects:
     keep = level[heads] != 0 if skip_zero else slice(None)
     heads, rows = heads[keep], rows[keep]
     return Rects(level[heads], r[heads], r[heads] + rows, c0[heads], c1[heads])
+
+
+def _pixels(gray: np.ndarray, skip_zero: bool) -> Rects:
+    """:func:`rectangles` of a layout where every pixel differs from its left and upper neighbours:
+    a rectangle per pixel, in row-major order, without looking for runs to merge."""
+    h, w = gray.shape
+    level = gray.ravel().astype(np.int64)
+    r, c = np.repeat(np.arange(h, dtype=np.int64), w), np.tile(np.arange(w, dtype=np.int64), h)
+    if skip_zero and not level.all():
+        keep = level != 0
+        level, r, c = level[keep], r[keep], c[keep]
+    return Rects(level, r, r + 1, c, c + 1)
 
 
 def tiled_rectangles(gray: np.ndarray, block: int = 1024, skip_zero: bool = True) -> Rects:
