@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
@@ -54,7 +55,6 @@ def _depth_columns(store: Store, rec: Record, ancestors: list[Record]) -> dict[s
     depth a contrast curve in the lineage predicts."""
     import numpy as np
 
-    from labflow.litho.levels import mean_per_level
     from labflow.litho.written import written_depth
 
     cols: dict[str, Any] = {}
@@ -68,6 +68,8 @@ def _depth_columns(store: Store, rec: Record, ancestors: list[Record]) -> dict[s
         design = designs[0]
 
         def mean_design_depth(g):
+            from labflow.litho.levels import mean_per_level  # scipy's interpolation: a second, only here
+
             tiles = zip(rec.tiles("gray", (1024, 1024)), design.tiles("height", (1024, 1024)))
             return mean_per_level(((gray, height) for (_, gray), (_, height) in tiles), layout.levels)[
                 np.asarray(g)]
@@ -200,9 +202,11 @@ def store_lookup(store_root: Path | None):
     return lookup
 
 
-def verify_against_store(folder: Path, store_root: Path | None, jobs: int = 0):
+def verify_against_store(folder: Path, store_root: Path | None, jobs: int = 0,
+                         progress: Callable[[str, float], None] = lambda message, fraction: None):
     """Verify a package against the store at ``store_root`` (:func:`store_lookup`), reading its vector
-    files with ``jobs`` threads (0: the cores available).
+    files with ``jobs`` threads (0: the cores available) and telling ``progress(message, fraction)``
+    band by band (:func:`labflow.handoff.verify.verify_package`).
 
     Returns
     -------
@@ -210,4 +214,4 @@ def verify_against_store(folder: Path, store_root: Path | None, jobs: int = 0):
     """
     from labflow.handoff.verify import verify_package
 
-    return verify_package(folder, lookup=store_lookup(store_root), jobs=jobs)
+    return verify_package(folder, lookup=store_lookup(store_root), jobs=jobs, progress=progress)
