@@ -163,7 +163,8 @@ def _oasis_reader(path: Path, cap: int, lay: _Layout, jobs: int) -> _Reader:
         tallies.setdefault((piece, key), _Tally()).add(rects, lay)
 
     sc = oasis_bulk.scan(path, cap, tally, jobs)
-    units = None if np.isclose(sc.precision_m, 1e-9) else f"database unit is {sc.precision_m:g} m, not 1 nm"
+    units = (None if math.isclose(sc.precision_m, 1e-9, rel_tol=1e-9)
+             else f"database unit is {sc.precision_m:g} m, not 1 nm")
     return _Reader(sc.top, len(sc.cells), sc.references, lambda name: sc.cells[name].refs,
                    lambda name: sc.cells[name].pieces, sc.read, units,
                    lambda piece, name: tallies.get((piece[0], sc.keys[name])))

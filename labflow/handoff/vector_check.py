@@ -45,7 +45,7 @@ def _structure(path: Path, fmt: str, problems: list[str]):
                              and math.isclose(vf.precision_m, 1e-9, rel_tol=1e-9)):
         problems.append(f"units are {vf.unit_m:g} m user / {vf.precision_m:g} m database; the manifest "
                         f"says 1 µm / 1 nm")
-    if fmt == "oasis" and not np.isclose(vf.precision_m, 1e-9):
+    if fmt == "oasis" and not math.isclose(vf.precision_m, 1e-9, rel_tol=1e-9):
         problems.append(f"database unit is {vf.precision_m:g} m, not 1 nm")
     if len(vf.top_cells) != 1:
         problems.append(f"has {len(vf.top_cells)} top cells; a writer needs exactly one")
