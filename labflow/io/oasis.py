@@ -81,31 +81,44 @@ def encode(columns: list[tuple[np.ndarray, np.ndarray | None, bool]]) -> tuple[n
         uint8, the records one after another.
     starts : numpy.ndarray
         int64, the offset of each record in ``bytes``, and the total length at the end.
+
+    Each field is worked on only at the records that hold it (a field most records leave modal
+    costs what those few records cost), one array pass per byte of its longest value.
     """
     n = columns[0][0].size
     fields = []
     total = np.zeros(n, np.int64)
     for values, present, raw in columns:
+        which = None if present is None else np.flatnonzero(present)
         v = np.asarray(values, np.int64)
-        if present is not None:
-            v = np.where(present, v, 0)
-        length = np.ones(n, np.int64) if raw else _uint_lengths(v)
-        if present is not None:
-            length *= present
-        total += length
-        fields.append((v, length, raw, present is None))
+        v = v if which is None else v[which]
+        length = np.ones(v.size, np.int64) if raw else _uint_lengths(v)
+        if which is None:
+            total += length
+        else:
+            total[which] += length
+        fields.append((v, length, raw, which))
     starts = np.zeros(n + 1, np.int64)
     np.cumsum(total, out=starts[1:])
-    out = np.empty(int(starts[-1]) + 1, np.uint8)  # the last byte takes the writes of absent fields
-    trash = out.size - 1
+    out = np.empty(int(starts[-1]), np.uint8)
     at = starts[:-1].copy()
-    for v, length, raw, everywhere in fields:
-        for k in range(1 if raw else int(length.max(initial=0))):
-            byte = v if raw else (v >> 7 * k) & 0x7F | (length > k + 1) << 7
-            where = at + k if everywhere and k == 0 else np.where(length > k, at + k, trash)
-            out[where] = byte
-        at += length
-    return out[:-1], starts
+    for v, length, raw, which in fields:
+        here = at if which is None else at[which]
+        if raw:
+            out[here] = v
+        else:
+            for k in range(int(length.max(initial=0))):
+                byte = (v >> 7 * k) & 0x7F | (length > k + 1) << 7
+                if k == 0:
+                    out[here] = byte
+                else:
+                    more = length > k
+                    out[here[more] + k] = byte[more]
+        if which is None:
+            at += length
+        else:
+            at[which] += length
+    return out, starts
 
 
 def _order(*keys: np.ndarray) -> np.ndarray:

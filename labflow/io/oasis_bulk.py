@@ -295,6 +295,18 @@ class _Cursor:
         raise _Bad(f"a repetition of type {kind} (the format defines 0..11)")
 
 
+class _Taken:
+    """The fields of one run of records, each taken from the segment's when first asked for (a field
+    no candidate gives: zeros)."""
+
+    def __init__(self, fields: dict[str, np.ndarray | None], taken: slice | np.ndarray, n: int) -> None:
+        self.fields, self.taken, self.n = fields, taken, n
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        v = self.fields[name]
+        return np.zeros(self.n, np.int64) if v is None else v[self.taken]
+
+
 class _Segment:
     """Complete records as bytes, with what the fast path needs computed once per segment."""
 
@@ -308,8 +320,7 @@ class _Segment:
         starts = np.flatnonzero(self.b[:self.n] == RECTANGLE)
         self.end, ok, fields = self._fields(starts)
         self.starts = starts  # every byte that could start a record, ``ok`` where of the fast form
-        self.names = list(fields)
-        self.fields = np.stack([fields[k] for k in self.names])  # decoded once, taken by each run
+        self.fields = fields  # decoded once, taken by each run (``None``: a field no candidate gives)
         follows = np.searchsorted(starts, self.end)  # the fast-form candidate at each one's end, if any
         at = np.minimum(follows, max(starts.size - 1, 0))
         nodes = ok & (follows < starts.size) & (starts[at] == self.end) & ok[at]
@@ -336,17 +347,30 @@ class _Segment:
         info = b[np.minimum(p + 1, self.n)].astype(np.int64)
         q = p + 2
         ok = p + 2 <= self.n
-        out: dict[str, Any] = {"info": info}
+        out: dict[str, np.ndarray | None] = {"info": info}
 
         def integer(has: np.ndarray, name: str) -> None:
+            """The field ``name`` where ``has``, decoded at those candidates only (a field that few
+            records give, a modal one, costs what those few cost)."""
             nonlocal q, ok
-            if not has.any():  # a field no record gives: zeros, and nothing to step over
-                out[name] = np.zeros(p.size, np.int64)
+            which = np.flatnonzero(has)
+            if not which.size:  # a field no record gives: zeros, and nothing to step over
+                out[name] = None
                 return
-            e = self._end(q)
-            ok &= ~has | (e - q <= MAX_INT_BYTES)
-            out[name] = self._value(q, np.where(has, e, q))
-            q = np.where(has, e, q)
+            if which.size == p.size:
+                e = self._end(q)
+                ok &= e - q <= MAX_INT_BYTES
+                out[name] = self._value(q, e)
+                q = e
+                return
+            qw = q[which]
+            e = self._end(qw)
+            ok[which] &= e - qw <= MAX_INT_BYTES
+            v = np.zeros(p.size, np.int64)
+            v[which] = self._value(qw, e)
+            out[name] = v
+            q = q.copy()
+            q[which] = e
 
         for bit, name in ((_L, "layer"), (_D, "datatype"), (_W, "w"), (_H, "h"), (_X, "x"), (_Y, "y")):
             integer((info & bit) != 0, name)
@@ -397,7 +421,7 @@ class _Segment:
         if r.size < MIN_RUN:
             return p, None
         whole = r[-1] - r[0] + 1 == r.size  # no candidate inside the run's records: a view will do
-        f = dict(zip(self.names, self.fields[:, r[0]:r[-1] + 1] if whole else self.fields[:, r]))
+        f = _Taken(self.fields, slice(int(r[0]), int(r[-1]) + 1) if whole else r, r.size)
         p = int(self.end[r[-1]])
         info, n = f["info"], r.size
         at = np.arange(n)
