@@ -3,9 +3,10 @@ compared with the layout's as it is made, so no whole-layout raster is ever held
 
 :func:`vector_bands` reads a GDSII file of rectangles (:mod:`labflow.io.gds_bulk`) or an OASIS file
 (:mod:`labflow.io.oasis_bulk`) in bulk, numpy over the record stream, and paints the rectangles
-onto the pitch grid one band at a time: each rectangle adds +1
-at two corners and -1 at the other two of a difference grid (one ``bincount`` per band), whose two
-cumulative sums give each pixel's cover count and level. :class:`Summary` takes bands in order
+onto the pitch grid one band at a time: a rectangle of one pixel is counted at that pixel and its
+level set there; any other adds +1 at two corners and -1 at the other two of a difference grid
+(one ``bincount`` per band), whose two cumulative sums give each pixel's cover count and level.
+:class:`Summary` takes bands in order
 from any reader (the bitmaps' too) and keeps what the verdict needs: the content hash, the pixels
 per level, the rows and columns written, the preview's samples, and the first pixel that differs
 from the layout record.
@@ -408,18 +409,27 @@ def vector_bands(path, fmt: str, manifest: dict[str, Any], table: dict[tuple[int
 
 
 class _Painter:
-    """Cover count and gray of one band of rows, from placed rectangles added a piece at a time: their
-    corners wait in a list of at most :data:`CORNERS` and are summed into the difference grids then."""
+    """Cover count and gray of one band of rows, from placed rectangles added a piece at a time.
+
+    A rectangle of one pixel is counted at its pixel (one entry) and its gray set there; any other
+    adds its four corners to the difference grids (+1 at two, -1 at the other two). Entries wait
+    in lists of at most :data:`CORNERS` and are summed then (one ``bincount`` each); the two parts
+    are added in :meth:`result`, so a pixel covered twice counts 2 whichever parts cover it.
+    """
 
     def __init__(self, band: tuple[int, int], shape: tuple[int, int], pitch: tuple[int, int],
                  lut: np.ndarray, grays: np.ndarray) -> None:
         self.band, self.shape, self.pitch, self.lut, self.grays = band, shape, pitch, lut, grays
         self.n = (band[1] - band[0] + 1) * (shape[1] + 1)
-        self.count = np.zeros(self.n)
-        self.level = np.zeros(self.n)
+        self.count: np.ndarray | None = None  # the difference grids, made when a larger rectangle comes
+        self.level: np.ndarray | None = None
+        self.pixels = (band[1] - band[0]) * shape[1]
+        self.hits: np.ndarray | None = None  # the one-pixel rectangles' count and gray
+        self.gray: np.ndarray | None = None
         self.corners: list[np.ndarray] = []
         self.signs: list[np.ndarray] = []
         self.values: list[np.ndarray] = []
+        self.singles: list[np.ndarray] = []
         self.waiting = 0
 
     def add(self, rects: tuple[np.ndarray, ...], dx: int, dy: int) -> None:
@@ -428,34 +438,65 @@ class _Painter:
         top = np.maximum(h - (y1 + dy) // py, r0)
         bottom = np.minimum(h - (y0 + dy) // py, r1)
         keep = top < bottom
-        top, bottom = (top[keep] - r0) * (w + 1), (bottom[keep] - r0) * (w + 1)
+        g = self.grays[np.searchsorted(self.lut, layer[keep] * 65536 + datatype[keep])]
+        top, bottom = top[keep], bottom[keep]
         c0, c1 = (x0[keep] + dx) // px, (x1[keep] + dx) // px
+        one = (bottom - top == 1) & (c1 - c0 == 1)
+        if one.any():
+            at = (top[one] - r0) * w + c0[one]
+            if self.gray is None:
+                self.gray = np.zeros(self.pixels, np.uint16)
+            self.gray[at] = g[one]
+            self.singles.append(at)
+            self.waiting += at.size
+            if one.all():
+                self._wait()
+                return
+            more = ~one
+            top, bottom, c0, c1, g = top[more], bottom[more], c0[more], c1[more], g[more]
+        top, bottom = (top - r0) * (w + 1), (bottom - r0) * (w + 1)
         self.corners.append(np.concatenate([top + c0, bottom + c1, top + c1, bottom + c0]))
-        g = self.grays[np.searchsorted(self.lut, layer[keep] * 65536 + datatype[keep])].astype(np.float64)
+        g = g.astype(np.float64)
         self.signs.append(np.repeat([1.0, -1.0], 2 * g.size))  # +1 at (top, c0), (bottom, c1); -1 elsewhere
         self.values.append(np.tile(g, 4))
         self.waiting += 4 * g.size
+        self._wait()
+
+    def _wait(self) -> None:
         if self.waiting > CORNERS:
             self._flush()
 
     def _flush(self) -> None:
-        if not self.corners:
-            return
-        at, sign = np.concatenate(self.corners), np.concatenate(self.signs)
-        self.count += np.bincount(at, sign, self.n)
-        self.level += np.bincount(at, sign * np.concatenate(self.values), self.n)
-        self.corners, self.signs, self.values, self.waiting = [], [], [], 0
+        if self.singles:
+            hits = np.bincount(np.concatenate(self.singles), minlength=self.pixels)
+            self.hits = hits if self.hits is None else self.hits + hits
+        if self.corners:
+            at, sign = np.concatenate(self.corners), np.concatenate(self.signs)
+            count = np.bincount(at, sign, self.n)
+            level = np.bincount(at, sign * np.concatenate(self.values), self.n)
+            self.count = count if self.count is None else self.count + count
+            self.level = level if self.level is None else self.level + level
+        self.corners, self.signs, self.values, self.singles, self.waiting = [], [], [], [], 0
 
     def result(self) -> tuple[np.ndarray, np.ndarray]:
         """Cover count (int64) and gray (uint16) of the band's pixels."""
         self._flush()
         (r0, r1), (_, w) = self.band, self.shape
-        count = self.count.reshape(r1 - r0 + 1, w + 1)
-        level = self.level.reshape(r1 - r0 + 1, w + 1)
-        for a in (count, level):
-            np.cumsum(a, axis=0, out=a)
-            np.cumsum(a, axis=1, out=a)
-        return np.rint(count[:-1, :-1]).astype(np.int64), np.rint(level[:-1, :-1]).astype(np.uint16)
+        shape = (r1 - r0, w)
+        if self.count is None or self.level is None:
+            count, gray = np.zeros(shape, np.int64), np.zeros(shape, np.uint16)
+        else:
+            cover = self.count.reshape(r1 - r0 + 1, w + 1)
+            level = self.level.reshape(r1 - r0 + 1, w + 1)
+            for a in (cover, level):
+                np.cumsum(a, axis=0, out=a)
+                np.cumsum(a, axis=1, out=a)
+            count = np.rint(cover[:-1, :-1]).astype(np.int64)
+            gray = np.rint(level[:-1, :-1]).astype(np.uint16)
+        if self.hits is not None and self.gray is not None:
+            count += self.hits.reshape(shape)
+            gray += self.gray.reshape(shape)
+        return count, gray
 
 
 def bulk_vector(path, fmt: str, manifest: dict[str, Any], table: dict[tuple[int, int], int], summary: Summary,

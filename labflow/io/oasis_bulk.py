@@ -393,9 +393,13 @@ class _Segment:
 
     def _chain(self, p: int) -> np.ndarray:
         """The fast-form records that follow one another from ``p`` (at most :data:`RUN`), as indices
-        into the candidate starts: each candidate's successor is the candidate at its end, and the
-        chain is followed by pointer doubling over a window of candidates that grows until the chain
-        ends inside it."""
+        into the candidate starts: each candidate's successor is the candidate at its end.
+
+        Over a window of candidates that grows until the chain ends inside it, the candidates are
+        cut into blocks whose records each follow the one before (the next candidate, the common
+        case); the chain is followed from block to block by pointer doubling, so its cost is that
+        of the window plus that of the blocks, not of a gather per record and doubling step.
+        """
         first = int(np.searchsorted(self.starts, p))
         if first == self.starts.size or self.starts[first] != p or not self.ok[first]:
             return np.zeros(0, np.int64)
@@ -403,15 +407,27 @@ class _Segment:
         while True:
             follows = self.follows[first:first + window] - first
             n = follows.size
-            jump = np.append(np.minimum(follows, n), n)  # n: the chain's end, or beyond the window
+            nxt = np.minimum(follows, n)  # n: the chain's end, or beyond the window
+            cut = nxt != np.arange(1, n + 1)
+            cut[-1] = True
+            ends = np.flatnonzero(cut)  # the last candidate of each block
+            leave = nxt[ends]  # where the chain goes from each block's end
+            jump = np.append(np.where(leave < n, np.searchsorted(ends, np.minimum(leave, n - 1)), ends.size),
+                             ends.size)  # ends.size: the chain leaves the window
             path = np.zeros(1, np.int64)
-            while path.size < RUN and path[-1] != n:
+            while path[-1] != ends.size:
                 path = np.concatenate([path, jump[path]])
                 jump = jump[jump]
-            path = path[:np.searchsorted(path, n)][:RUN]  # path rises, so n comes after every record
-            ended = self.follows[first + path[-1]] == self.starts.size
-            if path.size == RUN or ended or first + n == self.starts.size:
-                return first + path
+            path = path[:np.searchsorted(path, ends.size)]  # the blocks the chain passes, rising
+            begin = np.r_[0, leave[path[:-1]]]  # where the chain enters each
+            size = ends[path] - begin + 1
+            before = np.cumsum(size) - size
+            records = np.arange(min(int(size.sum()), RUN))
+            at = np.searchsorted(before, records, side="right") - 1
+            chain = begin[at] + records - before[at]
+            ended = self.follows[first + chain[-1]] == self.starts.size
+            if chain.size == RUN or ended or first + n == self.starts.size:
+                return first + chain
             window *= 4
 
     def run(self, p: int, m: Modal, cap: int) -> tuple[int, Batch | None]:
