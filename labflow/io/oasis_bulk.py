@@ -71,6 +71,7 @@ _TABLE_OF = {3: 0, 4: 0, 5: 1, 6: 1, 7: 2, 8: 2, 9: 3, 10: 3, 11: 4, 12: 4}
 # g-delta directions: east, north, west, south, north-east, north-west, south-west, south-east
 _DX = np.array([1, 0, -1, 0, 1, -1, -1, 1], np.int64)
 _DY = np.array([0, 1, 0, -1, 1, 1, -1, -1], np.int64)
+_LATTICE = np.isin(np.arange(256), (0, 1, 2, 3, 8, 9))  # repetition types the fast path reads (by type byte)
 
 
 class _Short(Exception):
@@ -312,18 +313,21 @@ class _Segment:
 
     def __init__(self, raw: bytes) -> None:
         self.raw, self.n = raw, len(raw)
-        self.b = np.frombuffer(raw + bytes(32), np.uint8)
-        last = np.where(self.b[:self.n] < 0x80, np.arange(self.n), self.n)  # the last byte of an integer
-        self.ends = np.empty(self.n + 2, np.int64)  # where the integer at each byte ends
-        self.ends[:self.n] = np.minimum.accumulate(last[::-1])[::-1] + 1
-        self.ends[self.n:] = self.n + 1
-        starts = np.flatnonzero(self.b[:self.n] == RECTANGLE)
+        n = self.n  # a segment is at most MAX_CBLOCK bytes: positions fit int32
+        self.b = np.frombuffer(raw + bytes(32), np.uint8)  # zeros after: no field read runs off the end
+        last = np.where(self.b[:n] < 0x80, np.arange(n, dtype=np.int32), np.int32(n))  # integers end there
+        self.ends = np.empty(n + 2, np.int32)  # where the integer at each byte ends
+        self.ends[:n] = np.minimum.accumulate(last[::-1])[::-1]
+        self.ends[:n] += 1
+        self.ends[n:] = n + 1
+        starts = np.flatnonzero(self.b[:n] == RECTANGLE)
         self.end, ok, fields = self._fields(starts)
         self.starts = starts  # every byte that could start a record, ``ok`` where of the fast form
         self.fields = fields  # decoded once, taken by each run (``None``: a field no candidate gives)
-        follows = np.searchsorted(starts, self.end)  # the fast-form candidate at each one's end, if any
-        at = np.minimum(follows, max(starts.size - 1, 0))
-        nodes = ok & (follows < starts.size) & (starts[at] == self.end) & ok[at]
+        slot = np.full(n + 2, -1, np.int64)  # the candidate starting at each byte, if any
+        slot[starts] = np.arange(starts.size)
+        follows = slot[np.minimum(self.end, n + 1)]  # the candidate at each one's end, if any
+        nodes = ok & (follows >= 0) & ok[np.maximum(follows, 0)]
         self.follows = np.where(nodes, follows, starts.size)
         self.ok = ok
 
@@ -337,7 +341,8 @@ class _Segment:
         v = np.zeros(q.size, np.int64)
         n = np.minimum(e - q, MAX_INT_BYTES)
         for k in range(int(n.max(initial=0))):
-            v |= np.where(n > k, self.b[np.minimum(q + k, self.n)] & 0x7F, 0).astype(np.int64) << 7 * k
+            byte = self.b[q + k] & 0x7F  # q <= n + 2: within the zeros after the segment
+            v |= (byte if k == 0 else byte * (n > k)).astype(np.int64) << 7 * k  # an integer has >= 1 byte
         return v
 
     def _fields(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
@@ -376,8 +381,9 @@ class _Segment:
             integer((info & bit) != 0, name)
         ok &= ~((info & _S != 0) & (info & _H != 0))
         has_r = (info & _R) != 0
-        kind = np.where(has_r, b[np.minimum(q, self.n)], 0).astype(np.int64)
-        ok &= np.isin(kind, (0, 1, 2, 3, 8, 9))
+        kind = np.where(has_r, b[np.minimum(q, self.n)], 0)
+        ok &= _LATTICE[kind]
+        kind = kind.astype(np.int64)
         q = np.where(has_r, q + 1, q)
         out["rep"] = kind
         slots = [(kind > 0, np.zeros(p.size, bool)), ((kind > 0) & (kind != 9), kind == 9),
