@@ -107,10 +107,12 @@ def encode(columns: list[tuple[np.ndarray, np.ndarray | None, bool]]) -> tuple[n
         if raw:
             out[here] = v
         else:
+            shortest = int(length.min(initial=0))
             for k in range(int(length.max(initial=0))):
-                byte = (v >> 7 * k) & 0x7F | (length > k + 1) << 7
-                if k == 0:
-                    out[here] = byte
+                byte = ((v >> 7 * k) & 0x7F).astype(np.uint8)
+                byte |= (length > k + 1).view(np.uint8) << 7
+                if k < shortest:  # every value has this byte
+                    out[here + k] = byte
                 else:
                     more = length > k
                     out[here[more] + k] = byte[more]
@@ -190,21 +192,25 @@ def rectangle_records(level: np.ndarray, x: np.ndarray, y: np.ndarray, w: np.nda
     """
     py, px = pitch
     level, x, y, w, h = (np.asarray(a, np.int64) for a in (level, x, y, w, h))
-    nx = ny = np.ones(level.size, np.int64)
-    dx = dy = np.zeros(level.size, np.int64)
+    if all(int(a.max(initial=0)) < 1 << 31 for a in (level, x, y, w, h)):  # sorted and gathered as int32
+        level, x, y, w, h = (a.astype(np.int32) for a in (level, x, y, w, h))
+    nx = ny = np.ones(level.size, level.dtype)
+    dx = dy = np.zeros(level.size, level.dtype)
     if repeat and level.size:
         o = _order(level, y, h, w, x)  # rows: equal rectangles at one height, by x
         level, x, y, w, h = level[o], x[o], y[o], w[o], h[o]
-        heads, nx, dx = _chains(_same(level, y, h, w), x)
+        heads, nx, dx = (a.astype(level.dtype) for a in _chains(_same(level, y, h, w), x))
         level, x, y, w, h = level[heads], x[heads], y[heads], w[heads], h[heads]
         o = _order(level, x, w, h, nx, dx, y)  # arrays: equal rows above one another, by y
         level, x, y, w, h, nx, dx = level[o], x[o], y[o], w[o], h[o], nx[o], dx[o]
-        heads, ny, dy = _chains(_same(level, x, w, h, nx, dx), y)
+        heads, ny, dy = (a.astype(level.dtype) for a in _chains(_same(level, x, w, h, nx, dx), y))
         level, x, y, w, h, nx, dx = level[heads], x[heads], y[heads], w[heads], h[heads], nx[heads], dx[heads]
     o = _order(level, y, x)  # written by layer, then bottom to top, left to right
     level, x, y, w, h, nx, dx, ny, dy = (a[o] for a in (level, x, y, w, h, nx, dx, ny, dy))
     lay, dt = np.asarray(layer, np.int64)[level], np.asarray(datatype, np.int64)[level]
-    x, y, w, h, dx, dy = x * px, y * py, w * px, h * py, dx * px, dy * py
+    nx, ny = nx.astype(np.int64), ny.astype(np.int64)
+    x, y, w, h, dx, dy = (a.astype(np.int64) * p for a, p in ((x, px), (y, py), (w, px), (h, py), (dx, px),
+                                                                (dy, py)))
     n = level.size
 
     def changed(v: np.ndarray) -> np.ndarray:
