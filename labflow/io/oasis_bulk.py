@@ -451,6 +451,8 @@ class _Segment:
         def modal(has: np.ndarray, v: np.ndarray, carry: int, what: str | None) -> np.ndarray:
             """Each record's value: its own where ``has``, else the last one given (``carry`` before
             any; ``what`` names a variable that must have been given)."""
+            if has.all():
+                return v
             last = np.maximum.accumulate(np.where(has, at, -1))
             out = v[np.maximum(last, 0)]
             if (last < 0).any():
@@ -484,7 +486,7 @@ class _Segment:
         given = has_r & (kind > 0)
 
         if not has_r.any():  # no record of the run repeats: one copy each
-            reps = [np.full(n, v, np.int64) for v in (1, 1, 0, 0, 0, 0, -1)]
+            reps = [np.broadcast_to(np.int64(v), n) for v in (1, 1, 0, 0, 0, 0, -1)]  # read-only views
             table = np.zeros((0, 2), np.int64)
         else:
             def delta(s: int) -> tuple[np.ndarray, np.ndarray]:
