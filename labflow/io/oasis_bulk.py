@@ -22,9 +22,10 @@ with a transformation, cells more than one level below the top cell) is refused 
 naming the record and its byte, never misread and never handed to another reader.
 
 Runs of plain RECTANGLE records are decoded without a Python step per field: every byte that
-could start one gets its record's end computed at once, the chain of records is followed through
-those ends by pointer doubling (array gathers, no Python step per record), and the fields of the
-run are decoded and their modal values carried forward with array operations; any record
+could start one gets its record's end computed at once (each field only at the candidates that
+give it), the chain of records is followed through those ends by pointer doubling over blocks of
+candidates that each follow the one before (array gathers, no Python step per record), and the
+fields of the run are decoded and their modal values carried forward with array operations; any record
 outside that form (a repetition with a list of spacings, an over-long integer, a record cut
 short) goes to the record-by-record reader, which is the definition the fast path must agree with.
 
@@ -324,8 +325,8 @@ class _Segment:
         self.end, ok, fields = self._fields(starts)
         self.starts = starts  # every byte that could start a record, ``ok`` where of the fast form
         self.fields = fields  # decoded once, taken by each run (``None``: a field no candidate gives)
-        slot = np.full(n + 2, -1, np.int64)  # the candidate starting at each byte, if any
-        slot[starts] = np.arange(starts.size)
+        slot = np.full(n + 2, -1, np.int32)  # the candidate starting at each byte, if any
+        slot[starts] = np.arange(starts.size, dtype=np.int32)
         follows = slot[np.minimum(self.end, n + 1)]  # the candidate at each one's end, if any
         nodes = ok & (follows >= 0) & ok[np.maximum(follows, 0)]
         self.follows = np.where(nodes, follows, starts.size)
