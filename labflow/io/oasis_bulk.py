@@ -316,11 +316,6 @@ class _Segment:
         self.raw, self.n = raw, len(raw)
         n = self.n  # a segment is at most MAX_CBLOCK bytes: positions fit int32
         self.b = np.frombuffer(raw + bytes(32), np.uint8)  # zeros after: no field read runs off the end
-        last = np.where(self.b[:n] < 0x80, np.arange(n, dtype=np.int32), np.int32(n))  # integers end there
-        self.ends = np.empty(n + 2, np.int32)  # where the integer at each byte ends
-        self.ends[:n] = np.minimum.accumulate(last[::-1])[::-1]
-        self.ends[:n] += 1
-        self.ends[n:] = n + 1
         starts = np.flatnonzero(self.b[:n] == RECTANGLE)
         self.end, ok, fields = self._fields(starts)
         self.starts = starts  # every byte that could start a record, ``ok`` where of the fast form
@@ -332,19 +327,25 @@ class _Segment:
         self.follows = np.where(nodes, follows, starts.size)
         self.ok = ok
 
-    def _end(self, q: np.ndarray) -> np.ndarray:
-        """Where the integer starting at each ``q`` ends (``n + 1``: it does not end in the segment)."""
-        return self.ends[np.minimum(q, self.n)]
-
-    def _value(self, q: np.ndarray, e: np.ndarray) -> np.ndarray:
-        """The unsigned integers at ``q`` ending before ``e`` (their first :data:`MAX_INT_BYTES` bytes:
-        a longer one is no fast-form record's)."""
+    def _read(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The unsigned integers at ``q``: their values, where each ends, and whether each ends within
+        :data:`MAX_INT_BYTES` bytes (a longer one is no fast-form record's, its value and end are
+        then of no use). One gather per byte of the longest; an integer running past the segment
+        ends in the zeros after it, at or beyond ``n + 1``, which the record's end check refuses."""
         v = np.zeros(q.size, np.int64)
-        n = np.minimum(e - q, MAX_INT_BYTES)
-        for k in range(int(n.max(initial=0))):
-            byte = self.b[q + k] & 0x7F  # q <= n + 2: within the zeros after the segment
-            v |= (byte if k == 0 else byte * (n > k)).astype(np.int64) << 7 * k  # an integer has >= 1 byte
-        return v
+        e = q.copy()
+        at = np.minimum(q, self.n)  # from the segment's end on, zeros: an integer of one byte
+        going = np.ones(q.size, bool)  # the integer has not ended before byte k
+        for k in range(MAX_INT_BYTES):
+            byte = self.b[at + k]
+            if k:
+                byte *= going
+            v |= (byte & 0x7F).astype(np.int64) << 7 * k
+            e += going
+            going &= byte >= 0x80
+            if not going.any():
+                break
+        return v, e, ~going
 
     def _fields(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
         """For RECTANGLE records at ``p``: their ends, whether each is of the fast form (complete,
@@ -364,16 +365,12 @@ class _Segment:
                 out[name] = None
                 return
             if which.size == p.size:
-                e = self._end(q)
-                ok &= e - q <= MAX_INT_BYTES
-                out[name] = self._value(q, e)
-                q = e
+                out[name], q, short = self._read(q)
+                ok &= short
                 return
-            qw = q[which]
-            e = self._end(qw)
-            ok[which] &= e - qw <= MAX_INT_BYTES
             v = np.zeros(p.size, np.int64)
-            v[which] = self._value(qw, e)
+            v[which], e, short = self._read(q[which])
+            ok[which] &= short
             out[name] = v
             q = q.copy()
             q[which] = e

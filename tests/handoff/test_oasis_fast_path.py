@@ -134,3 +134,22 @@ def test_cut_or_flipped_records_are_refused_by_both_or_read_alike(tmp_path, monk
             refused += fast is None
             read += fast is not None
     assert refused > 10 and read > 5
+
+
+def _long(value: int, extra: int) -> bytes:
+    """``value`` as an unsigned integer stretched by ``extra`` continuation bytes of zero bits (legal,
+    if not the shortest)."""
+    raw = bytearray(uint(value))
+    raw[-1] |= 0x80
+    return bytes(raw) + b"\x80" * (extra - 1) + b"\x00" if extra else uint(value)
+
+
+@pytest.mark.parametrize("extra", [1, 4, 7, 8, 12])  # up to 8 bytes read, from 9 refused by both
+def test_stretched_and_over_long_integers_are_read_or_refused_as_the_definition(tmp_path, monkeypatch, extra):
+    rng = random.Random(SEED + extra)
+    head = _records(rng, 60)
+    odd = bytes([RECTANGLE, 0x40 | 0x10]) + _long(7, extra) + sint(5)  # a width, x stretched
+    data = _file(head + odd + _records(rng, 60))
+    fast, slow = _both(tmp_path, data, monkeypatch)
+    assert fast == slow
+    assert (fast is None) == (len(_long(7, extra)) > oasis_bulk.MAX_INT_BYTES)
