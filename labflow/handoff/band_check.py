@@ -483,16 +483,17 @@ class _Painter:
         self._flush()
         (r0, r1), (_, w) = self.band, self.shape
         shape = (r1 - r0, w)
-        if self.count is None or self.level is None:
-            count, gray = np.zeros(shape, np.int64), np.zeros(shape, np.uint16)
-        else:
-            cover = self.count.reshape(r1 - r0 + 1, w + 1)
-            level = self.level.reshape(r1 - r0 + 1, w + 1)
-            for a in (cover, level):
-                np.cumsum(a, axis=0, out=a)
-                np.cumsum(a, axis=1, out=a)
-            count = np.rint(cover[:-1, :-1]).astype(np.int64)
-            gray = np.rint(level[:-1, :-1]).astype(np.uint16)
+        if self.count is None or self.level is None:  # one-pixel rectangles only, or none
+            if self.hits is not None and self.gray is not None:
+                return self.hits.reshape(shape), self.gray.reshape(shape)
+            return np.zeros(shape, np.int64), np.zeros(shape, np.uint16)
+        cover = self.count.reshape(r1 - r0 + 1, w + 1)
+        level = self.level.reshape(r1 - r0 + 1, w + 1)
+        for a in (cover, level):
+            np.cumsum(a, axis=0, out=a)
+            np.cumsum(a, axis=1, out=a)
+        count = np.rint(cover[:-1, :-1]).astype(np.int64)
+        gray = np.rint(level[:-1, :-1]).astype(np.uint16)
         if self.hits is not None and self.gray is not None:
             count += self.hits.reshape(shape)
             gray += self.gray.reshape(shape)
