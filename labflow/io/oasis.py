@@ -81,31 +81,46 @@ def encode(columns: list[tuple[np.ndarray, np.ndarray | None, bool]]) -> tuple[n
         uint8, the records one after another.
     starts : numpy.ndarray
         int64, the offset of each record in ``bytes``, and the total length at the end.
+
+    Each field is worked on only at the records that hold it (a field most records leave modal
+    costs what those few records cost), one array pass per byte of its longest value.
     """
     n = columns[0][0].size
     fields = []
     total = np.zeros(n, np.int64)
     for values, present, raw in columns:
+        which = None if present is None else np.flatnonzero(present)
         v = np.asarray(values, np.int64)
-        if present is not None:
-            v = np.where(present, v, 0)
-        length = np.ones(n, np.int64) if raw else _uint_lengths(v)
-        if present is not None:
-            length *= present
-        total += length
-        fields.append((v, length, raw, present is None))
+        v = v if which is None else v[which]
+        length = np.ones(v.size, np.int64) if raw else _uint_lengths(v)
+        if which is None:
+            total += length
+        else:
+            total[which] += length
+        fields.append((v, length, raw, which))
     starts = np.zeros(n + 1, np.int64)
     np.cumsum(total, out=starts[1:])
-    out = np.empty(int(starts[-1]) + 1, np.uint8)  # the last byte takes the writes of absent fields
-    trash = out.size - 1
+    out = np.empty(int(starts[-1]), np.uint8)
     at = starts[:-1].copy()
-    for v, length, raw, everywhere in fields:
-        for k in range(1 if raw else int(length.max(initial=0))):
-            byte = v if raw else (v >> 7 * k) & 0x7F | (length > k + 1) << 7
-            where = at + k if everywhere and k == 0 else np.where(length > k, at + k, trash)
-            out[where] = byte
-        at += length
-    return out[:-1], starts
+    for v, length, raw, which in fields:
+        here = at if which is None else at[which]
+        if raw:
+            out[here] = v
+        else:
+            shortest = int(length.min(initial=0))
+            for k in range(int(length.max(initial=0))):
+                byte = ((v >> 7 * k) & 0x7F).astype(np.uint8)
+                byte |= (length > k + 1).view(np.uint8) << 7
+                if k < shortest:  # every value has this byte
+                    out[here + k] = byte
+                else:
+                    more = length > k
+                    out[here[more] + k] = byte[more]
+        if which is None:
+            at += length
+        else:
+            at[which] += length
+    return out, starts
 
 
 def _order(*keys: np.ndarray) -> np.ndarray:
@@ -177,21 +192,25 @@ def rectangle_records(level: np.ndarray, x: np.ndarray, y: np.ndarray, w: np.nda
     """
     py, px = pitch
     level, x, y, w, h = (np.asarray(a, np.int64) for a in (level, x, y, w, h))
-    nx = ny = np.ones(level.size, np.int64)
-    dx = dy = np.zeros(level.size, np.int64)
+    if all(int(a.max(initial=0)) < 1 << 31 for a in (level, x, y, w, h)):  # sorted and gathered as int32
+        level, x, y, w, h = (a.astype(np.int32) for a in (level, x, y, w, h))
+    nx = ny = np.ones(level.size, level.dtype)
+    dx = dy = np.zeros(level.size, level.dtype)
     if repeat and level.size:
         o = _order(level, y, h, w, x)  # rows: equal rectangles at one height, by x
         level, x, y, w, h = level[o], x[o], y[o], w[o], h[o]
-        heads, nx, dx = _chains(_same(level, y, h, w), x)
+        heads, nx, dx = (a.astype(level.dtype) for a in _chains(_same(level, y, h, w), x))
         level, x, y, w, h = level[heads], x[heads], y[heads], w[heads], h[heads]
         o = _order(level, x, w, h, nx, dx, y)  # arrays: equal rows above one another, by y
         level, x, y, w, h, nx, dx = level[o], x[o], y[o], w[o], h[o], nx[o], dx[o]
-        heads, ny, dy = _chains(_same(level, x, w, h, nx, dx), y)
+        heads, ny, dy = (a.astype(level.dtype) for a in _chains(_same(level, x, w, h, nx, dx), y))
         level, x, y, w, h, nx, dx = level[heads], x[heads], y[heads], w[heads], h[heads], nx[heads], dx[heads]
     o = _order(level, y, x)  # written by layer, then bottom to top, left to right
     level, x, y, w, h, nx, dx, ny, dy = (a[o] for a in (level, x, y, w, h, nx, dx, ny, dy))
     lay, dt = np.asarray(layer, np.int64)[level], np.asarray(datatype, np.int64)[level]
-    x, y, w, h, dx, dy = x * px, y * py, w * px, h * py, dx * px, dy * py
+    nx, ny = nx.astype(np.int64), ny.astype(np.int64)
+    x, y, w, h, dx, dy = (a.astype(np.int64) * p for a, p in ((x, px), (y, py), (w, px), (h, py), (dx, px),
+                                                                (dy, py)))
     n = level.size
 
     def changed(v: np.ndarray) -> np.ndarray:

@@ -22,9 +22,10 @@ with a transformation, cells more than one level below the top cell) is refused 
 naming the record and its byte, never misread and never handed to another reader.
 
 Runs of plain RECTANGLE records are decoded without a Python step per field: every byte that
-could start one gets its record's end computed at once, the chain of records is followed through
-those ends by pointer doubling (array gathers, no Python step per record), and the fields of the
-run are decoded and their modal values carried forward with array operations; any record
+could start one gets its record's end computed at once (each field only at the candidates that
+give it), the chain of records is followed through those ends by pointer doubling over blocks of
+candidates that each follow the one before (array gathers, no Python step per record), and the
+fields of the run are decoded and their modal values carried forward with array operations; any record
 outside that form (a repetition with a list of spacings, an over-long integer, a record cut
 short) goes to the record-by-record reader, which is the definition the fast path must agree with.
 
@@ -71,6 +72,7 @@ _TABLE_OF = {3: 0, 4: 0, 5: 1, 6: 1, 7: 2, 8: 2, 9: 3, 10: 3, 11: 4, 12: 4}
 # g-delta directions: east, north, west, south, north-east, north-west, south-west, south-east
 _DX = np.array([1, 0, -1, 0, 1, -1, -1, 1], np.int64)
 _DY = np.array([0, 1, 0, -1, 1, 1, -1, -1], np.int64)
+_LATTICE = np.isin(np.arange(256), (0, 1, 2, 3, 8, 9))  # repetition types the fast path reads (by type byte)
 
 
 class _Short(Exception):
@@ -295,39 +297,55 @@ class _Cursor:
         raise _Bad(f"a repetition of type {kind} (the format defines 0..11)")
 
 
+class _Taken:
+    """The fields of one run of records, each taken from the segment's when first asked for (a field
+    no candidate gives: zeros)."""
+
+    def __init__(self, fields: dict[str, np.ndarray | None], taken: slice | np.ndarray, n: int) -> None:
+        self.fields, self.taken, self.n = fields, taken, n
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        v = self.fields[name]
+        return np.zeros(self.n, np.int64) if v is None else v[self.taken]
+
+
 class _Segment:
     """Complete records as bytes, with what the fast path needs computed once per segment."""
 
     def __init__(self, raw: bytes) -> None:
         self.raw, self.n = raw, len(raw)
-        self.b = np.frombuffer(raw + bytes(32), np.uint8)
-        last = np.where(self.b[:self.n] < 0x80, np.arange(self.n), self.n)  # the last byte of an integer
-        self.ends = np.empty(self.n + 2, np.int64)  # where the integer at each byte ends
-        self.ends[:self.n] = np.minimum.accumulate(last[::-1])[::-1] + 1
-        self.ends[self.n:] = self.n + 1
-        starts = np.flatnonzero(self.b[:self.n] == RECTANGLE)
+        n = self.n  # a segment is at most MAX_CBLOCK bytes: positions fit int32
+        self.b = np.frombuffer(raw + bytes(32), np.uint8)  # zeros after: no field read runs off the end
+        starts = np.flatnonzero(self.b[:n] == RECTANGLE)
         self.end, ok, fields = self._fields(starts)
         self.starts = starts  # every byte that could start a record, ``ok`` where of the fast form
-        self.names = list(fields)
-        self.fields = np.stack([fields[k] for k in self.names])  # decoded once, taken by each run
-        follows = np.searchsorted(starts, self.end)  # the fast-form candidate at each one's end, if any
-        at = np.minimum(follows, max(starts.size - 1, 0))
-        nodes = ok & (follows < starts.size) & (starts[at] == self.end) & ok[at]
+        self.fields = fields  # decoded once, taken by each run (``None``: a field no candidate gives)
+        slot = np.full(n + 2, -1, np.int32)  # the candidate starting at each byte, if any
+        slot[starts] = np.arange(starts.size, dtype=np.int32)
+        follows = slot[np.minimum(self.end, n + 1)]  # the candidate at each one's end, if any
+        nodes = ok & (follows >= 0) & ok[np.maximum(follows, 0)]
         self.follows = np.where(nodes, follows, starts.size)
         self.ok = ok
 
-    def _end(self, q: np.ndarray) -> np.ndarray:
-        """Where the integer starting at each ``q`` ends (``n + 1``: it does not end in the segment)."""
-        return self.ends[np.minimum(q, self.n)]
-
-    def _value(self, q: np.ndarray, e: np.ndarray) -> np.ndarray:
-        """The unsigned integers at ``q`` ending before ``e`` (their first :data:`MAX_INT_BYTES` bytes:
-        a longer one is no fast-form record's)."""
+    def _read(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The unsigned integers at ``q``: their values, where each ends, and whether each ends within
+        :data:`MAX_INT_BYTES` bytes (a longer one is no fast-form record's, its value and end are
+        then of no use). One gather per byte of the longest; an integer running past the segment
+        ends in the zeros after it, at or beyond ``n + 1``, which the record's end check refuses."""
         v = np.zeros(q.size, np.int64)
-        n = np.minimum(e - q, MAX_INT_BYTES)
-        for k in range(int(n.max(initial=0))):
-            v |= np.where(n > k, self.b[np.minimum(q + k, self.n)] & 0x7F, 0).astype(np.int64) << 7 * k
-        return v
+        e = q.copy()
+        at = np.minimum(q, self.n)  # from the segment's end on, zeros: an integer of one byte
+        going = np.ones(q.size, bool)  # the integer has not ended before byte k
+        for k in range(MAX_INT_BYTES):
+            byte = self.b[at + k]
+            if k:
+                byte *= going
+            v |= (byte & 0x7F).astype(np.int64) << 7 * k
+            e += going
+            going &= byte >= 0x80
+            if not going.any():
+                break
+        return v, e, ~going
 
     def _fields(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
         """For RECTANGLE records at ``p``: their ends, whether each is of the fast form (complete,
@@ -336,24 +354,34 @@ class _Segment:
         info = b[np.minimum(p + 1, self.n)].astype(np.int64)
         q = p + 2
         ok = p + 2 <= self.n
-        out: dict[str, Any] = {"info": info}
+        out: dict[str, np.ndarray | None] = {"info": info}
 
         def integer(has: np.ndarray, name: str) -> None:
+            """The field ``name`` where ``has``, decoded at those candidates only (a field that few
+            records give, a modal one, costs what those few cost)."""
             nonlocal q, ok
-            if not has.any():  # a field no record gives: zeros, and nothing to step over
-                out[name] = np.zeros(p.size, np.int64)
+            which = np.flatnonzero(has)
+            if not which.size:  # a field no record gives: zeros, and nothing to step over
+                out[name] = None
                 return
-            e = self._end(q)
-            ok &= ~has | (e - q <= MAX_INT_BYTES)
-            out[name] = self._value(q, np.where(has, e, q))
-            q = np.where(has, e, q)
+            if which.size == p.size:
+                out[name], q, short = self._read(q)
+                ok &= short
+                return
+            v = np.zeros(p.size, np.int64)
+            v[which], e, short = self._read(q[which])
+            ok[which] &= short
+            out[name] = v
+            q = q.copy()
+            q[which] = e
 
         for bit, name in ((_L, "layer"), (_D, "datatype"), (_W, "w"), (_H, "h"), (_X, "x"), (_Y, "y")):
             integer((info & bit) != 0, name)
         ok &= ~((info & _S != 0) & (info & _H != 0))
         has_r = (info & _R) != 0
-        kind = np.where(has_r, b[np.minimum(q, self.n)], 0).astype(np.int64)
-        ok &= np.isin(kind, (0, 1, 2, 3, 8, 9))
+        kind = np.where(has_r, b[np.minimum(q, self.n)], 0)
+        ok &= _LATTICE[kind]
+        kind = kind.astype(np.int64)
         q = np.where(has_r, q + 1, q)
         out["rep"] = kind
         slots = [(kind > 0, np.zeros(p.size, bool)), ((kind > 0) & (kind != 9), kind == 9),
@@ -369,9 +397,13 @@ class _Segment:
 
     def _chain(self, p: int) -> np.ndarray:
         """The fast-form records that follow one another from ``p`` (at most :data:`RUN`), as indices
-        into the candidate starts: each candidate's successor is the candidate at its end, and the
-        chain is followed by pointer doubling over a window of candidates that grows until the chain
-        ends inside it."""
+        into the candidate starts: each candidate's successor is the candidate at its end.
+
+        Over a window of candidates that grows until the chain ends inside it, the candidates are
+        cut into blocks whose records each follow the one before (the next candidate, the common
+        case); the chain is followed from block to block by pointer doubling, so its cost is that
+        of the window plus that of the blocks, not of a gather per record and doubling step.
+        """
         first = int(np.searchsorted(self.starts, p))
         if first == self.starts.size or self.starts[first] != p or not self.ok[first]:
             return np.zeros(0, np.int64)
@@ -379,15 +411,27 @@ class _Segment:
         while True:
             follows = self.follows[first:first + window] - first
             n = follows.size
-            jump = np.append(np.minimum(follows, n), n)  # n: the chain's end, or beyond the window
+            nxt = np.minimum(follows, n)  # n: the chain's end, or beyond the window
+            cut = nxt != np.arange(1, n + 1)
+            cut[-1] = True
+            ends = np.flatnonzero(cut)  # the last candidate of each block
+            leave = nxt[ends]  # where the chain goes from each block's end
+            jump = np.append(np.where(leave < n, np.searchsorted(ends, np.minimum(leave, n - 1)), ends.size),
+                             ends.size)  # ends.size: the chain leaves the window
             path = np.zeros(1, np.int64)
-            while path.size < RUN and path[-1] != n:
+            while path[-1] != ends.size:
                 path = np.concatenate([path, jump[path]])
                 jump = jump[jump]
-            path = path[:np.searchsorted(path, n)][:RUN]  # path rises, so n comes after every record
-            ended = self.follows[first + path[-1]] == self.starts.size
-            if path.size == RUN or ended or first + n == self.starts.size:
-                return first + path
+            path = path[:np.searchsorted(path, ends.size)]  # the blocks the chain passes, rising
+            begin = np.r_[0, leave[path[:-1]]]  # where the chain enters each
+            size = ends[path] - begin + 1
+            before = np.cumsum(size) - size
+            records = np.arange(min(int(size.sum()), RUN))
+            at = np.searchsorted(before, records, side="right") - 1
+            chain = begin[at] + records - before[at]
+            ended = self.follows[first + chain[-1]] == self.starts.size
+            if chain.size == RUN or ended or first + n == self.starts.size:
+                return first + chain
             window *= 4
 
     def run(self, p: int, m: Modal, cap: int) -> tuple[int, Batch | None]:
@@ -397,7 +441,7 @@ class _Segment:
         if r.size < MIN_RUN:
             return p, None
         whole = r[-1] - r[0] + 1 == r.size  # no candidate inside the run's records: a view will do
-        f = dict(zip(self.names, self.fields[:, r[0]:r[-1] + 1] if whole else self.fields[:, r]))
+        f = _Taken(self.fields, slice(int(r[0]), int(r[-1]) + 1) if whole else r, r.size)
         p = int(self.end[r[-1]])
         info, n = f["info"], r.size
         at = np.arange(n)
@@ -405,6 +449,8 @@ class _Segment:
         def modal(has: np.ndarray, v: np.ndarray, carry: int, what: str | None) -> np.ndarray:
             """Each record's value: its own where ``has``, else the last one given (``carry`` before
             any; ``what`` names a variable that must have been given)."""
+            if has.all():
+                return v
             last = np.maximum.accumulate(np.where(has, at, -1))
             out = v[np.maximum(last, 0)]
             if (last < 0).any():
@@ -438,7 +484,7 @@ class _Segment:
         given = has_r & (kind > 0)
 
         if not has_r.any():  # no record of the run repeats: one copy each
-            reps = [np.full(n, v, np.int64) for v in (1, 1, 0, 0, 0, 0, -1)]
+            reps = [np.broadcast_to(np.int64(v), n) for v in (1, 1, 0, 0, 0, 0, -1)]  # read-only views
             table = np.zeros((0, 2), np.int64)
         else:
             def delta(s: int) -> tuple[np.ndarray, np.ndarray]:
