@@ -397,6 +397,10 @@ def _targets(results: dict, px: int) -> dict:
         "oasis_export_with_verify_s": {**item(oas.get("wall_s"), 60, "s"), **(
             {"met": False, "failed": oas["failed"]} if "failed" in oas else {})},
         "oasis_peak_rss_gb": item(peak("export-oasis"), 2, "GB"),
+        "worst_oasis_export_with_verify_s": item(get("worst-oasis", "wall_s"), 60, "s"),
+        "worst_oasis_verify_over_write": item(
+            ratio(get("worst-oasis", "verify_s"), get("worst-oasis", "write_s")), 1.5, "x"),
+        "worst_oasis_peak_rss_gb": item(peak("worst-oasis"), 2, "GB"),
         "gds_write_jobs_1_over_jobs_2": {"value": ratio(j1, j2), "jobs_1_write_s": j1, "jobs_2_write_s": j2},
         **{f"{fmt}_jobs_1_over_jobs_2": _jobs_ratio(results, fmt) for fmt in ("png", "tiff")},
     }
