@@ -71,6 +71,9 @@ class LayoutSource:
         Digest of the gray array's bytes (C order, little-endian), as the store records it.
     info : dict
         Manifest fields from the record: ``id``, ``ref``, ``lineage``, ``polarity``, ``writer``.
+    region : callable, optional
+        ``region((rows, cols))``: one block read alone (only the chunks it overlaps), where the
+        source can; ``None``: a block is found by reading the tiles in order.
     """
 
     shape: tuple[int, int]
@@ -80,6 +83,7 @@ class LayoutSource:
     sha256: str
     tiles: Tiles
     info: dict[str, Any] = field(default_factory=dict)
+    region: Callable[[tuple[slice, slice]], Any] | None = None
 
 
 def sha256_file(path: Path) -> str:

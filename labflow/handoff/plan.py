@@ -44,18 +44,19 @@ class Prediction:
 
 
 def _sample(src: LayoutSource, tile: tuple[int, int], k: int) -> tuple[list[np.ndarray], int]:
-    """Every n-th tile of the layout's tile grid, about ``k`` of them, and their pixel count."""
+    """Every n-th tile of the layout's tile grid (row-major), about ``k`` of them, and their pixel
+    count; read one by one where the source can read a block alone, else by reading the tiles in order."""
     h, w = src.shape
-    total = math.ceil(h / tile[0]) * math.ceil(w / tile[1])
+    across = math.ceil(w / tile[1])
+    total = math.ceil(h / tile[0]) * across
     step = max(1, total // k)
-    picked: list[np.ndarray] = []
-    px = 0
-    for i, (_, block) in enumerate(src.tiles(tile)):
-        if i % step == 0 and len(picked) < k:
-            block = np.asarray(block)
-            picked.append(block)
-            px += block.size
-    return picked, px
+    if src.region is not None:
+        corners = [(i // across * tile[0], i % across * tile[1]) for i in range(0, total, step)][:k]
+        picked = [np.asarray(src.region((slice(r, min(r + tile[0], h)), slice(c, min(c + tile[1], w)))))
+                  for r, c in corners]
+    else:
+        picked = [np.asarray(block) for i, (_, block) in enumerate(src.tiles(tile)) if i % step == 0][:k]
+    return picked, sum(b.size for b in picked)
 
 
 def predict(src: LayoutSource, opt: ExportOptions, k: int = SAMPLE_TILES) -> list[Prediction]:

@@ -97,7 +97,7 @@ def layout_source(store: Store, rec: Record):
     return LayoutSource((info.shape[0], info.shape[1]), layout.pitch_m, layout.levels,
                         info.dtype, info.sha256, tiles,
                         {"id": rec.id, "ref": rec.ref, "lineage": lineage,
-                         "polarity": layout.polarity, "writer": layout.writer})
+                         "polarity": layout.polarity, "writer": layout.writer}, layout.gray.region)
 
 
 def _options(store: Store, rec: Record, p: Params, columns: bool = True):

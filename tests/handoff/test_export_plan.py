@@ -53,3 +53,25 @@ def test_a_format_that_would_not_fit_is_refused_in_one_line(tmp_path, monkeypatc
     (line,) = res.output.strip().splitlines()
     assert "GDS file" in line and "GB free" in line and "--format gds" in line
     assert not (tmp_path / "pkg").exists()
+
+
+def test_the_sample_reads_only_its_tiles_and_picks_the_tiles_read_in_order_would(tmp_path):
+    """A record's plan reads its 8 sampled tiles alone; the same tiles as reading them all in order."""
+    import dataclasses
+
+    from labflow.handoff.package import ExportOptions
+    from labflow.recipes.handoff_export import layout_source
+
+    store = Store.create(tmp_path / "labstore")
+    gray = np.random.default_rng(4).integers(1, 9, (300, 200)).astype(np.uint16)  # every tile its own
+    rec = store.put("layout", "r", {"pitch_m": [1e-6, 1e-6], "levels": 9, "polarity": "depth"},
+                    {"gray": Array(gray, "1", pitch=(1e-6, 1e-6))})
+    src = layout_source(store, rec)
+    opt = ExportOptions(formats=("gds", "oasis", "png"), tile_mm=0.032)
+
+    def not_read_whole(tile):
+        raise AssertionError("the plan read the layout tile by tile instead of its sample")
+
+    alone = plan_mod.predict(dataclasses.replace(src, tiles=not_read_whole), opt)
+    in_order = plan_mod.predict(dataclasses.replace(src, region=None), opt)
+    assert [(p.format, p.bytes) for p in alone] == [(p.format, p.bytes) for p in in_order]
