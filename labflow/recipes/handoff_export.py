@@ -135,12 +135,18 @@ def plan(store: Store, params: dict[str, Any]):
 
 
 def run(ctx: RunContext, p: Params) -> None:
-    """Write a layout as a handoff package (files, manifest.json, preview.png), verified by read-back."""
+    """Write a layout as a handoff package (files, manifest.json, preview.png), verified by read-back.
+
+    A format whose file, predicted from a sample of tiles as ``--plan`` does, would not fit on the
+    package's disk is refused before anything is written.
+    """
     from labflow.handoff.manifest import manifest_sha256
     from labflow.handoff.package import export_package
+    from labflow.handoff.plan import check_fits, predict
 
     rec = ctx.input(p.layout, "layout")
     out = Path(p.out).resolve()
+    check_fits(predict(layout_source(ctx.store, rec), _options(ctx.store, rec, p, columns=False)), out)
     opt = _options(ctx.store, rec, p)
     manifest = export_package(layout_source(ctx.store, rec), out, opt, name=rec.name, progress=ctx.progress)
     ver = manifest["verification"]

@@ -55,6 +55,18 @@ def test_a_format_that_would_not_fit_is_refused_in_one_line(tmp_path, monkeypatc
     assert not (tmp_path / "pkg").exists()
 
 
+def test_an_export_whose_file_would_not_fit_is_refused_before_anything_is_written(tmp_path, monkeypatch):
+    store = _store(tmp_path)
+    before = [r.id for r in store.log()]
+    monkeypatch.setattr(plan_mod, "free_bytes", lambda out: 5000)
+    res = _invoke(store, tmp_path / "pkg")
+    assert res.exit_code == 2, res.output
+    (line,) = res.output.strip().splitlines()
+    assert "GDS file" in line and "GB free" in line and "--format gds" in line
+    assert not (tmp_path / "pkg").exists() and not list(tmp_path.glob(".pkg*"))
+    assert [r.id for r in store.log()] == before
+
+
 def test_the_sample_reads_only_its_tiles_and_picks_the_tiles_read_in_order_would(tmp_path):
     """A record's plan reads its 8 sampled tiles alone; the same tiles as reading them all in order."""
     import dataclasses
