@@ -229,28 +229,12 @@ def test_more_ranks_than_a_lens_has_rows_is_refused_in_one_line(lab):
 
 def _on_a_terminal(args: list[str]) -> tuple[int, str, str]:
     """``python -m labflow ARGS``, stderr on a pseudo-terminal: exit code, stdout, what the terminal got."""
-    import os
-    import pty
-    import subprocess
     import sys
 
-    master, terminal = pty.openpty()
-    child = subprocess.Popen([sys.executable, "-m", "labflow", *args], stdin=subprocess.DEVNULL,
-                             stdout=subprocess.PIPE, stderr=terminal,
-                             env={**os.environ, "TERM": "xterm-256color", "COLUMNS": "120"})
-    os.close(terminal)
-    drawn = b""
-    while True:
-        try:
-            chunk = os.read(master, 65536)
-        except OSError:  # the child closed the terminal
-            break
-        if not chunk:
-            break
-        drawn += chunk
-    os.close(master)
-    stdout = child.communicate(timeout=300)[0].decode()
-    return child.returncode, stdout, drawn.decode(errors="replace")
+    from tests.terminal import on_a_terminal
+
+    code, stdout, drawn = on_a_terminal([sys.executable, "-m", "labflow", *args], 300)
+    return code, stdout, drawn.decode(errors="replace")
 
 
 def test_local_ranks_draw_progress_on_a_terminal_but_not_with_json(lab):

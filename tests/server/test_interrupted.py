@@ -199,29 +199,15 @@ def test_pieces_keep_a_run_with_its_outputs_and_gather_small_records(tmp_path):
 
 @pytest.mark.slow  # a CLI in a child process
 def test_the_progress_bar_is_drawn_on_a_terminal(tmp_path, served, store, keys):
-    import pty
+    from tests.terminal import on_a_terminal
 
     source, refs, wanted = _source(tmp_path / "source")
     (tmp_path / "w.token").write_text(keys["write"])
     invoke("remote", "add", "lab", served(store).url, "--token-file", tmp_path / "w.token",
            "--store", source.root)
-    master, terminal = pty.openpty()
-    child = subprocess.Popen([sys.executable, "-c", CHILD, "push", *refs, "--store", str(source.root)],
-                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=terminal,
-                             env={**os.environ, "TERM": "xterm-256color", "COLUMNS": "120"})
-    os.close(terminal)
-    drawn = b""
-    while True:
-        try:
-            chunk = os.read(master, 65536)
-        except OSError:  # the child closed the terminal
-            break
-        if not chunk:
-            break
-        drawn += chunk
-    os.close(master)
-    stdout = child.communicate(timeout=120)[0].decode()
-    assert child.returncode == 0, (drawn, stdout)
+    code, stdout, drawn = on_a_terminal([sys.executable, "-c", CHILD, "push", *refs, "--store",
+                                         str(source.root)], 120)
+    assert code == 0, (drawn, stdout)
     assert "sent 7 of 7 record(s); 7 imported" in stdout
     assert "push: record 1-3 of 7, " in drawn.decode(errors="replace") and "━" in drawn.decode()
     assert {r.id for r in store.log()} == set(wanted)
